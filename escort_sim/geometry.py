@@ -1,0 +1,47 @@
+"""Torus geometry: wrapping and nearest periodic image (numba-compiled, callable from kernels).
+
+The plain-Python behaviour is the same function body (run with NUMBA_DISABLE_JIT=1).
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+
+@nb.njit(cache=True, inline="always")
+def wrap_coord(x, size):
+    """Map a coordinate into [0, size); robust to float32 rounding at the upper edge."""
+    y = x % size
+    if y >= size:  # x % size can round up to size for tiny negative x in float32
+        y = 0.0 * size
+    return y
+
+
+@nb.njit(cache=True, inline="always")
+def min_image(d, size):
+    """Nearest-image component of a difference d (result in [-size/2, size/2])."""
+    half = 0.5 * size
+    if d > half:
+        d -= size
+    elif d < -half:
+        d += size
+    # a second correction covers |d| up to 1.5 * size (differences of unwrapped inputs)
+    if d > half:
+        d -= size
+    elif d < -half:
+        d += size
+    return d
+
+
+def wrap_positions(xy: np.ndarray, size: float) -> np.ndarray:
+    """Vectorised wrap for arrays (any shape), float32 result in [0, size)."""
+    out = np.mod(np.asarray(xy, np.float32), np.float32(size))
+    out[out >= size] = 0.0
+    return out
+
+
+def min_image_delta(d: np.ndarray, size: float) -> np.ndarray:
+    """Vectorised nearest-image difference (any shape)."""
+    d = np.asarray(d)
+    return d - size * np.round(d / size)
