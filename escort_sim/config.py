@@ -61,8 +61,10 @@ class ObstacleConfig:
     """tau of the driving term (v0 e - w) / tau (the paper: 0.7 s)."""
     potential_strength: float = 7.8
     """V0 of V(b) = V0 exp(-b / sigma), m^2/s^2 (the paper: 7.8)."""
-    potential_range: float = 0.3
-    """sigma of the exponential potential, m (HM95: 0.3 m)."""
+    potential_range: float = 1.0
+    """sigma of the exponential potential, m. HM95 uses 0.3 m, but then the force 5 m away is
+    ~1e-6 of its contact value and the paper's 5 m influence radius never binds; 1.0 m makes
+    it meaningful (docs/model.md has the measured consequences)."""
     ellipse_step_time: float = 0.4
     """Delta-t in the ellipse's semi-minor axis b, s (svenkreiss/socialforce: 0.4 s)."""
     cutoff: float = 5.0

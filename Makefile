@@ -1,0 +1,42 @@
+# The two commands: `make demo` (install everything, run the demo) and `make test`.
+SHELL := /bin/bash
+VENV  ?= .venv
+BIN   := $(VENV)/bin
+
+# The demo, in one place. Later: $(BIN)/escort-launch ... (the distributed ROS 2 system).
+DEMO_CMD ?= $(BIN)/escort-eval --controller static --escorts 3 --obstacles 50 --episodes 20 --seed 1
+
+# Benchmarks (bench/, in progress): the entry script the bench suite provides.
+BENCH_SCRIPT ?= bench/run.py
+BENCH_CMD ?= $(BIN)/python $(BENCH_SCRIPT)
+
+export VENV
+
+.PHONY: setup demo demo-only test bench clean help
+
+help:
+	@echo "make setup  - create/update $(VENV) (./setup.sh)"
+	@echo "make demo   - setup, then: $(DEMO_CMD)"
+	@echo "make test   - setup, then scripts/run_tests.sh (pytest; ARGS='...' passes options)"
+	@echo "make bench  - setup, then: $(BENCH_CMD)"
+
+setup:
+	./setup.sh
+
+demo: setup
+	$(DEMO_CMD)
+
+# The demo without the install step (the Docker image's default command).
+demo-only:
+	$(DEMO_CMD)
+
+test: setup
+	scripts/run_tests.sh $(ARGS)
+
+bench: setup
+	@test -f $(BENCH_SCRIPT) || { echo "make bench: $(BENCH_SCRIPT) not found (benchmarks not landed yet)" >&2; exit 1; }
+	$(BENCH_CMD)
+
+clean:
+	rm -rf .pytest_cache .hypothesis build *.egg-info
+	find . -path ./$(VENV) -prune -o -name __pycache__ -type d -print -exec rm -rf {} +

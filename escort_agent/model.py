@@ -1,0 +1,414 @@
+"""Actor-critic networks for the escort policy (one policy shared by every escort).
+
+Input: one escort's observation ``(B, H, C)`` float32, ``H = lidar.history`` scans (oldest first),
+``C = 3 * n_beams``, each row ``[escorts | payload | obstacles]`` as ``range / max_range`` with
+1.0 = no return (:mod:`escort_sim.observation`). Output: a diagonal Gaussian over the world-frame
+velocity ``(vx, vy)`` in m/s and a scalar value.
+
+Two architectures share one interface (:class:`ActorCriticBase`):
+
+``PaperActorCritic`` (``arch="paper"``)
+    Exactly the paper's network, once for the actor and once for the critic (no sharing): the
+    observation is a ``H x 1 x C`` image, i.e. a Conv1d with ``H`` input channels over the
+    ``C = 1536`` concatenated beams: Conv1d(H, 32, k=10) ReLU, MaxPool(5, 5), Conv1d(32, 64, k=10)
+    ReLU, MaxPool(5, 5), flatten (64 x 59), Linear 512 ReLU, head (actor: 2, critic: 1).
+    About 9.5 M multiply-accumulates per tower per sample.
+
+``CompactActorCritic`` (``arch="compact"``, the default)
+    The ``(H, 3 * R)`` observation is viewed as ``(3H, R)``: 9 channels (time x scan kind) over
+    the R = 512 beams; each scan is min-pooled over sectors of ``pool`` = 4 beams (the minimum
+    keeps the nearest return, so no obstacle disappears) to 128 sectors and turned into a
+    *proximity* ``1 - range`` (0 = nothing within range); then Conv1d layers with circular
+    padding (the scan is a ring: beam 0 and beam R-1 are neighbours) 9->32 k5 s2, 32->32 k5 s2,
+    32->64 k3 s2, flatten (64 x 16), Linear 256 ReLU, and small heads (actor 256->64->2,
+    critic 256(+extra)->64->1). The trunk is shared by actor and critic unless
+    ``separate_critic=True``. ~0.65 M MACs per sample for actor and critic together, ~29x fewer
+    than the paper pair (``count_macs``). ``critic_extra_dim > 0`` makes a centralised critic
+    that also receives privileged state features; the actor stays LiDAR-only.
+
+Action parameterisation (the CleanRL continuous-action recipe, with a bounded mean):
+    ``mean = max_speed * tanh(raw_mean)`` per component (m/s), ``std = exp(log_std)`` with a
+    state-independent ``log_std`` parameter (2,) in m/s units, initialised to ``log(1.0)``
+    (std 1 m/s, a third of the speed limit) and clamped to ``[LOG_STD_MIN, LOG_STD_MAX]`` when
+    used. A training action is sampled ``a ~ N(mean, std)`` with no squashing; its log-prob is
+    that of the unclipped sample (stored in the rollout), and the *env* clips the norm to
+    ``max_speed``. The deterministic action (:meth:`ActorCriticBase.act_deterministic`, the
+    exported policy) is ``mean`` with its norm clipped to ``max_speed`` like the env does.
+
+Init (CleanRL): orthogonal weights, gain sqrt(2) for hidden layers, 0.01 for the last actor
+layer (so the initial mean is ~0 m/s), 1.0 for the value head; zero biases.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Callable, Optional
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+ARCHS = ("compact", "paper")
+LOG_STD_MIN = -5.0
+"""std >= 0.0067 m/s."""
+LOG_STD_MAX = 1.5
+"""std <= 4.5 m/s."""
+_LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+def layer_init(layer: nn.Module, std: float = math.sqrt(2.0), bias: float = 0.0) -> nn.Module:
+    """CleanRL's init: orthogonal weight with gain ``std``, constant bias."""
+    nn.init.orthogonal_(layer.weight, std)
+    nn.init.constant_(layer.bias, bias)
+    return layer
+
+
+def clip_norm(actions: Tensor, max_speed: float) -> Tensor:
+    """Scale each ``(..., 2)`` velocity down so that its norm is at most ``max_speed``."""
+    norm = torch.linalg.vector_norm(actions, dim=-1, keepdim=True)
+    scale = torch.clamp(max_speed / torch.clamp(norm, min=1e-12), max=1.0)
+    return actions * scale
+
+
+class ActorMean(nn.Module):
+    """``obs (B, H, C) -> mean (B, 2)`` in m/s (``max_speed * tanh``); what gets exported."""
+
+    def __init__(self, encoder: nn.Module, head: nn.Module, max_speed: float) -> None:
+        super().__init__()
+        self.encoder = encoder
+        self.head = head
+        self.max_speed = float(max_speed)
+
+    def forward(self, obs: Tensor) -> Tensor:
+        return self.max_speed * torch.tanh(self.head(self.encoder(obs)))
+
+
+class ActorCriticBase(nn.Module):
+    """Common interface and Gaussian-policy maths; subclasses build the four parts.
+
+    ``actor_encoder (B,H,C) -> (B,F)``, ``actor_head (B,F) -> (B,2)``, ``critic_encoder``
+    (``None`` = share the actor's), ``critic_head (B, F' + critic_extra_dim) -> (B,1)``.
+    """
+
+    arch: str = ""
+
+    def __init__(self, *, actor_encoder: nn.Module, actor_head: nn.Module,
+                 critic_encoder: Optional[nn.Module], critic_head: nn.Module,
+                 max_speed: float, log_std_init: float, critic_extra_dim: int,
+                 history: int, n_beams: int, kwargs: dict[str, Any]) -> None:
+        super().__init__()
+        self.actor_encoder = actor_encoder
+        self.actor_head = actor_head
+        self.critic_encoder = critic_encoder
+        self.critic_head = critic_head
+        self.log_std = nn.Parameter(torch.full((2,), float(log_std_init)))
+        self.max_speed = float(max_speed)
+        self.critic_extra_dim = int(critic_extra_dim)
+        self.history = int(history)
+        self.n_beams = int(n_beams)
+        self.obs_shape = (self.history, 3 * self.n_beams)
+        self.kwargs = dict(kwargs)
+        """Constructor arguments: ``build_model(model.arch, **model.kwargs)`` rebuilds it."""
+
+    # ----------------------------------------------------------------- pieces
+    @property
+    def shared_trunk(self) -> bool:
+        return self.critic_encoder is None
+
+    def _check_obs(self, obs: Tensor) -> None:
+        if obs.dim() != 3 or tuple(obs.shape[1:]) != self.obs_shape:
+            raise ValueError(f"obs must have shape (B, {self.obs_shape[0]}, {self.obs_shape[1]}), "
+                             f"got {tuple(obs.shape)}")
+
+    def _critic_in(self, feat: Tensor, extra: Optional[Tensor]) -> Tensor:
+        if self.critic_extra_dim > 0:
+            if extra is None:
+                raise ValueError(f"this critic needs extra features (B, {self.critic_extra_dim})")
+            if extra.shape != (feat.shape[0], self.critic_extra_dim):
+                raise ValueError(f"extra must have shape ({feat.shape[0]}, {self.critic_extra_dim}), "
+                                 f"got {tuple(extra.shape)}")
+            return torch.cat([feat, extra.to(feat.dtype)], dim=-1)
+        if extra is not None:
+            raise ValueError("extra features given but the model has critic_extra_dim=0")
+        return feat
+
+    def _mean(self, feat: Tensor) -> Tensor:
+        return self.max_speed * torch.tanh(self.actor_head(feat))
+
+    def clamped_log_std(self) -> Tensor:
+        return torch.clamp(self.log_std, LOG_STD_MIN, LOG_STD_MAX)
+
+    # ----------------------------------------------------------------- public interface
+    def forward_actor(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        """``obs (B,H,C) -> (mean (B,2) m/s, log_std (2,))``."""
+        self._check_obs(obs)
+        return self._mean(self.actor_encoder(obs)), self.clamped_log_std()
+
+    def value(self, obs: Tensor, extra: Optional[Tensor] = None) -> Tensor:
+        """``obs (B,H,C)`` (+ ``extra (B, critic_extra_dim)``) ``-> (B,)``."""
+        self._check_obs(obs)
+        enc = self.actor_encoder if self.critic_encoder is None else self.critic_encoder
+        return self.critic_head(self._critic_in(enc(obs), extra)).squeeze(-1)
+
+    def forward(self, obs: Tensor, extra: Optional[Tensor] = None) -> tuple[Tensor, Tensor, Tensor]:
+        """Actor and critic in one pass (the shared trunk runs once): ``(mean, log_std, value)``."""
+        self._check_obs(obs)
+        fa = self.actor_encoder(obs)
+        fc = fa if self.critic_encoder is None else self.critic_encoder(obs)
+        value = self.critic_head(self._critic_in(fc, extra)).squeeze(-1)
+        return self._mean(fa), self.clamped_log_std(), value
+
+    def act_deterministic(self, obs: Tensor) -> Tensor:
+        """The mean action with its norm clipped to ``max_speed`` (what the exported policy does)."""
+        mean, _ = self.forward_actor(obs)
+        return clip_norm(mean, self.max_speed)
+
+    def get_action_and_value(self, obs: Tensor, action: Optional[Tensor] = None,
+                             extra: Optional[Tensor] = None,
+                             generator: Optional[torch.Generator] = None
+                             ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """CleanRL's call: ``(action (B,2), logp (B,), entropy (B,), value (B,))``.
+
+        With ``action=None`` a new action is sampled (unclipped; the env clips the norm);
+        otherwise the log-prob and entropy of the given actions are evaluated (the update).
+        """
+        mean, log_std, value = self.forward(obs, extra)
+        std = torch.exp(log_std)
+        if action is None:
+            noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype, device=mean.device)
+            action = mean + std * noise
+        return action, gaussian_log_prob(action, mean, log_std), \
+            gaussian_entropy(log_std).expand(mean.shape[0]), value
+
+    def actor_module(self) -> ActorMean:
+        """An ``nn.Module`` ``obs (B,H,C) -> mean (B,2)`` sharing this model's actor weights."""
+        return ActorMean(self.actor_encoder, self.actor_head, self.max_speed)
+
+
+def gaussian_log_prob(action: Tensor, mean: Tensor, log_std: Tensor) -> Tensor:
+    """Diagonal Gaussian log-density summed over the action dims: ``(B,2) -> (B,)``."""
+    z = (action - mean) * torch.exp(-log_std)
+    return (-0.5 * z * z - log_std - _LOG_SQRT_2PI).sum(-1)
+
+
+def gaussian_entropy(log_std: Tensor) -> Tensor:
+    """Entropy of the diagonal Gaussian (a scalar: ``log_std`` is state-independent)."""
+    return (log_std + 0.5 + _LOG_SQRT_2PI).sum()
+
+
+# =========================================================================== paper network
+
+def _paper_conv_len(c: int) -> int:
+    n = c - 10 + 1          # conv k10
+    n = (n - 5) // 5 + 1    # maxpool 5/5
+    n = n - 10 + 1
+    return (n - 5) // 5 + 1
+
+
+class PaperEncoder(nn.Module):
+    """The paper's tower up to the 512-unit layer: ``(B, H, C) -> (B, 512)``."""
+
+    def __init__(self, history: int, c: int, hidden: int = 512) -> None:
+        super().__init__()
+        length = _paper_conv_len(c)
+        if length < 1:
+            raise ValueError(f"observation width {c} is too small for the paper network")
+        self.conv1 = layer_init(nn.Conv1d(history, 32, kernel_size=10, stride=1))
+        self.pool1 = nn.MaxPool1d(5, 5)
+        self.conv2 = layer_init(nn.Conv1d(32, 64, kernel_size=10, stride=1))
+        self.pool2 = nn.MaxPool1d(5, 5)
+        self.fc = layer_init(nn.Linear(64 * length, hidden))
+        self.flat_dim = 64 * length
+
+    def forward(self, obs: Tensor) -> Tensor:
+        x = self.pool1(F.relu(self.conv1(obs)))
+        x = self.pool2(F.relu(self.conv2(x)))
+        return F.relu(self.fc(torch.flatten(x, 1)))
+
+
+class PaperActorCritic(ActorCriticBase):
+    """The paper's separate actor and critic (same architecture, no shared weights)."""
+
+    arch = "paper"
+
+    def __init__(self, n_beams: int = 512, history: int = 3, max_speed: float = 3.0,
+                 log_std_init: float = 0.0, critic_extra_dim: int = 0, hidden: int = 512) -> None:
+        kwargs = dict(n_beams=n_beams, history=history, max_speed=max_speed, log_std_init=log_std_init,
+                      critic_extra_dim=critic_extra_dim, hidden=hidden)
+        c = 3 * n_beams
+        super().__init__(
+            actor_encoder=PaperEncoder(history, c, hidden),
+            actor_head=layer_init(nn.Linear(hidden, 2), std=0.01),
+            critic_encoder=PaperEncoder(history, c, hidden),
+            critic_head=layer_init(nn.Linear(hidden + critic_extra_dim, 1), std=1.0),
+            max_speed=max_speed, log_std_init=log_std_init, critic_extra_dim=critic_extra_dim,
+            history=history, n_beams=n_beams, kwargs=kwargs)
+
+
+# =========================================================================== compact network
+
+class CompactEncoder(nn.Module):
+    """Min-pooled proximity scans -> circular Conv1d stack -> MLP: ``(B, H, C) -> (B, hidden)``."""
+
+    def __init__(self, history: int, n_beams: int, pool: int = 4,
+                 channels: tuple[int, ...] = (32, 32, 64), kernels: tuple[int, ...] = (5, 5, 3),
+                 strides: tuple[int, ...] = (2, 2, 2), hidden: int = 256) -> None:
+        super().__init__()
+        if n_beams % pool:
+            raise ValueError(f"n_beams={n_beams} must be a multiple of pool={pool}")
+        if not len(channels) == len(kernels) == len(strides):
+            raise ValueError("channels, kernels and strides must have the same length")
+        self.in_channels = 3 * history
+        self.n_beams = n_beams
+        self.pool = pool
+        layers: list[nn.Module] = []
+        c_in, length = self.in_channels, n_beams // pool
+        for c_out, k, s in zip(channels, kernels, strides):
+            if k % 2 == 0:
+                raise ValueError("compact conv kernels must be odd (symmetric circular padding)")
+            layers += [layer_init(nn.Conv1d(c_in, c_out, k, stride=s, padding=k // 2,
+                                            padding_mode="circular")), nn.ReLU()]
+            c_in, length = c_out, (length + 2 * (k // 2) - k) // s + 1
+        self.convs = nn.Sequential(*layers)
+        self.flat_dim = c_in * length
+        self.fc = layer_init(nn.Linear(self.flat_dim, hidden))
+        self.out_dim = hidden
+
+    def sectors(self, obs: Tensor) -> Tensor:
+        """``(B, H, 3R) -> (B, 3H, R/pool)`` proximity ``1 - min(range in sector)``."""
+        x = obs.reshape(obs.shape[0], self.in_channels, self.n_beams)
+        x = -F.max_pool1d(-x, self.pool, self.pool)  # min-pool: keep the nearest return
+        return 1.0 - x
+
+    def forward(self, obs: Tensor) -> Tensor:
+        x = self.convs(self.sectors(obs))
+        return F.relu(self.fc(torch.flatten(x, 1)))
+
+
+def _mlp_head(d_in: int, hidden: int, d_out: int, std: float) -> nn.Module:
+    return nn.Sequential(layer_init(nn.Linear(d_in, hidden)), nn.ReLU(),
+                         layer_init(nn.Linear(hidden, d_out), std=std))
+
+
+class CompactActorCritic(ActorCriticBase):
+    """The default cheap network (see the module docstring)."""
+
+    arch = "compact"
+
+    def __init__(self, n_beams: int = 512, history: int = 3, max_speed: float = 3.0,
+                 log_std_init: float = 0.0, critic_extra_dim: int = 0, separate_critic: bool = False,
+                 pool: int = 4, channels: tuple[int, ...] = (32, 32, 64),
+                 kernels: tuple[int, ...] = (5, 5, 3), strides: tuple[int, ...] = (2, 2, 2),
+                 hidden: int = 256, head_hidden: int = 64) -> None:
+        kwargs = dict(n_beams=n_beams, history=history, max_speed=max_speed, log_std_init=log_std_init,
+                      critic_extra_dim=critic_extra_dim, separate_critic=separate_critic, pool=pool,
+                      channels=list(channels), kernels=list(kernels), strides=list(strides),
+                      hidden=hidden, head_hidden=head_hidden)
+
+        def enc() -> CompactEncoder:
+            return CompactEncoder(history, n_beams, pool, tuple(channels), tuple(kernels),
+                                  tuple(strides), hidden)
+
+        super().__init__(
+            actor_encoder=enc(),
+            actor_head=_mlp_head(hidden, head_hidden, 2, std=0.01),
+            critic_encoder=enc() if separate_critic else None,
+            critic_head=_mlp_head(hidden + critic_extra_dim, head_hidden, 1, std=1.0),
+            max_speed=max_speed, log_std_init=log_std_init, critic_extra_dim=critic_extra_dim,
+            history=history, n_beams=n_beams, kwargs=kwargs)
+
+
+# =========================================================================== factory and costs
+
+def build_model(arch: str = "compact", cfg: Any = None, **kw: Any) -> ActorCriticBase:
+    """``build_model("compact"|"paper", cfg=SimConfig(), **overrides)``.
+
+    With ``cfg`` the observation size and speed come from it (``lidar.n_beams``, ``lidar.history``,
+    ``escorts.max_speed``) unless given in ``kw``.
+    """
+    if cfg is not None:
+        kw.setdefault("n_beams", cfg.lidar.n_beams)
+        kw.setdefault("history", cfg.lidar.history)
+        kw.setdefault("max_speed", cfg.escorts.max_speed)
+    if arch == "compact":
+        return CompactActorCritic(**kw)
+    if arch == "paper":
+        return PaperActorCritic(**kw)
+    raise ValueError(f"unknown arch {arch!r}: expected one of {', '.join(ARCHS)}")
+
+
+def _macs_hook(counter: list[int]) -> Callable[[nn.Module, Any, Tensor], None]:
+    def hook(mod: nn.Module, inputs: Any, out: Tensor) -> None:
+        batch = out.shape[0]
+        if isinstance(mod, nn.Conv1d):
+            counter[0] += (out.numel() // batch) * (mod.in_channels // mod.groups) * mod.kernel_size[0]
+        elif isinstance(mod, nn.Linear):
+            counter[0] += (out.numel() // batch) * mod.in_features
+    return hook
+
+
+def count_macs(model: ActorCriticBase) -> dict[str, int]:
+    """Multiply-accumulates per sample of the Conv1d and Linear layers (forward hooks, batch 1).
+
+    ``actor``: :meth:`forward_actor`; ``critic``: :meth:`value`; ``total``: :meth:`forward`
+    (both, the shared trunk once) -- the cost of one training sample's forward pass.
+    """
+    counter = [0]
+    handles = [m.register_forward_hook(_macs_hook(counter)) for m in model.modules()
+               if isinstance(m, (nn.Conv1d, nn.Linear))]
+    obs = torch.zeros((1,) + model.obs_shape)
+    extra = torch.zeros(1, model.critic_extra_dim) if model.critic_extra_dim else None
+    out: dict[str, int] = {}
+    try:
+        with torch.no_grad():
+            for name, fn in (("actor", lambda: model.forward_actor(obs)),
+                             ("critic", lambda: model.value(obs, extra)),
+                             ("total", lambda: model(obs, extra))):
+                counter[0] = 0
+                fn()
+                out[name] = counter[0]
+    finally:
+        for h in handles:
+            h.remove()
+    return out
+
+
+def measure_cost(model: ActorCriticBase, batch: int = 1024, *, bf16: bool = False,
+                 threads: Optional[int] = None, iters: int = 5, warmup: int = 2) -> dict[str, float]:
+    """Measured microseconds per sample of ``forward`` (no grad) and of forward + backward.
+
+    Best of ``iters`` timings after ``warmup`` runs; ``bf16`` uses CPU autocast to bfloat16.
+    """
+    old_threads = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(threads)
+    try:
+        obs = torch.rand((batch,) + model.obs_shape)
+        extra = torch.rand(batch, model.critic_extra_dim) if model.critic_extra_dim else None
+
+        def fwd() -> None:
+            with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                model(obs, extra)
+
+        def fwdbwd() -> None:
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                mean, log_std, value = model(obs, extra)
+                loss = mean.float().square().mean() + value.float().square().mean() + log_std.sum()
+            model.zero_grad(set_to_none=True)
+            loss.backward()
+
+        res = {}
+        for name, fn in (("fwd_us", fwd), ("fwdbwd_us", fwdbwd)):
+            for _ in range(warmup):
+                fn()
+            best = math.inf
+            for _ in range(iters):
+                t0 = time.perf_counter()
+                fn()
+                best = min(best, time.perf_counter() - t0)
+            res[name] = best / batch * 1e6
+        model.zero_grad(set_to_none=True)
+        return res
+    finally:
+        torch.set_num_threads(old_threads)

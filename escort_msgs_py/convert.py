@@ -1,0 +1,474 @@
+"""numpy <-> ROS message conversion (pure; no ``rclpy.init`` needed).
+
+Scans follow the project's beam convention (``docs/architecture.md``): beam ``i`` points at
+``-pi + i * 2*pi / n`` in the world frame, ranges in metres, ``+inf`` = no return (REP 117),
+``0`` = origin inside a disc.  Escorts have no heading, so every body frame is world-aligned:
+odometry orientation is the identity and twists in the child frame equal world velocities.
+
+Time: stamps are sim time.  Step ``s`` of a run with control period ``dt`` has stamp
+``s * dt`` computed in integer nanoseconds (:func:`stamp_for_step`), so
+``step_from_stamp(stamp_for_step(s, dt), dt) == s`` exactly.
+"""
+
+from __future__ import annotations
+
+import array
+import math
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point, Pose, PoseArray, Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from sensor_msgs.msg import LaserScan
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray
+
+from escort_msgs_py import topics
+
+NS_PER_S = 1_000_000_000
+DEFAULT_RANGE_MAX = 8.0
+
+# ----------------------------------------------------------------------------- time
+
+
+def stamp_from_nanoseconds(ns: int) -> Time:
+    """Non-negative integer nanoseconds -> ``builtin_interfaces/Time``."""
+    ns = int(ns)
+    if ns < 0:
+        raise ValueError(f"stamps must be non-negative, got {ns} ns")
+    sec, nanosec = divmod(ns, NS_PER_S)
+    if sec > 2**31 - 1:
+        raise ValueError(f"stamp {ns} ns does not fit builtin_interfaces/Time (int32 seconds)")
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def stamp_from_seconds(t: float) -> Time:
+    """Sim time in seconds (finite, >= 0) -> ``builtin_interfaces/Time`` (nearest nanosecond)."""
+    if not math.isfinite(t) or t < 0:
+        raise ValueError(f"stamp time must be a finite number of seconds >= 0, got {t!r}")
+    return stamp_from_nanoseconds(round(t * NS_PER_S))
+
+
+def nanoseconds_from_stamp(stamp: Any) -> int:
+    """``builtin_interfaces/Time`` (or an ``rclpy.time.Time``) -> integer nanoseconds."""
+    if hasattr(stamp, "sec") and hasattr(stamp, "nanosec"):
+        return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
+    if hasattr(stamp, "nanoseconds"):  # rclpy.time.Time
+        return int(stamp.nanoseconds)
+    raise TypeError(f"expected builtin_interfaces/Time or rclpy.time.Time, got {type(stamp).__name__}")
+
+
+def seconds_from_stamp(stamp: Any) -> float:
+    """``builtin_interfaces/Time`` -> seconds (float)."""
+    return nanoseconds_from_stamp(stamp) / NS_PER_S
+
+
+def _dt_ns(dt: float) -> int:
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+    dt_ns = round(dt * NS_PER_S)
+    if dt_ns <= 0:
+        raise ValueError(f"dt={dt!r} is below one nanosecond")
+    return dt_ns
+
+
+def stamp_for_step(step: int, dt: float) -> Time:
+    """The stamp of control step ``step``: ``step * dt`` in exact integer nanoseconds."""
+    step = int(step)
+    if step < 0:
+        raise ValueError(f"step must be >= 0, got {step}")
+    return stamp_from_nanoseconds(step * _dt_ns(dt))
+
+
+def step_from_stamp(stamp: Any, dt: float) -> int:
+    """``round(t / dt)`` computed in integer nanoseconds (inverse of :func:`stamp_for_step`)."""
+    dt_ns = _dt_ns(dt)
+    ns = nanoseconds_from_stamp(stamp)
+    return (ns + dt_ns // 2) // dt_ns
+
+
+def _stamp(stamp: Any) -> Time:
+    """Accept a Time message, an rclpy Time, or seconds."""
+    if isinstance(stamp, Time):
+        return stamp
+    if isinstance(stamp, (int, float, np.integer, np.floating)) and not isinstance(stamp, bool):
+        return stamp_from_seconds(float(stamp))
+    return stamp_from_nanoseconds(nanoseconds_from_stamp(stamp))
+
+
+# ----------------------------------------------------------------------------- scans
+
+ANGLE_TOLERANCE = 1e-5
+"""Radians; LaserScan angles are float32 on the wire (~2.4e-7 relative error at pi)."""
+
+
+def scan_angles(n_beams: int) -> tuple[float, float, float]:
+    """``(angle_min, angle_max, angle_increment)`` of the project's ``n_beams`` scan."""
+    if int(n_beams) < 1:
+        raise ValueError(f"n_beams must be >= 1, got {n_beams!r}")
+    inc = 2.0 * math.pi / int(n_beams)
+    angle_min = -math.pi
+    return angle_min, angle_min + (int(n_beams) - 1) * inc, inc
+
+
+def _float32_ranges(ranges: Any) -> np.ndarray:
+    arr = np.asarray(ranges)
+    if arr.ndim != 1:
+        raise ValueError(f"ranges must be a 1-D array of beams, got shape {arr.shape}")
+    if arr.dtype != np.float32 or not arr.flags.c_contiguous:
+        arr = np.ascontiguousarray(arr, dtype=np.float32)
+    return arr
+
+
+def fill_scan(msg: LaserScan, ranges: np.ndarray, stamp: Any, frame_id: str, *,
+              range_max: float = DEFAULT_RANGE_MAX, range_min: float = 0.0,
+              scan_time: float = 0.0) -> LaserScan:
+    """Fill ``msg`` in place with one scan of ``n = len(ranges)`` beams; returns ``msg``.
+
+    ``ranges`` float32 ``(n,)`` (other dtypes are converted); angles from :func:`scan_angles`;
+    ``intensities`` empty.  The ranges go in through ``array.array('f', arr.tobytes())`` (~1 us
+    for 512 beams, against ~100 us for assigning a numpy array or a list, which the generated
+    setter checks element by element).  ``stamp``: Time message, rclpy Time or seconds.
+    """
+    arr = _float32_ranges(ranges)
+    if arr.shape[0] < 1:
+        raise ValueError("a scan needs at least one beam")
+    angle_min, angle_max, inc = scan_angles(arr.shape[0])
+    msg.header.stamp = _stamp(stamp)
+    msg.header.frame_id = frame_id
+    msg.angle_min = angle_min
+    msg.angle_max = angle_max
+    msg.angle_increment = inc
+    msg.time_increment = 0.0
+    msg.scan_time = float(scan_time)
+    msg.range_min = float(range_min)
+    msg.range_max = float(range_max)
+    msg.ranges = array.array("f", arr.tobytes())
+    if len(msg.intensities):
+        msg.intensities = array.array("f")
+    return msg
+
+
+def make_scan(ranges: np.ndarray, stamp: Any, frame_id: str, *,
+              range_max: float = DEFAULT_RANGE_MAX, range_min: float = 0.0,
+              scan_time: float = 0.0) -> LaserScan:
+    """A new LaserScan, see :func:`fill_scan`."""
+    return fill_scan(LaserScan(), ranges, stamp, frame_id, range_max=range_max,
+                     range_min=range_min, scan_time=scan_time)
+
+
+def check_scan(msg: LaserScan, n_beams: int, range_max: float = DEFAULT_RANGE_MAX) -> None:
+    """Raise ValueError (naming the field, the value and what was expected) unless ``msg`` is
+    a scan of ``n_beams`` beams with the project's angles and ``range_max``."""
+    where = f"LaserScan (frame_id={msg.header.frame_id!r})"
+    n = len(msg.ranges)
+    if n != n_beams:
+        raise ValueError(f"{where} has {n} ranges, expected n_beams={n_beams}")
+    angle_min, angle_max, inc = scan_angles(n_beams)
+    for name, value, expected in (("angle_min", msg.angle_min, angle_min),
+                                  ("angle_increment", msg.angle_increment, inc),
+                                  ("angle_max", msg.angle_max, angle_max)):
+        if not abs(value - expected) <= ANGLE_TOLERANCE:
+            raise ValueError(f"{where} has {name}={value!r}, expected {expected!r} "
+                             f"(beam i at -pi + i*2*pi/{n_beams})")
+    if not abs(msg.range_max - range_max) <= 1e-5 * max(1.0, abs(range_max)):
+        raise ValueError(f"{where} has range_max={msg.range_max!r}, expected lidar.max_range={range_max!r}")
+    if len(msg.intensities) not in (0, n):
+        raise ValueError(f"{where} has {len(msg.intensities)} intensities, expected 0 or {n}")
+
+
+def scan_ranges(msg: LaserScan, n_beams: int | None = None,
+                range_max: float | None = None) -> np.ndarray:
+    """The ranges of ``msg`` as float32 ``(n,)`` without a copy (a view of the message buffer:
+    it changes if the message is refilled).  With ``n_beams`` given, :func:`check_scan` first."""
+    if n_beams is not None:
+        check_scan(msg, n_beams, DEFAULT_RANGE_MAX if range_max is None else range_max)
+    ranges = msg.ranges
+    if isinstance(ranges, array.array) and ranges.typecode == "f":
+        return np.frombuffer(ranges, dtype=np.float32)
+    return np.asarray(ranges, dtype=np.float32)  # pragma: no cover - the setter always stores array('f')
+
+
+def scans_to_array(msgs: Sequence[LaserScan], n_beams: int, range_max: float = DEFAULT_RANGE_MAX,
+                   out: np.ndarray | None = None) -> np.ndarray:
+    """The (escorts, payload, obstacles) scan triple -> float32 ``(3, n_beams)`` ranges.
+
+    Checks each scan and that all three carry the same stamp (one step); ``out`` is reused
+    when given.  The result feeds ``escort_sim.observation.ObservationHistory.push``."""
+    if len(msgs) != len(topics.SCAN_TOPICS):
+        raise ValueError(f"expected {len(topics.SCAN_TOPICS)} scans {topics.SCAN_TOPICS}, got {len(msgs)}")
+    stamps = [nanoseconds_from_stamp(m.header.stamp) for m in msgs]
+    if len(set(stamps)) != 1:
+        raise ValueError(f"scan triple mixes steps: stamps {[s / NS_PER_S for s in stamps]} s "
+                         f"for {topics.SCAN_TOPICS}")
+    if out is None:
+        out = np.empty((len(msgs), n_beams), np.float32)
+    for i, m in enumerate(msgs):
+        out[i] = scan_ranges(m, n_beams, range_max)
+    return out
+
+
+# ----------------------------------------------------------------------------- odometry
+
+
+def _xy(v: Any, what: str) -> tuple[float, float]:
+    a = np.asarray(v, dtype=np.float64).reshape(-1)
+    if a.shape != (2,):
+        raise ValueError(f"{what} must have 2 elements (x, y), got shape {np.shape(v)}")
+    return float(a[0]), float(a[1])
+
+
+def make_odometry(pos_xy: Any, vel_xy: Any, stamp: Any, frame_id: str = topics.MAP_FRAME,
+                  child_frame_id: str = "") -> Odometry:
+    """Planar ground-truth odometry: z = 0, identity orientation (no heading), twist in the
+    child frame, which is world-aligned, so it equals the world velocity.  Covariances 0."""
+    x, y = _xy(pos_xy, "pos_xy")
+    vx, vy = _xy(vel_xy, "vel_xy")
+    msg = Odometry()
+    msg.header.stamp = _stamp(stamp)
+    msg.header.frame_id = frame_id
+    msg.child_frame_id = child_frame_id
+    msg.pose.pose.position.x = x
+    msg.pose.pose.position.y = y
+    msg.pose.pose.orientation.w = 1.0
+    msg.twist.twist.linear.x = vx
+    msg.twist.twist.linear.y = vy
+    return msg
+
+
+def odometry_xy(msg: Odometry) -> tuple[np.ndarray, np.ndarray]:
+    """``(pos (2,), vel (2,))`` float64 from an Odometry."""
+    p, v = msg.pose.pose.position, msg.twist.twist.linear
+    return np.array([p.x, p.y]), np.array([v.x, v.y])
+
+
+# ----------------------------------------------------------------------------- twist
+
+VELOCITY_OK = "ok"
+VELOCITY_CLIPPED = "clipped"
+VELOCITY_NONFINITE = "nonfinite"
+VELOCITY_STATUSES = (VELOCITY_OK, VELOCITY_CLIPPED, VELOCITY_NONFINITE)
+SPEED_TOLERANCE = 1e-6
+"""Relative: a norm up to max_speed * (1 + 1e-6) is "ok" and passes unchanged (float32 policy
+outputs clipped to max_speed can exceed it by an ulp)."""
+
+
+def make_twist(vx: float, vy: float) -> Twist:
+    """World-frame velocity command (linear.x, linear.y); everything else 0."""
+    msg = Twist()
+    msg.linear.x = float(vx)
+    msg.linear.y = float(vy)
+    return msg
+
+
+def make_twist_stamped(vx: float, vy: float, stamp: Any, frame_id: str = topics.MAP_FRAME) -> TwistStamped:
+    """Velocity command whose ``header.stamp`` is the stamp of the scan triple it answers."""
+    msg = TwistStamped()
+    msg.header.stamp = _stamp(stamp)
+    msg.header.frame_id = frame_id
+    msg.twist.linear.x = float(vx)
+    msg.twist.linear.y = float(vy)
+    return msg
+
+
+def twist_xy(msg: Twist | TwistStamped) -> tuple[float, float]:
+    """``(vx, vy)`` of a Twist or TwistStamped (z and angular parts are ignored)."""
+    twist = msg.twist if isinstance(msg, TwistStamped) else msg
+    return float(twist.linear.x), float(twist.linear.y)
+
+
+def sanitize_velocity(vx: float, vy: float, max_speed: float) -> tuple[float, float, str]:
+    """``(vx, vy, status)``: non-finite -> ``(0, 0, "nonfinite")``; norm above ``max_speed`` ->
+    scaled onto the circle, direction kept, ``"clipped"`` (robust to huge values such as 1e300
+    whose norm overflows); otherwise unchanged, ``"ok"``."""
+    if not (math.isfinite(max_speed) and max_speed > 0):
+        raise ValueError(f"max_speed must be a positive finite number, got {max_speed!r}")
+    vx, vy = float(vx), float(vy)
+    if not (math.isfinite(vx) and math.isfinite(vy)):
+        return 0.0, 0.0, VELOCITY_NONFINITE
+    scale = max(abs(vx), abs(vy))
+    if scale == 0.0:
+        return 0.0, 0.0, VELOCITY_OK
+    ux, uy = vx / scale, vy / scale  # max(|ux|, |uy|) == 1: hypot cannot overflow
+    unit_norm = math.hypot(ux, uy)
+    if scale * unit_norm <= max_speed * (1.0 + SPEED_TOLERANCE):
+        return vx, vy, VELOCITY_OK
+    f = max_speed / unit_norm
+    return ux * f, uy * f, VELOCITY_CLIPPED
+
+
+# ----------------------------------------------------------------------------- obstacles
+
+
+def make_pose_array(positions: Any, stamp: Any, frame_id: str = topics.MAP_FRAME) -> PoseArray:
+    """Obstacle positions ``(N, 2)`` -> PoseArray (z = 0, identity orientation)."""
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2) if np.size(positions) else np.zeros((0, 2))
+    msg = PoseArray()
+    msg.header.stamp = _stamp(stamp)
+    msg.header.frame_id = frame_id
+    poses = []
+    for x, y in pos.tolist():
+        p = Pose()
+        p.position.x = x
+        p.position.y = y
+        p.orientation.w = 1.0
+        poses.append(p)
+    msg.poses = poses
+    return msg
+
+
+def pose_array_xy(msg: PoseArray) -> np.ndarray:
+    """PoseArray -> float64 ``(N, 2)`` positions."""
+    return np.array([(p.position.x, p.position.y) for p in msg.poses], dtype=np.float64).reshape(-1, 2)
+
+
+# ----------------------------------------------------------------------------- markers
+
+MARKER_NS_PAYLOAD = "payload"
+MARKER_NS_CORDON = "cordon"
+MARKER_NS_GOAL = "goal"
+MARKER_NS_OBSTACLES = "obstacles"
+MARKER_NS_ESCORTS = "escorts"
+MARKER_NS_ESCORT_LABELS = "escort_labels"
+MARKER_NAMESPACES = (MARKER_NS_PAYLOAD, MARKER_NS_CORDON, MARKER_NS_GOAL, MARKER_NS_OBSTACLES,
+                     MARKER_NS_ESCORTS, MARKER_NS_ESCORT_LABELS)
+CORDON_SEGMENTS = 64
+BODY_HEIGHT = 0.4
+
+COLOR_PAYLOAD = (0.15, 0.45, 0.95, 0.9)
+COLOR_CORDON = (0.95, 0.8, 0.1, 0.8)
+COLOR_GOAL = (0.1, 0.85, 0.25, 0.9)
+COLOR_OBSTACLES = (0.9, 0.2, 0.2, 0.85)
+COLOR_ESCORTS = (0.1, 0.85, 0.85, 0.95)
+COLOR_LABELS = (1.0, 1.0, 1.0, 1.0)
+
+
+def _color(rgba: tuple[float, float, float, float]) -> ColorRGBA:
+    return ColorRGBA(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
+
+
+def _marker(ns: str, mid: int, mtype: int, stamp: Time, frame_id: str,
+            rgba: tuple[float, float, float, float], scale: tuple[float, float, float],
+            xy: tuple[float, float] = (0.0, 0.0), z: float = 0.0) -> Marker:
+    m = Marker()
+    m.header.stamp = stamp
+    m.header.frame_id = frame_id
+    m.ns = ns
+    m.id = int(mid)
+    m.type = mtype
+    m.action = Marker.ADD
+    m.pose.position.x, m.pose.position.y, m.pose.position.z = float(xy[0]), float(xy[1]), float(z)
+    m.pose.orientation.w = 1.0
+    m.scale.x, m.scale.y, m.scale.z = (float(s) for s in scale)
+    m.color = _color(rgba)
+    return m
+
+
+def _delete(ns: str, mid: int, stamp: Time, frame_id: str) -> Marker:
+    m = Marker()
+    m.header.stamp = stamp
+    m.header.frame_id = frame_id
+    m.ns, m.id, m.action = ns, int(mid), Marker.DELETE
+    m.pose.orientation.w = 1.0
+    return m
+
+
+def _escort_items(escort_pos: Any, active: Any = None) -> list[tuple[int, tuple[float, float]]]:
+    if isinstance(escort_pos, Mapping):
+        return [(int(k), _xy(v, f"escort {k} position")) for k, v in sorted(escort_pos.items())]
+    pos = np.asarray(escort_pos, dtype=np.float64).reshape(-1, 2)
+    mask = np.ones(len(pos), bool) if active is None else np.asarray(active, bool).reshape(-1)
+    if mask.shape[0] != pos.shape[0]:
+        raise ValueError(f"active has {mask.shape[0]} slots but escort_pos has {pos.shape[0]}")
+    return [(k, (float(pos[k, 0]), float(pos[k, 1]))) for k in range(len(pos)) if mask[k]]
+
+
+def make_markers(*, stamp: Any, payload_pos: Any, payload_radius: float, goal: Any,
+                 obstacle_pos: Any = (), obstacle_radius: float = 0.5,
+                 escort_pos: Any = (), escort_active: Any = None, escort_radius: float = 0.5,
+                 cordon_radius: float = 5.0, removed_escorts: Iterable[int] = (),
+                 delete_all: bool = False, frame_id: str = topics.MAP_FRAME) -> MarkerArray:
+    """The whole scene as one MarkerArray with fixed namespaces and ids.
+
+    * ``payload`` id 0: CYLINDER of the payload radius;
+    * ``cordon`` id 0: LINE_STRIP circle of ``cordon_radius`` around the payload;
+    * ``goal`` id 0: SPHERE at the goal;
+    * ``obstacles`` id 0: one SPHERE_LIST (all obstacles; DELETE when there are none,
+      since RViz rejects an empty point list);
+    * ``escorts`` id k: CYLINDER per escort, ``escort_labels`` id k: its id as text.
+
+    ``escort_pos`` is either a mapping ``{id: (x, y)}`` or an ``(E, 2)`` array of slots with
+    ``escort_active (E,)``; ids in ``removed_escorts`` get DELETE markers.  ``delete_all``
+    (e.g. at episode start) puts one DELETEALL first, which clears anything left from the
+    previous episode before the new scene is drawn.
+    """
+    st = _stamp(stamp)
+    out: list[Marker] = []
+    if delete_all:
+        m = Marker()
+        m.header.stamp, m.header.frame_id = st, frame_id
+        m.action = Marker.DELETEALL
+        m.pose.orientation.w = 1.0
+        out.append(m)
+    px, py = _xy(payload_pos, "payload_pos")
+    d = 2.0 * float(payload_radius)
+    out.append(_marker(MARKER_NS_PAYLOAD, 0, Marker.CYLINDER, st, frame_id, COLOR_PAYLOAD,
+                       (d, d, BODY_HEIGHT), (px, py), BODY_HEIGHT / 2))
+    cordon = _marker(MARKER_NS_CORDON, 0, Marker.LINE_STRIP, st, frame_id, COLOR_CORDON,
+                     (0.05, 0.0, 0.0), (px, py), 0.02)
+    angles = np.linspace(0.0, 2.0 * math.pi, CORDON_SEGMENTS + 1)
+    cordon.points = [Point(x=float(cordon_radius * math.cos(a)), y=float(cordon_radius * math.sin(a)), z=0.0)
+                     for a in angles]
+    out.append(cordon)
+    gx, gy = _xy(goal, "goal")
+    out.append(_marker(MARKER_NS_GOAL, 0, Marker.SPHERE, st, frame_id, COLOR_GOAL, (0.6, 0.6, 0.6), (gx, gy), 0.3))
+    obs = np.asarray(obstacle_pos, dtype=np.float64).reshape(-1, 2) if np.size(obstacle_pos) else np.zeros((0, 2))
+    if len(obs):
+        od = 2.0 * float(obstacle_radius)
+        m = _marker(MARKER_NS_OBSTACLES, 0, Marker.SPHERE_LIST, st, frame_id, COLOR_OBSTACLES,
+                    (od, od, od), (0.0, 0.0), 0.0)
+        m.points = [Point(x=x, y=y, z=float(obstacle_radius)) for x, y in obs.tolist()]
+        out.append(m)
+    else:
+        out.append(_delete(MARKER_NS_OBSTACLES, 0, st, frame_id))
+    ed = 2.0 * float(escort_radius)
+    for k, (x, y) in _escort_items(escort_pos, escort_active):
+        out.append(_marker(MARKER_NS_ESCORTS, k, Marker.CYLINDER, st, frame_id, COLOR_ESCORTS,
+                           (ed, ed, BODY_HEIGHT), (x, y), BODY_HEIGHT / 2))
+        label = _marker(MARKER_NS_ESCORT_LABELS, k, Marker.TEXT_VIEW_FACING, st, frame_id, COLOR_LABELS,
+                        (0.0, 0.0, 0.5), (x, y), BODY_HEIGHT + 0.4)
+        label.text = str(k)
+        out.append(label)
+    for k in removed_escorts:
+        out.append(_delete(MARKER_NS_ESCORTS, k, st, frame_id))
+        out.append(_delete(MARKER_NS_ESCORT_LABELS, k, st, frame_id))
+    return MarkerArray(markers=out)
+
+
+def _field(state: Any, name: str) -> Any:
+    return state[name] if isinstance(state, Mapping) else getattr(state, name)
+
+
+def markers_from_state(state: Any, env_index: int, *, stamp: Any, obstacle_radius: float,
+                       escort_radius: float, cordon_radius: float,
+                       removed_escorts: Iterable[int] = (), delete_all: bool = False,
+                       frame_id: str = topics.MAP_FRAME) -> MarkerArray:
+    """:func:`make_markers` for env ``env_index`` of an ``EnvState`` (object or dict with the
+    fields ``payload_pos, payload_radius, goal, obstacle_pos, escort_pos, active``)."""
+    b = int(env_index)
+    return make_markers(
+        stamp=stamp,
+        payload_pos=np.asarray(_field(state, "payload_pos"))[b],
+        payload_radius=float(np.asarray(_field(state, "payload_radius"))[b]),
+        goal=np.asarray(_field(state, "goal"))[b],
+        obstacle_pos=np.asarray(_field(state, "obstacle_pos"))[b],
+        obstacle_radius=obstacle_radius,
+        escort_pos=np.asarray(_field(state, "escort_pos"))[b],
+        escort_active=np.asarray(_field(state, "active"))[b],
+        escort_radius=escort_radius,
+        cordon_radius=cordon_radius,
+        removed_escorts=removed_escorts,
+        delete_all=delete_all,
+        frame_id=frame_id,
+    )

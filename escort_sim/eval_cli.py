@@ -1,0 +1,126 @@
+"""``escort-eval``: evaluate a controller (static, none, or an exported policy) over E episodes.
+
+Examples::
+
+    escort-eval --controller static --escorts 3 --obstacles 50 --episodes 100 --seed 1 --json
+    escort-eval --controller none --obstacles 30 --episodes 200
+    escort-eval --controller models/escorts3_obs50.pt --escorts 3 --set obstacles.fluctuation_std=2.0
+
+Bad arguments, unknown ``--set`` keys or an unusable policy file exit with code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+from .baselines import NoEscorts, StaticFormation, StaticFormationConfig
+from .config import ConfigError, SimConfig, load_yaml, parse_set_args, to_dict, with_overrides
+from .evaluation import run_episodes
+from .metrics import summarize, summary_table
+
+EXIT_BAD_INPUT = 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="escort-eval", description=__doc__.split("\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--controller", required=True,
+                   help="'static', 'none', or the path of an exported TorchScript policy (.pt)")
+    p.add_argument("--escorts", type=int, default=None,
+                   help=f"team size (default: escorts.count = {SimConfig().escorts.count}; 0 for 'none')")
+    p.add_argument("--obstacles", type=int, default=None,
+                   help=f"obstacle count (default: obstacles.count = {SimConfig().obstacles.count})")
+    p.add_argument("--episodes", type=int, default=100, help="episodes to run (default 100)")
+    p.add_argument("--seed", type=int, default=0, help="base seed; episode j is seeded from (seed, j)")
+    p.add_argument("--num-envs", type=int, default=256, help="parallel environments (does not change results)")
+    p.add_argument("--config", default=None, help="YAML file with (partial) config overrides")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="config override, e.g. --set obstacles.fluctuation_std=2.0 (repeatable)")
+    p.add_argument("--formation-radius", type=float, default=StaticFormationConfig().radius,
+                   help="static baseline: slot circle radius in m (default %(default)s)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    p.add_argument("--no-progress", action="store_true", help="never show a progress bar")
+    return p
+
+
+def resolve_config(args: argparse.Namespace) -> SimConfig:
+    cfg = load_yaml(args.config) if args.config else SimConfig()
+    flags: dict[str, object] = {}
+    if args.controller == "none":
+        if args.escorts not in (None, 0):
+            raise ConfigError("--controller none runs the payload alone: --escorts must be 0 or omitted")
+        flags["escorts.count"] = 0
+        flags["escorts.count_min"] = 0
+    elif args.escorts is not None:
+        flags["escorts.count"] = args.escorts
+        if args.escorts > cfg.escorts.max_count:
+            flags["escorts.max_count"] = args.escorts
+    if args.obstacles is not None:
+        flags["obstacles.count"] = args.obstacles
+    flags.update(parse_set_args(args.set))
+    return with_overrides(cfg, flags)
+
+
+def make_controller(name: str, cfg: SimConfig, args: argparse.Namespace):
+    """Returns (controller, description dict)."""
+    if name == "static":
+        return StaticFormation(StaticFormationConfig(radius=args.formation_radius)), {"name": "static",
+                                                                                      "radius": args.formation_radius}
+    if name == "none":
+        return NoEscorts(), {"name": "none"}
+    from escort_agent.policy import PolicyError, TorchPolicyController, load_policy  # torch only when needed
+
+    try:
+        policy = load_policy(name, cfg)
+    except PolicyError:
+        raise
+    for w in getattr(policy, "warnings", []):
+        print(f"escort-eval: warning: {w}", file=sys.stderr)
+    return TorchPolicyController(policy), {"name": "policy", "path": name, "meta": {
+        k: v for k, v in policy.meta.items() if k != "config"}}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.episodes < 1:
+            raise ConfigError(f"--episodes={args.episodes} is invalid: expected an integer >= 1")
+        if args.num_envs < 1:
+            raise ConfigError(f"--num-envs={args.num_envs} is invalid: expected an integer >= 1")
+        if not 0 <= args.seed < 2**63:
+            raise ConfigError(f"--seed={args.seed} is invalid: expected an integer in [0, 2**63)")
+        cfg = resolve_config(args)
+        if args.controller not in ("static", "none") and cfg.escorts.count == 0:
+            raise ConfigError("a policy needs at least one escort: --escorts must be >= 1")
+        controller, desc = make_controller(args.controller, cfg, args)
+    except (ConfigError, ValueError) as exc:
+        print(f"escort-eval: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except Exception as exc:  # PolicyError and friends: a clear message, no traceback
+        if type(exc).__name__ == "PolicyError":
+            print(f"escort-eval: error: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        raise
+    t0 = time.perf_counter()
+    records = run_episodes(cfg, controller, args.episodes, args.seed, num_envs=args.num_envs,
+                           progress=False if args.no_progress else None, desc=f"escort-eval {args.controller}")
+    wall = time.perf_counter() - t0
+    stats = summarize(records)
+    if args.json:
+        out = dict(stats)
+        out.update({"controller": desc, "seed": args.seed, "escorts": cfg.escorts.count,
+                    "obstacles": cfg.obstacles.count, "wall_time_s": round(wall, 3), "config": to_dict(cfg)})
+        print(json.dumps(out, indent=None))
+    else:
+        print(f"controller {args.controller}: {cfg.escorts.count} escorts, {cfg.obstacles.count} obstacles, "
+              f"seed {args.seed}, {wall:.1f} s")
+        print(summary_table(stats))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,332 @@
+"""``escort-launch``: the simulator and K escort processes, with prefixed logs and clean stops.
+
+    escort-launch --escorts 3 --obstacles 50 [--mode lockstep|realtime] [--episodes N]
+                  [--policy PATH|untrained] [--record run.mcap] [--seed S] [--domain-id D]
+
+Each node is a separate OS process (``python -m escort_sim.ros.sim_node`` and
+``python -m escort_agent.ros.agent_node --id k``) in its own process group, with
+``PR_SET_PDEATHSIG`` so that even a SIGKILLed launcher leaves no orphans. Every child's
+stdout/stderr line is printed with a ``[sim]`` / ``[escort_k]`` prefix.
+
+Stopping: Ctrl-C (SIGINT) or SIGTERM -> SIGINT to every child group, then SIGTERM after
+``--grace`` seconds, then SIGKILL. When the simulator finishes its episodes the escorts are
+stopped the same way. Exit status: 0 when every child exited cleanly; the failing child's
+status otherwise (2 for a configuration error such as a bad policy file; 1 for anything
+else, including a child killed by a signal it was not sent). The simulator's summary table
+is printed last, without a prefix.
+
+This launcher exists because the ROS 2 PyPI wheels have no ``ros2 launch``; users with a full
+ROS 2 install can also use ``ros_ws/src/escort_bringup/launch/escort.launch.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import IO, Sequence
+
+SUMMARY_BEGIN = "=== escort-sim summary ==="
+SUMMARY_END = "=== end of summary ==="
+
+_PR_SET_PDEATHSIG = 1
+
+
+def _child_preexec() -> None:  # pragma: no cover - runs in the child
+    """New process group, and SIGTERM if the launcher dies (Linux)."""
+    os.setpgrp()
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    except Exception:
+        pass
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    proc: subprocess.Popen | None = None
+    reader: threading.Thread | None = None
+    signalled: bool = False  # we asked it to stop
+    summary: list[str] = field(default_factory=list)
+    started: float = 0.0
+
+
+class Launcher:
+    def __init__(self, children: list[Child], env: dict[str, str], *, grace: float = 5.0,
+                 out: IO[str] | None = None) -> None:
+        self.children = children
+        self.env = env
+        self.grace = grace
+        self.out = out or sys.stdout
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self.failed: list[tuple[str, int]] = []
+
+    # ---------------------------------------------------------------- output
+    def log(self, name: str, line: str) -> None:
+        with self._lock:
+            self.out.write(f"[{name}] {line}\n")
+            self.out.flush()
+
+    def _pump(self, child: Child) -> None:
+        in_summary = False
+        assert child.proc is not None and child.proc.stdout is not None
+        for raw in child.proc.stdout:
+            line = raw.rstrip("\n")
+            if line.strip() == SUMMARY_BEGIN:
+                in_summary = True
+                continue
+            if line.strip() == SUMMARY_END:
+                in_summary = False
+                continue
+            if in_summary:
+                child.summary.append(line)
+            else:
+                self.log(child.name, line)
+
+    # ---------------------------------------------------------------- lifecycle
+    def start(self) -> None:
+        for child in self.children:
+            child.proc = subprocess.Popen(
+                child.argv, env=self.env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT, text=True, bufsize=1, preexec_fn=_child_preexec)
+            child.started = time.monotonic()
+            child.reader = threading.Thread(target=self._pump, args=(child,), daemon=True)
+            child.reader.start()
+
+    def request_stop(self, *_a) -> None:
+        self._stop.set()
+
+    def _signal(self, child: Child, sig: int) -> None:
+        if child.proc is None or child.proc.poll() is not None:
+            return
+        child.signalled = True
+        try:
+            os.killpg(child.proc.pid, sig)
+        except ProcessLookupError:
+            pass
+
+    def stop_all(self, children: Sequence[Child] | None = None) -> None:
+        """SIGINT, then SIGTERM, then SIGKILL (each after ``grace``); waits for every child."""
+        children = list(children if children is not None else self.children)
+        for sig, wait in ((signal.SIGINT, self.grace), (signal.SIGTERM, self.grace / 2),
+                          (signal.SIGKILL, 5.0)):
+            alive = [c for c in children if c.proc is not None and c.proc.poll() is None]
+            if not alive:
+                break
+            if sig != signal.SIGINT:
+                for c in alive:
+                    self.log("launch", f"{c.name} still running; sending {signal.Signals(sig).name}")
+            for c in alive:
+                self._signal(c, sig)
+            deadline = time.monotonic() + wait
+            while time.monotonic() < deadline and any(c.proc.poll() is None for c in alive):
+                time.sleep(0.02)
+        for c in children:
+            if c.proc is not None:
+                try:
+                    c.proc.wait(timeout=5.0)
+                except subprocess.TimeoutExpired:  # pragma: no cover
+                    pass
+                # Also reap anything left in the child's group (grandchildren).
+                try:
+                    os.killpg(c.proc.pid, signal.SIGKILL)
+                except (ProcessLookupError, PermissionError):
+                    pass
+            if c.reader is not None:
+                c.reader.join(timeout=2.0)
+
+    def _record_exit(self, child: Child) -> None:
+        rc = child.proc.returncode
+        ok = rc == 0 or (child.signalled and rc in (-signal.SIGINT, -signal.SIGTERM, 130, 143))
+        if not ok:
+            self.failed.append((child.name, rc))
+
+    def run(self, sim_name: str = "sim") -> int:
+        """Run until the simulator finishes, a child fails, or a stop is requested."""
+        self.start()
+        sim = next(c for c in self.children if c.name == sim_name)
+        reported: set[str] = set()
+        while not self._stop.is_set():
+            if sim.proc.poll() is not None:
+                break
+            failed = [c for c in self.children
+                      if c.name not in reported and c.proc.poll() is not None and c.proc.returncode != 0]
+            if failed:
+                for c in failed:
+                    reported.add(c.name)
+                    self.log("launch", f"{c.name} exited with status {c.proc.returncode}; stopping the launch")
+                break
+            self._stop.wait(0.05)
+        if self._stop.is_set():
+            self.log("launch", "stopping (signal received)")
+        self.stop_all()
+        for c in self.children:
+            self._record_exit(c)
+        for name, rc in self.failed:
+            self.log("launch", f"{name} failed (exit status {rc})")
+        if sim.summary:
+            with self._lock:
+                self.out.write("\n".join(sim.summary) + "\n")
+                self.out.flush()
+        if not self.failed:
+            return 0
+        codes = [rc for _, rc in self.failed]
+        return 2 if 2 in codes else 1
+
+
+# ---------------------------------------------------------------- argv construction
+
+def _p(name: str, value) -> list[str]:
+    if isinstance(value, bool):
+        value = "true" if value else "false"
+    return ["-p", f"{name}:={value}"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="escort-launch",
+        description="Start the escort simulator and K escort nodes (separate processes).")
+    ap.add_argument("--escorts", type=int, default=3, help="number of escort processes (ids 0..K-1)")
+    ap.add_argument("--obstacles", type=int, default=None, help="obstacles.count (default: config tree)")
+    ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    ap.add_argument("--rate", type=float, default=None, help="realtime: real-time factor")
+    ap.add_argument("--episodes", type=int, default=5, help="episodes to run (0 = forever)")
+    ap.add_argument("--policy", default="untrained",
+                    help="TorchScript policy for every escort, or 'untrained' (default: an exported "
+                         "untrained network, labelled as such -- the plumbing demo)")
+    ap.add_argument("--record", default="", help="record the run to this MCAP file")
+    ap.add_argument("--seed", type=int, default=None)
+    ap.add_argument("--domain-id", type=int, default=None,
+                    help="ROS_DOMAIN_ID for every child (default: inherit)")
+    ap.add_argument("--localhost", action="store_true",
+                    help="ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST for the children")
+    ap.add_argument("--params-file", default=None, help="ROS params file passed to every node")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="config override for every node, e.g. --set payload.transform=true")
+    ap.add_argument("--plain-twist", action="store_true",
+                    help="escorts publish plain Twist on cmd_vel (default: TwistStamped)")
+    ap.add_argument("--no-wait", action="store_true",
+                    help="lockstep: start the first episode at once instead of waiting for the team")
+    ap.add_argument("--grace", type=float, default=5.0, help="seconds between SIGINT, SIGTERM, SIGKILL")
+    ap.add_argument("--sim-arg", action="append", default=[], metavar="NAME:=VALUE",
+                    help="extra ROS parameter for the simulator only")
+    return ap
+
+
+def build_children(args, policy_path: str) -> list[Child]:
+    py = sys.executable
+    common: list[str] = []
+    if args.params_file:
+        common += ["--params-file", args.params_file]
+    for item in args.set:
+        if "=" not in item:
+            raise ValueError(f"--set {item!r} is invalid: expected key=value, e.g. obstacles.count=30")
+        key, value = item.split("=", 1)
+        common += _p(key.strip(), value)
+    if args.obstacles is not None:
+        common += _p("obstacles.count", args.obstacles)
+    common += _p("escorts.count", args.escorts)
+
+    sim = [py, "-u", "-m", "escort_sim.ros.sim_node", "--ros-args"] + common
+    sim += _p("mode", args.mode) + _p("episodes", args.episodes)
+    if args.seed is not None:
+        sim += _p("seed", args.seed)
+    if args.rate is not None:
+        sim += _p("rate", args.rate)
+    if args.record:
+        sim += _p("record", os.path.abspath(args.record))
+    if args.mode == "lockstep" and not args.no_wait:
+        sim += _p("wait_for_escorts", args.escorts)
+    for item in args.sim_arg:
+        sim += ["-p", item]
+    children = [Child("sim", sim)]
+    for k in range(args.escorts):
+        argv = [py, "-u", "-m", "escort_agent.ros.agent_node", "--id", str(k), "--policy", policy_path,
+                "--ros-args"] + common + _p("use_sim_time", True) + _p("stamped", not args.plain_twist)
+        children.append(Child(f"escort_{k}", argv))
+    return children
+
+
+def _export_untrained(args, tmpdir: str) -> str:
+    """One untrained policy for the whole team (exported once, so every escort runs the same net)."""
+    from escort_sim.config import ConfigError, SimConfig, parse_set_args, with_overrides
+
+    cfg = SimConfig()
+    try:
+        cfg = with_overrides(cfg, parse_set_args(args.set))
+    except ConfigError:
+        raise
+    from escort_agent.export import export_untrained
+
+    path = os.path.join(tmpdir, "untrained_policy.pt")
+    export_untrained(path, cfg, "compact")
+    return path
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from escort_sim.config import ConfigError
+
+    if args.escorts < 0:
+        print("escort-launch: error: --escorts must be >= 0", file=sys.stderr)
+        return 2
+    if args.episodes < 0:
+        print("escort-launch: error: --episodes must be >= 0 (0 = forever)", file=sys.stderr)
+        return 2
+    if args.policy != "untrained" and not os.path.isfile(args.policy):
+        print(f"escort-launch: error: policy file {args.policy!r} not found", file=sys.stderr)
+        return 2
+    env = dict(os.environ)
+    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    env["PYTHONUNBUFFERED"] = "1"
+    if args.domain_id is not None:
+        if not 0 <= args.domain_id <= 232:
+            print("escort-launch: error: --domain-id must be in 0..232", file=sys.stderr)
+            return 2
+        env["ROS_DOMAIN_ID"] = str(args.domain_id)
+    if args.localhost:
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+
+    with tempfile.TemporaryDirectory(prefix="escort-launch-") as tmp:
+        policy = args.policy
+        if policy == "untrained" and args.escorts > 0:
+            try:
+                policy = _export_untrained(args, tmp)
+            except ConfigError as exc:
+                print(f"escort-launch: error: {exc}", file=sys.stderr)
+                return 2
+            print("[launch] policy: UNTRAINED network (exported for this run; the escorts move but "
+                  "do not defend -- pass --policy PATH for a trained one)", flush=True)
+        else:
+            print(f"[launch] policy: {policy}", flush=True)
+        try:
+            children = build_children(args, policy)
+        except ValueError as exc:
+            print(f"escort-launch: error: {exc}", file=sys.stderr)
+            return 2
+        launcher = Launcher(children, env, grace=args.grace)
+        old = {s: signal.signal(s, launcher.request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            dom = env.get("ROS_DOMAIN_ID", "inherited/0")
+            print(f"[launch] mode={args.mode} escorts={args.escorts} episodes={args.episodes or 'forever'} "
+                  f"domain={dom}", flush=True)
+            return launcher.run()
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,285 @@
+"""Lossless MCAP recorder in rosbag2's layout (used by ``escort-sim record:=PATH`` and
+``escort-record``).
+
+Layout (what ``ros2 bag record -s mcap`` writes, minus the optional ``rosbag2`` metadata
+record): profile ``ros2``; one schema per type, encoding ``ros2msg`` with the full ``.msg`` text
+and its dependencies; message encoding ``cdr`` (``rclpy.serialization.serialize_message``);
+channel metadata ``offered_qos_profiles`` (rosbag2 YAML) and ``topic_type_hash`` (RIHS01).
+Chunked and compressed (zstd or lz4). :meth:`McapRecorder.maybe_flush` closes the current chunk
+and flushes the file once ``flush_period_ns`` of (sim) time has passed, so a SIGKILL loses at
+most that much; ``escort-replay recover`` salvages such a file.
+
+Extra recorder-only channel: :data:`COMMAND_LOG_TOPIC` (std_msgs/String, one JSON object per
+received command: ``{"escort", "step", "recv_time_ns", "vx", "vy", "status"}``).
+Metadata records: ``escort_config`` (dotted config keys -> str) and ``escort_versions``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import threading
+from typing import Any, Mapping
+
+from escort_sim.ros.mcap_io import (COMMAND_LOG_TOPIC, META_CONFIG, META_VERSIONS,
+                                    MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING, ensure_ros_env,
+                                    qos_to_yaml, schema_text, type_hash, type_name_of)
+
+__all__ = ["McapRecorder", "COMMAND_LOG_TOPIC", "config_metadata", "versions_metadata",
+           "RecorderError"]
+
+_COMPRESSION = {"zstd": "ZSTD", "lz4": "LZ4", "none": "NONE", "": "NONE"}
+
+
+class RecorderError(RuntimeError):
+    """Misuse of the recorder (unregistered topic, write after close, bad option)."""
+
+
+def config_metadata(cfg: Any) -> dict[str, str]:
+    """``escort_config`` record: every dotted config key -> ``str(value)`` (plus the config hash)."""
+    from escort_sim.config import config_hash, flatten
+
+    out = {k: (repr(v) if isinstance(v, float) else str(v)) for k, v in flatten(cfg).items()}
+    out["config_hash"] = config_hash(cfg)
+    return out
+
+
+def _dist_version(*names: str) -> str | None:
+    from importlib import metadata
+
+    for name in names:
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            continue
+    return None
+
+
+def _git_rev() -> str | None:
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    if not os.path.isdir(os.path.join(root, ".git")):
+        return None
+    try:
+        out = subprocess.run(["git", "-C", root, "rev-parse", "HEAD"], capture_output=True,
+                             text=True, timeout=5)
+        rev = out.stdout.strip()
+        if out.returncode != 0 or not rev:
+            return None
+        dirty = subprocess.run(["git", "-C", root, "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=5)
+        return rev + ("-dirty" if dirty.returncode == 0 and dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def versions_metadata() -> dict[str, str]:
+    """``escort_versions`` record. torch is looked up by distribution metadata, not imported."""
+    out = {"python": platform.python_version(), "platform": platform.platform()}
+    for key, names in (("numpy", ("numpy",)), ("numba", ("numba",)), ("torch", ("torch",)),
+                       ("rclpy", ("rclpy", "ros-jazzy-rclpy", "ros-rclpy")), ("mcap", ("mcap",)),
+                       ("escort_teams", ("escort-teams",))):
+        v = _dist_version(*names)
+        if v is not None:
+            out[key] = v
+    rev = _git_rev()
+    if rev:
+        out["git_rev"] = rev
+    out["rmw_implementation"] = os.environ.get("RMW_IMPLEMENTATION", "")
+    return out
+
+
+class McapRecorder:
+    """Write ROS 2 messages to an MCAP file in rosbag2's layout.
+
+    ``metadata`` maps record names to ``{key: str}``; ``escort_versions`` is added if absent.
+    Times are nanoseconds (the simulator passes sim time). Thread-safe (one lock).
+    """
+
+    def __init__(self, path: str, *, metadata: Mapping[str, Mapping[str, Any]] | None = None,
+                 flush_period_ns: int = 1_000_000_000, compression: str = "zstd",
+                 chunk_size: int = 1 << 20) -> None:
+        ensure_ros_env()
+        from mcap.writer import CompressionType, Writer
+        from rclpy.serialization import serialize_message
+
+        key = _COMPRESSION.get(str(compression).lower())
+        if key is None:
+            raise RecorderError(f"compression={compression!r} is invalid: expected zstd, lz4 or none")
+        if flush_period_ns <= 0:
+            raise RecorderError(f"flush_period_ns={flush_period_ns!r} is invalid: expected > 0")
+        self.path = str(path)
+        self._serialize = serialize_message
+        self._lock = threading.Lock()
+        parent = os.path.dirname(os.path.abspath(self.path))
+        if not os.path.isdir(parent):
+            raise RecorderError(f"cannot record to {self.path!r}: directory {parent!r} does not exist")
+        try:
+            self._fh = open(self.path, "wb")
+        except OSError as exc:
+            raise RecorderError(f"cannot record to {self.path!r}: {exc.strerror or exc}") from exc
+        self._writer = Writer(self._fh, chunk_size=int(chunk_size),
+                              compression=getattr(CompressionType, key))
+        self._writer.start(profile=PROFILE, library="escort_sim.ros.recorder (mcap-python)")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, tuple[int, str]] = {}  # topic -> (channel id, type name)
+        self._seq: dict[int, int] = {}
+        self._counts: dict[str, int] = {}
+        self.flush_period_ns = int(flush_period_ns)
+        self._last_flush_ns: int | None = None
+        self._closed = False
+        self.bytes_flushed = 0
+        self.n_flushes = 0
+        records: dict[str, dict[str, str]] = {}
+        for name, data in (metadata or {}).items():
+            records[str(name)] = {str(k): str(v) for k, v in data.items()}
+        if META_VERSIONS not in records:
+            records[META_VERSIONS] = versions_metadata()
+        for name, data in records.items():
+            self._writer.add_metadata(name, data)
+        # make the header and metadata durable right away
+        self._fh.flush()
+
+    # ------------------------------------------------------------------ channels
+    def register(self, topic: str, msg_type_class: type, qos_profile: Any = None,
+                 *, qos_profiles: list[Any] | None = None) -> int:
+        """Declare ``topic`` with its message class and offered QoS (one profile, or several in
+        ``qos_profiles`` for several publishers). Re-registering the same type is a no-op."""
+        type_name = type_name_of(msg_type_class)
+        with self._lock:
+            self._check_open()
+            if topic in self._channels:
+                cid, tname = self._channels[topic]
+                if tname != type_name:
+                    raise RecorderError(f"topic {topic} is already registered with type {tname}, "
+                                        f"not {type_name}")
+                return cid
+            sid = self._schemas.get(type_name)
+            if sid is None:
+                sid = self._writer.register_schema(name=type_name, encoding=SCHEMA_ENCODING,
+                                                   data=schema_text(type_name).encode("utf-8"))
+                self._schemas[type_name] = sid
+            profiles = list(qos_profiles) if qos_profiles else ([qos_profile] if qos_profile else [])
+            meta = {"offered_qos_profiles": qos_to_yaml(profiles)}
+            th = type_hash(type_name)
+            if th:
+                meta["topic_type_hash"] = th
+            cid = self._writer.register_channel(topic=topic, message_encoding=MESSAGE_ENCODING,
+                                                schema_id=sid, metadata=meta)
+            self._channels[topic] = (cid, type_name)
+            self._seq[cid] = 0
+            self._counts[topic] = 0
+            return cid
+
+    def is_registered(self, topic: str) -> bool:
+        return topic in self._channels
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages written per topic so far."""
+        return dict(self._counts)
+
+    # ------------------------------------------------------------------ writing
+    def write(self, topic: str, msg: Any, log_time_ns: int, publish_time_ns: int | None = None) -> None:
+        """Serialize ``msg`` (CDR) and append it to ``topic``'s channel."""
+        self.write_serialized(topic, self._serialize(msg), log_time_ns, publish_time_ns)
+
+    def write_serialized(self, topic: str, data: bytes, log_time_ns: int,
+                         publish_time_ns: int | None = None) -> None:
+        """Append already-serialized CDR bytes (e.g. from a raw subscription)."""
+        with self._lock:
+            entry = self._channels.get(topic)
+            if entry is None:
+                self._check_open()
+                raise RecorderError(f"topic {topic!r} is not registered with the recorder "
+                                    f"(call register(topic, type, qos) first)")
+            self._check_open()
+            cid = entry[0]
+            seq = self._seq[cid] = self._seq[cid] + 1
+            t = int(log_time_ns)
+            self._writer.add_message(channel_id=cid, log_time=t, data=data,
+                                     publish_time=t if publish_time_ns is None else int(publish_time_ns),
+                                     sequence=seq & 0xFFFFFFFF)
+            self._counts[topic] += 1
+
+    def record_command(self, escort_id: int, step_applied: int, recv_time_ns: int, vx: float,
+                       vy: float, status: str) -> None:
+        """Log one received command on :data:`COMMAND_LOG_TOPIC` (log time = receive time)."""
+        from std_msgs.msg import String
+
+        if COMMAND_LOG_TOPIC not in self._channels:
+            from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+            self.register(COMMAND_LOG_TOPIC, String,
+                          QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=0,
+                                     reliability=ReliabilityPolicy.RELIABLE,
+                                     durability=DurabilityPolicy.VOLATILE))
+
+        def num(x: float) -> float | None:
+            x = float(x)
+            return x if math.isfinite(x) else None  # JSON has no NaN/inf: null
+
+        payload = {"escort": int(escort_id), "step": int(step_applied),
+                   "recv_time_ns": int(recv_time_ns), "vx": num(vx), "vy": num(vy),
+                   "status": str(status)}
+        msg = String(data=json.dumps(payload, separators=(",", ":")))
+        self.write(COMMAND_LOG_TOPIC, msg, int(recv_time_ns))
+
+    # ------------------------------------------------------------------ durability
+    def maybe_flush(self, now_ns: int) -> bool:
+        """Flush (close the chunk, write it, flush the file) if ``flush_period_ns`` has passed
+        since the last flush (or time went backwards). Returns True if it flushed."""
+        now = int(now_ns)
+        last = self._last_flush_ns
+        if last is None:
+            self._last_flush_ns = now
+            return False
+        if now - last < self.flush_period_ns and now >= last:
+            return False
+        self.flush()
+        self._last_flush_ns = now
+        return True
+
+    def flush(self) -> None:
+        """Finish the current chunk and push everything to the OS (survives a SIGKILL)."""
+        with self._lock:
+            if self._closed:
+                return
+            self._writer.flush()  # finalizes the chunk in progress, flushes the stream
+            self.n_flushes += 1
+            self.bytes_flushed = self._fh.tell()
+
+    def close(self) -> None:
+        """Write the summary and footer and close the file; idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            try:
+                self._writer.finish()
+            finally:
+                self._fh.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RecorderError(f"recorder for {self.path!r} is closed")
+
+    def __enter__(self) -> "McapRecorder":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def __del__(self) -> None:  # best effort: an abandoned recorder still gets a footer
+        try:
+            if not self._closed:
+                self.close()
+        except Exception:
+            pass

@@ -1,0 +1,323 @@
+"""Obstacle social force (HM95 as stated in the paper): hand-computed two-body cases, the
+numerical gradient of V(b), kernel vs all-pairs reference on random crowds, and robustness.
+
+Expected numbers in the two-body tests are written from the formulas by hand:
+V(b) = V0 exp(-b / sigma), b = 0.5 sqrt((|r| + |r - s|)^2 - |s|^2), f = -grad_r V.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from escort_sim.config import ObstacleConfig
+from escort_sim.social_force import (
+    grid_dims,
+    obstacle_accel_into,
+    obstacle_accel_reference,
+    params_from_config,
+)
+
+V0, SIGMA, TAU, DT_E, CUTOFF, WORLD = 7.8, 0.3, 0.7, 0.4, 5.0, 50.0
+K = V0 / SIGMA  # 26 m/s^2: the force scale V0 / sigma
+
+
+def _arr(x, shape_tail=(2,), dtype=np.float32):
+    return np.asarray(x, dtype).reshape((-1,) + shape_tail)
+
+
+def run_both(pos, vel, e_des, v_des, src_pos=(), src_vel=(), src_valid=(), *, tau=TAU, v0=V0,
+             sigma=SIGMA, dt_e=DT_E, cutoff=CUTOFF, vision_angle_deg=200.0, out_weight=0.0,
+             world_size=WORLD, scratch_cells=None):
+    """(kernel result float32, reference result float64) for the same inputs."""
+    pos, vel, e_des = _arr(pos), _arr(vel), _arr(e_des)
+    v_des = np.asarray(v_des, np.float32).reshape(-1)
+    src_pos, src_vel = _arr(src_pos), _arr(src_vel)
+    src_valid = np.asarray(src_valid, bool).reshape(-1)
+    n = pos.shape[0]
+    n_cells = grid_dims(world_size, cutoff) if scratch_cells is None else scratch_cells
+    cell_head = np.empty(n_cells * n_cells, np.int32)
+    cell_next = np.empty(n, np.int32)
+    out = np.full((n, 2), np.nan, np.float32)
+    cos_phi = math.cos(math.radians(vision_angle_deg / 2.0))
+    obstacle_accel_into(pos, vel, e_des, v_des, src_pos, src_vel, src_valid, tau, v0, sigma, dt_e,
+                        cutoff, cos_phi, out_weight, world_size, cell_head, cell_next, out)
+    ref = obstacle_accel_reference(pos, vel, e_des, v_des, src_pos, src_vel, src_valid, tau=tau,
+                                   V0=v0, sigma=sigma, dt_e=dt_e, cutoff=cutoff,
+                                   vision_angle_deg=vision_angle_deg, out_weight=out_weight,
+                                   world_size=world_size)
+    return out, ref
+
+
+def assert_both(result, expected, rtol=1e-5, atol=1e-6):
+    out, ref = result
+    np.testing.assert_allclose(ref, expected, rtol=rtol, atol=atol)
+    np.testing.assert_allclose(out, expected, rtol=rtol, atol=atol)
+
+
+# ----------------------------------------------------------------------------- helpers / config
+
+def test_params_from_config_order_and_values():
+    p = params_from_config(ObstacleConfig(), 50.0)
+    assert p == pytest.approx((0.7, 7.8, 0.3, 0.4, 5.0, math.cos(math.radians(100.0)), 0.0, 50.0))
+    assert all(isinstance(x, float) for x in p)
+
+
+@pytest.mark.parametrize("world,cutoff,expected", [
+    (50.0, 5.0, 10), (50.0, 4.9, 10), (50.0, 5.1, 9), (50.0, 25.0, 2), (12.0, 5.0, 2),
+    (15.0, 5.0, 3), (4.0, 5.0, 1), (50.0, 0.0, 1), (50.0, 0.01, 64),
+])
+def test_grid_dims(world, cutoff, expected):
+    n = grid_dims(world, cutoff)
+    assert n == expected
+    if cutoff > 0 and n > 1:
+        assert world / n >= cutoff
+
+
+# ----------------------------------------------------------------------------- two-body cases
+
+def test_driving_term_alone():
+    # F0 = (v0 e - w) / tau with v0 = 0.77, e = (0.6, 0.8), w = (0.1, -0.2)
+    expected = [[(0.77 * 0.6 - 0.1) / 0.7, (0.77 * 0.8 + 0.2) / 0.7]]
+    assert_both(run_both([[10.0, 10.0]], [[0.1, -0.2]], [[0.6, 0.8]], [0.77]), expected)
+
+
+def test_head_on_resting_source():
+    # source 1 m straight ahead, at rest: s = 0 so b = |r| = 1 and f = K exp(-1/sigma) away (-x)
+    mag = 26.0 * math.exp(-1.0 / 0.3)  # = 0.927524 m/s^2
+    assert mag == pytest.approx(0.9275238, rel=1e-6)
+    res = run_both([[10.0, 10.0]], [[0.0, 0.0]], [[1.0, 0.0]], [0.0],
+                   [[11.0, 10.0]], [[0.0, 0.0]], [True])
+    assert_both(res, [[-mag, 0.0]])
+
+
+def test_source_at_the_side_is_inside_the_200_degree_cone():
+    # 90 degrees off the desired direction: cos 90 = 0 >= cos 100, so fully felt; pushes -y
+    mag = 26.0 * math.exp(-1.0 / 0.3)
+    res = run_both([[10.0, 10.0]], [[0.0, 0.0]], [[1.0, 0.0]], [0.0],
+                   [[10.0, 11.0]], [[0.0, 0.0]], [True])
+    assert_both(res, [[0.0, -mag]])
+
+
+@pytest.mark.parametrize("weight", [0.0, 0.5])
+def test_source_behind_is_outside_the_cone(weight):
+    # behind (180 degrees off e): outside the 200 degree cone -> weight * force, pushing +x
+    mag = 26.0 * math.exp(-1.0 / 0.3)
+    res = run_both([[10.0, 10.0]], [[0.0, 0.0]], [[1.0, 0.0]], [0.0],
+                   [[9.0, 10.0]], [[0.0, 0.0]], [True], out_weight=weight)
+    assert_both(res, [[weight * mag, 0.0]])
+
+
+def test_full_circle_cone_sees_behind():
+    mag = 26.0 * math.exp(-1.0 / 0.3)
+    res = run_both([[10.0, 10.0]], [[0.0, 0.0]], [[1.0, 0.0]], [0.0],
+                   [[9.0, 10.0]], [[0.0, 0.0]], [True], vision_angle_deg=360.0)
+    assert_both(res, [[mag, 0.0]])
+
+
+@pytest.mark.parametrize("dist,felt", [(5.5, False), (5.0, False), (4.9, True)])
+def test_cutoff(dist, felt):
+    # only sources strictly closer than 5 m count; at 4.9 m the force is K exp(-4.9 / sigma)
+    mag = 26.0 * math.exp(-4.9 / 0.3) if felt else 0.0
+    res = run_both([[10.0, 10.0]], [[0.0, 0.0]], [[1.0, 0.0]], [0.0],
+                   [[10.0 + dist, 10.0]], [[0.0, 0.0]], [True])
+    assert_both(res, [[-mag, 0.0]], rtol=1e-5, atol=1e-12)
+
+
+def test_invalid_source_is_ignored():
+    res = run_both([[10.0, 10.0]], [[0.0, 0.0]], [[1.0, 0.0]], [0.0],
+                   [[11.0, 10.0]], [[0.0, 0.0]], [False])
+    assert_both(res, [[0.0, 0.0]])
+
+
+def test_source_across_the_wrap():
+    # obstacle at x = 0.5, source at x = 49.5 in a 50 m world: 1 m apart through the edge.
+    # The obstacle faces -x (towards the source): pushed +x with K exp(-1/sigma)
+    mag = 26.0 * math.exp(-1.0 / 0.3)
+    res = run_both([[0.5, 20.0]], [[0.0, 0.0]], [[-1.0, 0.0]], [0.0],
+                   [[49.5, 20.0]], [[0.0, 0.0]], [True])
+    assert_both(res, [[mag, 0.0]])
+
+
+def test_two_obstacles_across_the_wrap():
+    # x = 0.5 faces -x, x = 49.5 faces +x: they face each other through the edge, both at rest
+    mag = 26.0 * math.exp(-1.0 / 0.3)
+    res = run_both([[0.5, 20.0], [49.5, 20.0]], [[0.0, 0.0], [0.0, 0.0]],
+                   [[-1.0, 0.0], [1.0, 0.0]], [0.0, 0.0])
+    assert_both(res, [[mag, 0.0], [-mag, 0.0]])
+
+
+def test_moving_source_ahead_hand_computed():
+    # escort 1 m ahead (+x) moving away at 1 m/s: s = 0.4 * (1, 0), r = (-1, 0).
+    # |r| = 1, |r - s| = 1.4, b = 0.5 sqrt(2.4^2 - 0.4^2) = sqrt(1.4);
+    # grad b = 2.4 / (4 b) * ((-1, 0) + (-1, 0)) = -(2.4 / (2 sqrt 1.4), 0)
+    b = math.sqrt(1.4)
+    mag = 26.0 * math.exp(-b / 0.3) * 2.4 / (2.0 * b)
+    res = run_both([[10.0, 10.0]], [[0.0, 0.0]], [[1.0, 0.0]], [0.0],
+                   [[11.0, 10.0]], [[1.0, 0.0]], [True])
+    assert_both(res, [[-mag, 0.0]])
+
+
+def test_obstacle_source_uses_speed_along_desired_direction():
+    # beta at x = 11 moves sideways w = (0, 1) but desires +x: s = |w| dt e = (0.4, 0), so alpha
+    # (at rest, facing +x) feels the same force as from the moving escort above.
+    # beta: alpha is behind it (outside its cone) -> only its driving term (0 * e - w) / tau.
+    b = math.sqrt(1.4)
+    mag = 26.0 * math.exp(-b / 0.3) * 2.4 / (2.0 * b)
+    res = run_both([[10.0, 10.0], [11.0, 10.0]], [[0.0, 0.0], [0.0, 1.0]],
+                   [[1.0, 0.0], [1.0, 0.0]], [0.0, 0.0])
+    assert_both(res, [[-mag, 0.0], [0.0, -1.0 / 0.7]])
+
+
+def _potential(r, s):
+    """V(b(r, s)) written out independently of the module."""
+    n1 = math.hypot(r[0], r[1])
+    n2 = math.hypot(r[0] - s[0], r[1] - s[1])
+    b = 0.5 * math.sqrt((n1 + n2) ** 2 - (s[0] ** 2 + s[1] ** 2))
+    return V0 * math.exp(-b / SIGMA)
+
+
+@pytest.mark.parametrize("r,vel", [
+    ((-0.7, 0.4), (1.2, -0.3)),
+    ((0.3, -1.1), (0.0, 2.0)),
+    ((-2.0, -1.5), (-0.8, 0.9)),
+    ((0.9, 0.05), (1.0, 0.0)),
+])
+def test_moving_source_matches_numerical_gradient(r, vel):
+    # f = -grad_r V(b) by central differences; the obstacle's cone covers everything (360 deg)
+    s = (DT_E * vel[0], DT_E * vel[1])
+    h = 1e-6
+    src = (20.0, 20.0)
+    # the kernel takes float32 positions: differentiate at the r that float32 can represent
+    alpha = np.float32([src[0] + r[0], src[1] + r[1]])
+    r32 = (float(alpha[0]) - src[0], float(alpha[1]) - src[1])
+    f_num = [-(_potential((r32[0] + h, r32[1]), s) - _potential((r32[0] - h, r32[1]), s)) / (2 * h),
+             -(_potential((r32[0], r32[1] + h), s) - _potential((r32[0], r32[1] - h), s)) / (2 * h)]
+    vel32 = np.float32(vel)
+    s32 = (DT_E * float(vel32[0]), DT_E * float(vel32[1]))
+    assert s32 == pytest.approx(s, abs=1e-6)
+    res = run_both([alpha], [[0.0, 0.0]], [[1.0, 0.0]], [0.0], [src], [vel32], [True],
+                   vision_angle_deg=360.0)
+    assert_both(res, [f_num], rtol=1e-5, atol=1e-6)
+
+
+# ----------------------------------------------------------------------------- degenerate geometry
+
+def test_degenerate_geometry_gives_zero_not_nan():
+    pos = [[10.0, 10.0], [10.0, 10.0], [30.0, 30.0], [30.25, 30.0]]
+    vel = [[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]]
+    e = [[1.0, 0.0]] * 4
+    # obstacles 0 and 1 coincide (r = 0): nothing between them.
+    # escort A rests on obstacle 2 (r = 0). Escort B at x = 29.75 moves with s = 0.4 * 1.25 = 0.5:
+    # obstacle 3 (r = 0.5 = s) sits on its second focus, obstacle 2 (r = 0.25) on the segment
+    # between the foci (b = 0). Escort C on obstacle 2 has s = 0.25: r = 0 for obstacle 2 and
+    # r = s for obstacle 3. All of these contribute zero; what remains is obstacles 2 <-> 3
+    # (0.25 m apart, at rest) and escort A -> obstacle 3, each K exp(-0.25 / sigma) along x.
+    src = [[30.0, 30.0], [29.75, 30.0], [30.0, 30.0]]
+    svel = [[0.0, 0.0], [1.25, 0.0], [0.625, 0.0]]
+    out, ref = run_both(pos, vel, e, [0.0] * 4, src, svel, [True, True, True],
+                        vision_angle_deg=360.0)
+    assert np.all(np.isfinite(out)) and np.all(np.isfinite(ref))
+    mag = 26.0 * math.exp(-0.25 / 0.3)
+    assert_both((out, ref), [[0.0, 0.0], [0.0, 0.0], [-mag, 0.0], [2.0 * mag, 0.0]])
+
+
+# ----------------------------------------------------------------------------- kernel vs reference
+
+def _random_case(rng, n, m, world, cluster=False):
+    if cluster:  # crowd near the corners/edges to exercise wrap and cell boundaries
+        pos = rng.normal(0.0, 3.0, (n, 2)) % world
+    else:
+        pos = rng.uniform(0.0, world, (n, 2))
+    ang = rng.uniform(-math.pi, math.pi, n)
+    e = np.stack([np.cos(ang), np.sin(ang)], 1)
+    vel = rng.normal(0.0, 0.6, (n, 2))
+    v_des = rng.uniform(0.5, 1.0, n)
+    src_pos = rng.uniform(0.0, world, (m, 2))
+    src_vel = rng.normal(0.0, 1.5, (m, 2))
+    src_vel[rng.random(m) < 0.3] = 0.0
+    src_valid = rng.random(m) < 0.7
+    f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
+    pos = f32(pos)
+    pos[pos >= world] = 0.0
+    return f32(pos), f32(vel), f32(e), f32(v_des), f32(src_pos), f32(src_vel), src_valid
+
+
+def _assert_kernel_matches(out, ref):
+    assert out.dtype == np.float32 and out.shape == ref.shape
+    assert np.all(np.isfinite(out))
+    np.testing.assert_allclose(out, ref, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("n", [0, 1, 5, 50, 200])
+@pytest.mark.parametrize("weight", [0.0, 0.5])
+def test_kernel_matches_reference_random_crowds(n, weight):
+    rng = np.random.default_rng(1000 + n + int(10 * weight))
+    for trial in range(3):
+        case = _random_case(rng, n, int(rng.integers(0, 10)), WORLD, cluster=trial == 2)
+        _assert_kernel_matches(*run_both(*case, out_weight=weight))
+
+
+@pytest.mark.parametrize("world,cutoff", [
+    (12.0, 5.0),   # 2 cells per side: all-pairs fallback
+    (15.0, 5.0),   # exactly 3 cells per side
+    (50.0, 3.3),   # cells wider than the cutoff
+    (50.0, 25.0),  # cutoff = world / 2
+    (50.0, 0.0),   # no repulsion at all
+    (20.0, 0.2),   # many small cells
+])
+def test_kernel_matches_reference_grid_shapes(world, cutoff):
+    rng = np.random.default_rng(7)
+    for n in (2, 30, 120):
+        case = _random_case(rng, n, 4, world, cluster=n == 30)
+        _assert_kernel_matches(*run_both(*case, world_size=world, cutoff=cutoff))
+
+
+def test_kernel_with_too_small_scratch_falls_back_to_all_pairs():
+    rng = np.random.default_rng(3)
+    case = _random_case(rng, 80, 3, WORLD)
+    _assert_kernel_matches(*run_both(*case, scratch_cells=2))
+
+
+# ----------------------------------------------------------------------------- robustness
+
+_coord = st.one_of(st.sampled_from([0.0, 0.25, 10.0, 10.5, 11.0]),
+                   st.floats(0.0, 19.998046875, allow_nan=False, width=32))
+_vel = st.one_of(st.just(0.0), st.floats(-5.0, 5.0, allow_nan=False, width=32))
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    data=st.data(),
+    n=st.integers(0, 10),
+    m=st.integers(0, 4),
+    tau=st.floats(0.05, 2.0),
+    v0=st.floats(0.0, 20.0),
+    sigma=st.floats(0.05, 1.0),
+    dt_e=st.floats(0.0, 1.0),
+    cutoff=st.floats(0.0, 10.0),
+    angle=st.floats(1.0, 360.0),
+    weight=st.floats(0.0, 1.0),
+)
+def test_no_nan_or_inf_for_legal_input(data, n, m, tau, v0, sigma, dt_e, cutoff, angle, weight):
+    world = 20.0
+    pt = st.tuples(_coord, _coord)
+    pos = np.float32(data.draw(st.lists(pt, min_size=n, max_size=n))).reshape(-1, 2)
+    vel = np.float32(data.draw(st.lists(st.tuples(_vel, _vel), min_size=n, max_size=n))).reshape(-1, 2)
+    ang = np.float32(data.draw(st.lists(st.floats(-4.0, 4.0), min_size=n, max_size=n)))
+    e = np.stack([np.cos(ang), np.sin(ang)], 1).astype(np.float32).reshape(-1, 2)
+    v_des = np.float32(data.draw(st.lists(st.floats(0.0, 1.0), min_size=n, max_size=n)))
+    # sources may sit exactly on obstacles
+    src_pool = st.one_of(pt, st.sampled_from([tuple(p) for p in pos.tolist()] or [(0.0, 0.0)]))
+    src_pos = np.float32(data.draw(st.lists(src_pool, min_size=m, max_size=m))).reshape(-1, 2)
+    src_vel = np.float32(data.draw(st.lists(st.tuples(_vel, _vel), min_size=m, max_size=m))).reshape(-1, 2)
+    src_valid = np.array(data.draw(st.lists(st.booleans(), min_size=m, max_size=m)), bool)
+    out, ref = run_both(pos, vel, e, v_des, src_pos, src_vel, src_valid, tau=tau, v0=v0,
+                        sigma=sigma, dt_e=dt_e, cutoff=cutoff, vision_angle_deg=angle,
+                        out_weight=weight, world_size=world)
+    assert np.all(np.isfinite(out))
+    assert np.all(np.isfinite(ref))
