@@ -8,7 +8,8 @@ Prints microseconds per 512-beam channel scan for
   escort  : one escort-step of 3 channels as in the env (7 other escorts r = 0.5 within ~4 m of
             the payload plus self-excluded own slot, payload r = 1.5 at ~3 m, 50 obstacles
             uniform in the world),
-and, for comparison, a brute-force kernel (every beam x every disc) on the same scenes.
+and, for comparison, a brute-force kernel (every beam x every disc within reach, precomputed
+beam directions) on the same scenes.
 """
 
 from __future__ import annotations
@@ -28,32 +29,37 @@ RMAX = 8.0
 
 
 @nb.njit(cache=True)
-def brute_into(ox, oy, centers, radii, valid, n_beams, max_range, world_size, out):
+def brute_into(ox, oy, centers, radii, valid, n_beams, max_range, world_size, out, cos_t, sin_t):
+    """Every beam x every disc in range, with precomputed beam directions (the comparison)."""
     for i in range(n_beams):
         out[i] = np.inf
-    dth = 2.0 * math.pi / n_beams
+    x0 = np.float64(ox)
+    y0 = np.float64(oy)
     for k in range(centers.shape[0]):
         if not valid[k]:
             continue
-        dx = min_image(float(centers[k, 0]) - ox, world_size)
-        dy = min_image(float(centers[k, 1]) - oy, world_size)
-        c = dx * dx + dy * dy - float(radii[k]) ** 2
+        r = np.float64(radii[k])
+        dx = min_image(np.float64(centers[k, 0]) - x0, world_size)
+        dy = min_image(np.float64(centers[k, 1]) - y0, world_size)
+        d2 = dx * dx + dy * dy
+        c = d2 - r * r
         if c <= 0.0:
             for i in range(n_beams):
                 out[i] = 0.0
             return
+        if d2 > (max_range + r) ** 2:
+            continue
         for i in range(n_beams):
-            th = -math.pi + i * dth
-            b = math.cos(th) * dx + math.sin(th) * dy
+            b = cos_t[i] * dx + sin_t[i] * dy
             disc = b * b - c
             if b > 0.0 and disc >= 0.0:
-                t = c / (b + math.sqrt(disc))
+                t = b - math.sqrt(disc)
                 if t <= max_range and t < out[i]:
                     out[i] = t
 
 
 @nb.njit(cache=True)
-def _drive(kernel_id, origins, centers, radii, valid, n_beams, reps, out):
+def _drive(kernel_id, origins, centers, radii, valid, n_beams, reps, out, cos_t, sin_t):
     acc = 0.0
     for _ in range(reps):
         for s in range(origins.shape[0]):
@@ -61,8 +67,8 @@ def _drive(kernel_id, origins, centers, radii, valid, n_beams, reps, out):
                 scan_into(origins[s, 0], origins[s, 1], centers[s], radii[s], valid[s], n_beams,
                           RMAX, W, out)
             else:
-                brute_into(float(origins[s, 0]), float(origins[s, 1]), centers[s], radii[s],
-                           valid[s], n_beams, RMAX, W, out)
+                brute_into(origins[s, 0], origins[s, 1], centers[s], radii[s], valid[s], n_beams,
+                           RMAX, W, out, cos_t, sin_t)
             acc += out[0]
     return acc
 
@@ -101,11 +107,13 @@ def _scenes(rng, kind, n_scenes):
 def _time(kernel_id, scene, n_beams, reps):
     o, c, r, v = scene
     out = np.empty(n_beams, np.float32)
-    _drive(kernel_id, o[:2], c[:2], r[:2], v[:2], n_beams, 1, out)  # compile / warm
+    theta = -np.pi + np.arange(n_beams) * (2.0 * np.pi / n_beams)
+    cos_t, sin_t = np.cos(theta), np.sin(theta)
+    _drive(kernel_id, o[:2], c[:2], r[:2], v[:2], n_beams, 1, out, cos_t, sin_t)  # compile / warm
     best = math.inf
     for _ in range(5):
         t0 = time.perf_counter()
-        _drive(kernel_id, o, c, r, v, n_beams, reps, out)
+        _drive(kernel_id, o, c, r, v, n_beams, reps, out, cos_t, sin_t)
         best = min(best, (time.perf_counter() - t0) / (reps * o.shape[0]))
     return best * 1e6
 
@@ -120,7 +128,7 @@ def main() -> None:
     scenes = {k: _scenes(rng, k, a.scenes) for k in ("dense30", "world30", "escorts", "payload", "obstacles50")}
     res = {}
     for name, sc in scenes.items():
-        res[name] = (_time(0, sc, a.beams, a.reps), _time(1, sc, a.beams, max(1, a.reps // 10)))
+        res[name] = (_time(0, sc, a.beams, a.reps), _time(1, sc, a.beams, max(1, a.reps // 4)))
     print(f"us per {a.beams}-beam channel scan (best of 5, single thread): interval kernel | brute force")
     for name in ("dense30", "world30"):
         fast, brute = res[name]
