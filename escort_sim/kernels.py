@@ -362,8 +362,8 @@ def physics_period(b, actions, S, P, acc, src_pos, src_vel, src_valid, cell_head
     vmax_e = P.escort_max_speed
     for k in range(E):
         if active[b, k]:
-            vx = actions[b, k, 0]
-            vy = actions[b, k, 1]
+            vx = np.float64(actions[b, k, 0])  # float64: squaring 1e30 must not overflow
+            vy = np.float64(actions[b, k, 1])
             sp = math.sqrt(vx * vx + vy * vy)
             if sp > vmax_e:
                 vx *= vmax_e / sp

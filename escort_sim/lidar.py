@@ -10,14 +10,17 @@ reads ``0.0`` when the origin lies inside or on a disc. Output is float32.
 Three entry points:
 
 * :func:`scan_into` -- the numba kernel the env step kernel calls per escort and channel. It
-  allocates nothing and overwrites ``out``. Each disc only visits the beams its angular
-  interval ``bearing +- asin(r / d)`` spans (the interval may cross the +-pi seam; beam indices
-  wrap), and discs farther than ``max_range + r`` are skipped. Beam directions inside a disc's
-  interval come from a rotation recurrence (two trig calls per disc, not per beam); the hit
-  distance uses the cancellation-free form ``t = c / (b + sqrt(b^2 - c))``. All arithmetic is
-  float64 (a hit up to a relative 1e-12 past ``max_range`` is clamped to it, absorbing the
-  recurrence's rounding). The interval is rounded outwards (floor/ceil) and every visited beam is tested
-  exactly, so rounding of the interval can add a beam, never lose one.
+  allocates nothing and overwrites ``out``. Discs farther than ``max_range + r`` are skipped and
+  each remaining disc only visits the beams of its angular interval ``bearing +- asin(r / d)``:
+  the walk starts at the last beam clockwise of the lower tangent (found with one ``atan2`` of
+  the tangent direction, which itself is plain algebra), steps counter-clockwise with a rotation
+  recurrence (no trig per beam) and stops at the first miss past the bearing. Beam indices wrap
+  modulo ``n`` (intervals crossing the +-pi seam). Every visited beam gets the exact ray/circle
+  test, so the walk's bounds decide only which beams are visited (a skipped beam can only be
+  one within rounding of tangency, where the reading is ill-posed anyway). All arithmetic is float64
+  (``np.float64(x)``, not ``float(x)``, which numba keeps float32 for a float32 argument); a hit
+  at most a relative 1e-12 past ``max_range`` is clamped to it, absorbing the ~1e-16 direction
+  rounding of the recurrence so that a hit exactly at ``max_range`` counts as in the reference.
 * :func:`scan` -- the validated public function; it runs :func:`scan_into`.
 * :func:`scan_reference` -- plain float64 numpy brute force over every beam and disc, the oracle.
 """

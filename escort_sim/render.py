@@ -242,12 +242,10 @@ def _write_gif(painter: _Painter, idx: Sequence[int], path: str, fps: float) -> 
     from PIL import Image
 
     frames = []
-    palette = None
-    for k in idx:
+    for k in idx:  # a palette per frame (GIF local colour tables): small markers keep their colour
         im = Image.fromarray(painter.draw(k))
-        if palette is None:  # one adaptive palette from the first frame keeps colours stable
-            palette = im.quantize(colors=128, method=Image.Quantize.MEDIANCUT)
-        frames.append(im.quantize(palette=palette, dither=Image.Dither.NONE))
+        frames.append(im.quantize(colors=128, method=Image.Quantize.FASTOCTREE,
+                                  dither=Image.Dither.NONE))
     duration = max(20, int(round(1000.0 / fps)))  # GIF delays are in 10 ms units
     frames[0].save(path, format="GIF", save_all=True, append_images=frames[1:],
                    duration=duration, loop=0, optimize=False, disposal=1)

@@ -147,7 +147,7 @@ def test_kernel_matches_reference_random_scenes(kind):
     rng = np.random.default_rng([7, KINDS.index(kind)])
     n_inside = 0
     for s in range(N_SCENES):
-        n_beams = 512 if s % 4 else int(rng.choice([8, 90, 360, 1024]))
+        n_beams = 512 if s % 4 else int(rng.choice([1, 2, 3, 5, 8, 90, 360, 1024]))
         max_range = 8.0 if s % 3 else float(rng.uniform(1.0, 12.0))
         o, c, r = make_scene(kind, rng, n_beams, max_range)
         kw = dict(n_beams=n_beams, max_range=max_range, world_size=W)
@@ -159,6 +159,28 @@ def test_kernel_matches_reference_random_scenes(kind):
         assert n_inside == N_SCENES
     elif kind != "empty":
         assert n_inside == 0
+
+
+def test_kernel_computes_in_float64():
+    """float64 arithmetic inside makes the kernel bit-identical to the oracle on almost every
+    beam (float32 arithmetic, e.g. numba's float(float32) -> float32, would not be)."""
+    rng = np.random.default_rng(21)
+    same = total = 0
+    for _ in range(N_SCENES):
+        o = rng.uniform(0, W, 2)
+        ang = rng.uniform(-math.pi, math.pi, 30)
+        dist = rng.uniform(1.0, 9.0, 30)
+        c = _wrap32(o + dist[:, None] * np.stack([np.cos(ang), np.sin(ang)], 1))
+        o = _wrap32(o)
+        r = np.full(30, 0.5, np.float32)
+        got = np.empty(512, np.float32)  # float32 origin scalars, as the env kernel passes them
+        scan_into(o[0], o[1], c, r, np.ones(30, np.bool_), 512, np.float32(8.0), np.float32(W), got)
+        ref = scan_reference(o, c, r)
+        assert_scans_match(got, ref, 8.0)
+        fin = np.isfinite(ref) & (ref > 0)
+        same += int(np.sum(got[fin] == ref[fin]))
+        total += int(fin.sum())
+    assert total > 1000 and same >= 0.99 * total, f"{same} of {total} beams bit-identical"
 
 
 def test_kernel_valid_mask_matches_reference_on_valid_subset():

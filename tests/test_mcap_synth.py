@@ -53,14 +53,15 @@ def synth_config():
     return SimConfig().replace(**CONFIG_OVERRIDES)
 
 
-def _episode_states(ep: int) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
-    """(payload (2,), obstacles (4,2), escorts (3,2)) for steps 0..L of episode ep."""
+def _episode_states(ep: int, n_escorts: int = 3
+                    ) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+    """(payload (2,), obstacles (4,2), escorts (n,2)) for steps 0..L of episode ep."""
     offsets = np.array([[3.0 * math.cos(a), 3.0 * math.sin(a)]
-                        for a in (0.0, 2 * math.pi / 3, 4 * math.pi / 3)])
+                        for a in np.arange(n_escorts) * 2 * math.pi / max(n_escorts, 1)]).reshape(-1, 2)
     pay, obs, esc = [], [], []
     if ep == 0:
         p0, d = np.array([10.0, 10.0]), np.array([1.0, 0.0])
-        o0 = np.array([[10.0, 17.0], [40.0, 40.0], [30.0, 5.0], [5.0, 40.0]])
+        o0 = np.array([[12.0, 17.0], [40.0, 40.0], [30.0, 5.0], [5.0, 40.0]])
         ov = np.array([[0.0, -1.0], [0.1, 0.0], [0.0, 0.1], [-0.1, 0.0]])
         L = EP0_STEPS
     else:
@@ -89,7 +90,7 @@ def independent_breach_steps(ep: int) -> int:
 
 def build_recording(path: str, *, flush_period_ns: int = 1_000_000_000,
                     compression: str = "zstd", doctor: dict[int, dict[str, Any]] | None = None,
-                    close: bool = True) -> Synth:
+                    close: bool = True, escorts: tuple[int, ...] = ESCORTS) -> Synth:
     """Write the synthetic two-episode recording to ``path``. ``doctor`` overrides fields of
     episode_end events ({episode: {field: value}})."""
     from escort_msgs_py import convert, events, qos, topics as T
@@ -106,7 +107,8 @@ def build_recording(path: str, *, flush_period_ns: int = 1_000_000_000,
     rng = np.random.default_rng(5)
     rec = McapRecorder(path, metadata={"escort_config": config_metadata(cfg)},
                        flush_period_ns=flush_period_ns, compression=compression)
-    for k in ESCORTS:
+    ESC = tuple(escorts)
+    for k in ESC:
         for rel in T.SCAN_TOPICS:
             rec.register(T.escort_topic(k, rel), LaserScan, qos.SCAN_QOS)
         rec.register(T.escort_topic(k, T.ODOM), Odometry, qos.ODOM_QOS)
@@ -136,7 +138,7 @@ def build_recording(path: str, *, flush_period_ns: int = 1_000_000_000,
         c = Clock()
         c.clock = stamp
         put(T.CLOCK, c, t)
-        for j, k in enumerate(ESCORTS):
+        for j, k in enumerate(ESC):
             for rel in T.SCAN_TOPICS:
                 r = rng.uniform(0.3, 8.0, N_BEAMS).astype(np.float32)
                 r[rng.random(N_BEAMS) < 0.6] = np.inf
@@ -148,13 +150,13 @@ def build_recording(path: str, *, flush_period_ns: int = 1_000_000_000,
         put(T.OBSTACLES, convert.make_pose_array(o, stamp), t)
         put(T.MARKERS, convert.make_markers(stamp=stamp, payload_pos=p, payload_radius=1.5,
                                             goal=goal, obstacle_pos=o,
-                                            escort_pos={k: e[j] for j, k in enumerate(ESCORTS)}), t)
+                                            escort_pos={k: e[j] for j, k in enumerate(ESC)}), t)
         n_states += 1
 
     t = T0_NS
     gstep = 0
     for ep in (0, 1):
-        pay, obs, esc = _episode_states(ep)
+        pay, obs, esc = _episode_states(ep, len(ESC))
         L = len(pay) - 1
         d = (pay[1] - pay[0]) / np.linalg.norm(pay[1] - pay[0])
         goal = pay[0] + d * 1.0
@@ -164,7 +166,7 @@ def build_recording(path: str, *, flush_period_ns: int = 1_000_000_000,
         for s in range(1, L + 1):
             t += DT_NS
             gstep += 1
-            for k in ESCORTS:  # the commands applied at this step
+            for k in ESC:  # the commands applied at this step
                 rec.record_command(k, gstep, t - DT_NS // 2, 0.05, 0.0, "ok")
                 out.append(("/escort_sim/command_log", None, t - DT_NS // 2))
             if s <= last:
@@ -174,7 +176,7 @@ def build_recording(path: str, *, flush_period_ns: int = 1_000_000_000,
         bsteps = independent_breach_steps(ep)
         fields = dict(episode=ep, outcome="goal" if ep == 0 else "payload_obstacle",
                       success=ep == 0, length=L, breach_time=100.0 * bsteps / L,
-                      n_escorts=len(ESCORTS), **{"return": 0.5})
+                      n_escorts=len(ESC), **{"return": 0.5})
         fields.update(doctor.get(ep, {}))
         ends.append(event("episode_end", t, gstep, **fields))
     if close:
@@ -210,3 +212,52 @@ def test_synth_builder_counts(synth):
     n_payload = sum(1 for t, _m, _ in synth.messages if t == T.PAYLOAD_ODOM)
     assert n_payload == synth.n_states == (EP0_STEPS + 1) + EP1_STEPS
     assert len(synth.episodes) == 2
+
+
+def ros_equal(a: Any, b: Any, path: str = "msg") -> str | None:
+    """Field-by-field comparison of two ROS messages as the wire sees them (float32 fields
+    compared as float32, NaN equal to NaN). Returns None if equal, else the first differing path."""
+    if type(a) is not type(b):
+        return f"{path}: type {type(a).__name__} != {type(b).__name__}"
+    fields = a.get_fields_and_field_types()
+    for name, tp in fields.items():
+        x, y = getattr(a, name), getattr(b, name)
+        p = f"{path}.{name}"
+        base = tp.split("<")[-1].rstrip(">").split("[")[0]
+        is_seq = tp.startswith("sequence<") or tp.endswith("]")
+        if hasattr(x, "get_fields_and_field_types"):
+            r = ros_equal(x, y, p)
+            if r:
+                return r
+        elif is_seq and len(x) and hasattr(x[0], "get_fields_and_field_types"):
+            if len(x) != len(y):
+                return f"{p}: length {len(x)} != {len(y)}"
+            for i, (u, v) in enumerate(zip(x, y)):
+                r = ros_equal(u, v, f"{p}[{i}]")
+                if r:
+                    return r
+        elif base in ("float", "double"):
+            dt = np.float32 if base == "float" else np.float64
+            u, v = np.asarray(x, dt), np.asarray(y, dt)
+            if u.shape != v.shape or not np.array_equal(u, v, equal_nan=True):
+                return f"{p}: {x!r} != {y!r}"
+        else:
+            if is_seq:
+                if list(x) != list(y):
+                    return f"{p}: {x!r} != {y!r}"
+            elif x != y:
+                return f"{p}: {x!r} != {y!r}"
+    return None
+
+
+def test_ros_equal_sees_float32_and_nested_differences():
+    from escort_msgs_py import convert
+
+    a = convert.make_scan(np.array([1.0, np.inf, np.nan], np.float32), 1.0, "f")
+    b = convert.make_scan(np.array([1.0, np.inf, np.nan], np.float32), 1.0, "f")
+    b.angle_min = float(np.float32(b.angle_min))  # what the wire keeps
+    assert ros_equal(a, b) is None
+    b.ranges[0] = 1.5
+    assert ros_equal(a, b) == "msg.ranges: " + f"{a.ranges!r} != {b.ranges!r}"
+    c = convert.make_scan(np.ones(3, np.float32), 1.0, "g")
+    assert ros_equal(a, c).startswith("msg.header.frame_id")

@@ -414,7 +414,7 @@ class Recording:
             return
         try:
             with open(self.path, "rb") as fh:
-                reader = make_reader(fh)
+                reader = make_reader(fh, validate_crcs=True)
                 for _schema, channel, message in reader.iter_messages(
                         topics=list(wanted) if wanted is not None else None,
                         starting_at=start_ns, ending_at=end_ns,
@@ -502,16 +502,18 @@ def open_recording(path: str, *, require_escort: bool = True) -> Recording:
 
 
 def check_escort(rec: Recording) -> None:
-    """Raise RecordingError unless ``rec`` looks like an escort simulator recording."""
+    """Raise RecordingError unless ``rec`` looks like an escort recording: it has the
+    ``escort_config`` metadata or at least one of the project's topics (escort-record files)."""
     from escort_msgs_py import topics as T
 
     topics = set(rec.topics)
-    marks = {T.PAYLOAD_ODOM, T.EVENTS}
-    if META_CONFIG not in rec.metadata and not (topics & marks):
+    ours = {t for t in topics if T.topic_type(t) is not None or t == COMMAND_LOG_TOPIC}
+    if META_CONFIG not in rec.metadata and not ours:
         raise RecordingError(
             f"{rec.path!r} is a ROS 2 MCAP file but not an escort recording (no "
-            f"{META_CONFIG!r} metadata and none of the topics {sorted(marks)}; it has "
-            f"{len(topics)} topic(s){': ' + ', '.join(sorted(topics)[:5]) if topics else ''})")
+            f"{META_CONFIG!r} metadata and none of the escort topics such as {T.PAYLOAD_ODOM}; "
+            f"it has {len(topics)} topic(s)"
+            f"{': ' + ', '.join(sorted(topics)[:5]) if topics else ''})")
     for ch in rec.channels.values():
         if ch.message_encoding != MESSAGE_ENCODING:
             raise RecordingError(f"{rec.path!r}: channel {ch.topic} has message encoding "

@@ -1,0 +1,298 @@
+"""McapRecorder: rosbag2 layout, lossless round trip, metadata, flushing, SIGKILL + recover."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from test_mcap_synth import (ESCORTS, build_recording, ros_equal, synth,  # noqa: F401
+                             synth_config)
+
+pytestmark = pytest.mark.ros
+
+
+def _reader(path):
+    from mcap.reader import make_reader
+
+    fh = open(path, "rb")
+    return fh, make_reader(fh)
+
+
+def test_round_trip_decoded_fields_equal(synth):  # noqa: F811
+    from rclpy.serialization import deserialize_message
+
+    from escort_sim.ros.mcap_io import COMMAND_LOG_TOPIC, message_class
+
+    fh, reader = _reader(synth.path)
+    with fh:
+        got = [(ch.topic, schema.name, m) for schema, ch, m in
+               reader.iter_messages(log_time_order=False)]
+    expected = synth.messages
+    assert len(got) == len(expected)
+    per_topic_seq: dict[str, int] = {}
+    for (topic, type_name, m), (etopic, emsg, et) in zip(got, expected):
+        assert topic == etopic
+        assert m.log_time == et and m.publish_time == et
+        per_topic_seq[topic] = per_topic_seq.get(topic, 0) + 1
+        assert m.sequence == per_topic_seq[topic]
+        msg = deserialize_message(m.data, message_class(type_name))
+        if topic == COMMAND_LOG_TOPIC:
+            c = json.loads(msg.data)
+            assert set(c) == {"escort", "step", "recv_time_ns", "vx", "vy", "status"}
+            assert c["recv_time_ns"] == et and c["status"] == "ok" and c["escort"] in ESCORTS
+            continue
+        assert ros_equal(msg, emsg) is None, topic  # every field, incl. the 512 float32 ranges
+    assert type(msg).__name__ == "String"
+
+
+def test_layout_is_rosbag2s(synth):  # noqa: F811
+    from escort_msgs_py import topics as T
+
+    from escort_sim.ros.mcap_io import DELIMITER
+
+    fh, reader = _reader(synth.path)
+    with fh:
+        header = reader.get_header()
+        summary = reader.get_summary()
+    assert header.profile == "ros2"
+    schemas = {s.name: s for s in summary.schemas.values()}
+    assert set(schemas) >= {"sensor_msgs/msg/LaserScan", "nav_msgs/msg/Odometry",
+                            "geometry_msgs/msg/PoseArray", "visualization_msgs/msg/MarkerArray",
+                            "std_msgs/msg/String", "rosgraph_msgs/msg/Clock"}
+    assert len(schemas) == len(summary.schemas)  # one schema per type, shared by channels
+    scan = schemas["sensor_msgs/msg/LaserScan"]
+    assert scan.encoding == "ros2msg"
+    text = scan.data.decode()
+    with open(os.path.join(sys.prefix, "share", "sensor_msgs", "msg", "LaserScan.msg")) as f:
+        own = f.read()
+    assert text.startswith(own)
+    assert len(DELIMITER) == 80 and set(DELIMITER) == {"="}
+    assert "\n" + DELIMITER + "\nMSG: std_msgs/Header\n" in text
+    assert "\n" + DELIMITER + "\nMSG: builtin_interfaces/Time\n" in text
+    assert text.count("MSG: ") == 2
+    for ch in summary.channels.values():
+        assert ch.message_encoding == "cdr"
+        assert re.fullmatch(r"RIHS01_[0-9a-f]{64}", ch.metadata["topic_type_hash"])
+    # the recorded hash is the installed type description's
+    with open(os.path.join(sys.prefix, "share", "sensor_msgs", "msg", "LaserScan.json")) as f:
+        want = [h["hash_string"] for h in json.load(f)["type_hashes"]
+                if h["type_name"] == "sensor_msgs/msg/LaserScan"][0]
+    scan_ch = [c for c in summary.channels.values() if c.topic == T.escort_topic(0, T.SCAN_PAYLOAD)][0]
+    assert scan_ch.metadata["topic_type_hash"] == want
+    # no incomplete "rosbag2" metadata record
+    assert "rosbag2" not in {m.name for m in _reader(synth.path)[1].iter_metadata()}
+
+
+def test_offered_qos_profiles_parse_back(synth):  # noqa: F811
+    import yaml
+    from escort_msgs_py import qos, topics as T
+
+    from escort_sim.ros.mcap_io import playback_qos, qos_from_yaml
+
+    fh, reader = _reader(synth.path)
+    with fh:
+        chans = {c.topic: c for c in reader.get_summary().channels.values()}
+    for topic, ch in chans.items():
+        raw = ch.metadata["offered_qos_profiles"]
+        data = yaml.safe_load(raw)
+        assert isinstance(data, list) and len(data) == 1
+        assert set(data[0]) == {"history", "depth", "reliability", "durability", "deadline",
+                                "lifespan", "liveliness", "liveliness_lease_duration",
+                                "avoid_ros_namespace_conventions"}
+        (p,) = qos_from_yaml(raw)
+        want = qos.qos_for_topic(topic)
+        if want is None:  # the recorder-only command log
+            continue
+        assert (p.reliability, p.durability, p.history, p.depth) == \
+            (want.reliability, want.durability, want.history, want.depth)
+    ev = playback_qos(chans[T.EVENTS].metadata)
+    assert ev.durability == qos.EVENTS_QOS.durability and ev.depth == 100
+    clock = playback_qos(chans[T.CLOCK].metadata)
+    assert clock.reliability == qos.CLOCK_QOS.reliability
+    # the string form (rosbag2 metadata version 9) parses too
+    p9 = qos_from_yaml(qos.qos_to_rosbag2_yaml(qos.MARKERS_QOS, version=9))[0]
+    assert p9.durability == qos.MARKERS_QOS.durability and p9.depth == 1
+
+
+def test_readable_with_make_reader_and_decoders(synth):  # noqa: F811
+    from mcap.reader import make_reader
+    from rclpy.serialization import deserialize_message
+
+    from escort_sim.ros.mcap_io import message_class
+
+    try:
+        from mcap_ros2.decoder import DecoderFactory  # type: ignore
+    except ImportError:
+        DecoderFactory = None
+    with open(synth.path, "rb") as fh:
+        reader = make_reader(fh, validate_crcs=True)
+        n = 0
+        for schema, ch, m in reader.iter_messages():
+            deserialize_message(m.data, message_class(schema.name))
+            n += 1
+    assert n == len(synth.messages)
+    if DecoderFactory is not None:  # pragma: no cover - not installed in this venv
+        with open(synth.path, "rb") as fh:
+            reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+            assert sum(1 for _ in reader.iter_decoded_messages()) == n
+
+
+def test_metadata_records(synth):  # noqa: F811
+    from escort_sim.config import flatten
+
+    fh, reader = _reader(synth.path)
+    with fh:
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    cfg = synth_config()
+    conf = meta["escort_config"]
+    for key, value in flatten(cfg).items():
+        assert key in conf
+        assert type(value)(conf[key]) == value if not isinstance(value, bool) else \
+            conf[key] == str(value)
+    assert conf["payload.goal_distance"] == "1.0" and conf["config_hash"]
+    v = meta["escort_versions"]
+    for key in ("python", "numpy", "numba", "rclpy", "mcap"):
+        assert v[key], key
+
+
+def test_recorder_api_errors_and_idempotent_close(tmp_path):
+    from sensor_msgs.msg import LaserScan
+    from std_msgs.msg import String
+
+    from escort_sim.ros.recorder import McapRecorder, RecorderError
+
+    path = str(tmp_path / "a.mcap")
+    with McapRecorder(path, metadata={}) as rec:
+        with pytest.raises(RecorderError, match="not registered"):
+            rec.write("/nope", String(data="x"), 1)
+        rec.register("/s", String, None)
+        assert rec.register("/s", String, None) == rec.register("/s", String, None)
+        with pytest.raises(RecorderError, match="already registered"):
+            rec.register("/s", LaserScan, None)
+        rec.write("/s", String(data="x"), 5)
+        rec.record_command(1, 2, 7, float("nan"), 0.5, "nonfinite")
+    rec.close()
+    rec.close()
+    with pytest.raises(RecorderError, match="closed"):
+        rec.write("/s", String(data="y"), 6)
+    with pytest.raises(RecorderError, match="compression"):
+        McapRecorder(str(tmp_path / "b.mcap"), metadata={}, compression="bz2")
+    with pytest.raises(RecorderError, match="does not exist"):
+        McapRecorder(str(tmp_path / "no" / "c.mcap"), metadata={})
+    from escort_sim.ros.mcap_io import COMMAND_LOG_TOPIC, open_recording
+
+    r = open_recording(path, require_escort=False)
+    cmds = [json.loads(m.data) for _t, m, _l, _p in r.iter_decoded([COMMAND_LOG_TOPIC])]
+    assert cmds == [{"escort": 1, "step": 2, "recv_time_ns": 7, "vx": None, "vy": 0.5,
+                     "status": "nonfinite"}]
+
+
+def test_maybe_flush_closes_a_chunk_per_period(tmp_path):
+    from std_msgs.msg import String
+
+    from escort_sim.ros.recorder import McapRecorder
+
+    path = str(tmp_path / "f.mcap")
+    rec = McapRecorder(path, metadata={}, flush_period_ns=1_000_000_000)
+    rec.register("/s", String, None)
+    flushed_at = []
+    for i in range(50):  # 10 s of sim time at 5 Hz
+        t = i * 200_000_000
+        rec.write("/s", String(data=str(i)), t)
+        size_before = os.path.getsize(path)
+        if rec.maybe_flush(t):
+            flushed_at.append(i)
+            assert os.path.getsize(path) > size_before  # the chunk reached the file
+    rec.close()
+    assert flushed_at == list(range(5, 50, 5))
+    fh, reader = _reader(path)
+    with fh:
+        assert reader.get_summary().statistics.chunk_count == len(flushed_at) + 1
+
+
+@pytest.mark.parametrize("compression", ["lz4", "none"])
+def test_other_compressions_round_trip(tmp_path, compression):
+    s = build_recording(str(tmp_path / f"{compression}.mcap"), compression=compression)
+    from escort_sim.ros.mcap_io import open_recording
+
+    rec = open_recording(s.path)
+    assert rec.message_count == len(s.messages)
+    fh, reader = _reader(s.path)
+    with fh:
+        comps = {c.compression for c in reader.get_summary().chunk_indexes}
+    assert comps == {"" if compression == "none" else compression}
+
+
+_KILL_SCRIPT = textwrap.dedent("""
+    import os, sys
+    os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    from escort_sim.ros.recorder import McapRecorder
+    from sensor_msgs.msg import LaserScan
+    from escort_msgs_py import convert, qos, topics as T
+    import numpy as np
+    rec = McapRecorder(sys.argv[1], metadata={"escort_config": {"world.size": "50.0"}},
+                       flush_period_ns=1_000_000_000)
+    topic = T.escort_topic(0, T.SCAN_OBSTACLES)
+    rec.register(topic, LaserScan, qos.SCAN_QOS)
+    r = np.linspace(0.5, 7.5, 512).astype(np.float32)
+    n = 0
+    step = 0
+    while True:
+        step += 1
+        t = step * 200_000_000
+        msg = convert.make_scan(r, convert.stamp_from_nanoseconds(t), "escort_0/base_link")
+        rec.write(topic, msg, t)
+        n += 1
+        if rec.maybe_flush(t):
+            print("FLUSHED", n, flush=True)
+""")
+
+
+def test_sigkill_during_recording_then_recover(tmp_path):
+    from escort_sim.ros.mcap_io import RecordingError, open_recording
+    from escort_sim.ros.replay_cli import main, recover
+
+    path = str(tmp_path / "killed.mcap")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([sys.executable, "-c", _KILL_SCRIPT, path], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+    flushed = 0
+    deadline = time.monotonic() + 60
+    try:
+        n_lines = 0
+        while n_lines < 4 and time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            if line.startswith("FLUSHED"):
+                flushed = int(line.split()[1])
+                n_lines += 1
+        proc.send_signal(signal.SIGKILL)  # mid-write: it keeps writing between flushes
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)
+    assert n_lines == 4, proc.stderr.read()
+    assert proc.returncode == -signal.SIGKILL
+    with pytest.raises(RecordingError, match="recover"):
+        open_recording(path)
+    assert main(["info", path]) == 2
+    out = str(tmp_path / "fixed.mcap")
+    rep = recover(path, out)
+    assert not rep.complete and rep.torn_at is not None
+    rec = open_recording(out)
+    assert rec.message_count >= flushed > 0
+    assert rec.metadata["escort_config"] == {"world.size": "50.0"}
+    assert "escort_versions" in rec.metadata
+    # the recovered messages are the first ones written, in order, none missing
+    times = [lt for _t, _m, lt, _p in rec.iter_decoded()]
+    assert times == [200_000_000 * (i + 1) for i in range(len(times))]
+    assert main(["recover", path, str(tmp_path / "fixed2.mcap")]) == 0
