@@ -164,3 +164,142 @@ def static_formation_reference(payload_pos, payload_vel, escort_pos, active, *, 
         sp = float(np.hypot(*v))
         out[k] = v * (max_speed / sp) if sp > max_speed else v
     return out
+
+
+# --------------------------------------------------------------------------- privileged interceptor
+
+@dataclass(frozen=True)
+class InterceptorConfig:
+    """A privileged (ground-truth) controller that blocks obstacles on a collision course.
+
+    It is a stronger baseline than ``static`` and the teacher that training distils into the
+    LiDAR-only policy before PPO fine-tuning (docs/training.md)."""
+
+    horizon: float = 6.0
+    """Look-ahead for closest-approach prediction, s."""
+    watch_radius: float = 9.0
+    """Obstacles farther than this from the payload are ignored, m."""
+    threat_margin: float = 1.2
+    """An obstacle is a threat if its predicted miss distance < payload + obstacle radius + this."""
+    block_distance: float = 1.6
+    """The escort holds this far from the obstacle's centre, on its side toward the payload, m."""
+    gain: float = 2.5
+    """Proportional gain toward the target point, 1/s."""
+    avoid_obstacle: float = 1.7
+    """Escorts are pushed away from obstacles closer than this (centre distance), m."""
+    avoid_payload: float = 2.7
+    """... and from the payload centre when closer than payload radius + this - 1.5, m."""
+    formation_radius: float = 3.0
+
+
+@nb.njit(cache=True)
+def _interceptor_one(b, payload_pos, payload_vel, payload_r, escort_pos, active, obstacle_pos, obstacle_vel,
+                     P, max_speed, world, out):
+    (horizon, watch, margin, block, gain, avoid_o, avoid_p, form_r) = P
+    E = escort_pos.shape[1]
+    N = obstacle_pos.shape[1]
+    px, py = payload_pos[b, 0], payload_pos[b, 1]
+    vpx, vpy = payload_vel[b, 0], payload_vel[b, 1]
+    # default: the static formation
+    _static_one(b, payload_pos, payload_vel, escort_pos, active, form_r, 2.0, max_speed, world, out)
+    # threats sorted by time of closest approach
+    tt = np.empty(N, np.float64)
+    ti = np.empty(N, np.int64)
+    nt = 0
+    R = payload_r[b] + 0.5 + margin
+    for j in range(N):
+        dx = min_image(obstacle_pos[b, j, 0] - px, world)
+        dy = min_image(obstacle_pos[b, j, 1] - py, world)
+        if dx * dx + dy * dy > watch * watch:
+            continue
+        ux = obstacle_vel[b, j, 0] - vpx
+        uy = obstacle_vel[b, j, 1] - vpy
+        uu = ux * ux + uy * uy
+        t = 0.0 if uu < 1e-9 else min(max(-(dx * ux + dy * uy) / uu, 0.0), horizon)
+        mx, my = dx + ux * t, dy + uy * t
+        if mx * mx + my * my < R * R:
+            tt[nt] = t
+            ti[nt] = j
+            nt += 1
+    order = np.argsort(tt[:nt])
+    used = np.zeros(E, np.bool_)
+    for q in range(nt):
+        j = ti[order[q]]
+        ox, oy = obstacle_pos[b, j, 0], obstacle_pos[b, j, 1]
+        dx = min_image(px - ox, world)
+        dy = min_image(py - oy, world)
+        d = math.sqrt(dx * dx + dy * dy) + 1e-9
+        tx, ty = ox + block * dx / d, oy + block * dy / d  # between the obstacle and the payload
+        best, bk = 1e18, -1
+        for k in range(E):
+            if active[b, k] and not used[k]:
+                ex = min_image(escort_pos[b, k, 0] - tx, world)
+                ey = min_image(escort_pos[b, k, 1] - ty, world)
+                c = ex * ex + ey * ey
+                if c < best:
+                    best, bk = c, k
+        if bk < 0:
+            break
+        used[bk] = True
+        ex = min_image(tx - escort_pos[b, bk, 0], world)
+        ey = min_image(ty - escort_pos[b, bk, 1], world)
+        out[b, bk, 0] = obstacle_vel[b, j, 0] + gain * ex
+        out[b, bk, 1] = obstacle_vel[b, j, 1] + gain * ey
+    # collision avoidance for every escort (obstacles and payload)
+    for k in range(E):
+        if not active[b, k]:
+            continue
+        vx, vy = out[b, k, 0], out[b, k, 1]
+        ex, ey = escort_pos[b, k, 0], escort_pos[b, k, 1]
+        for j in range(N):
+            dx = min_image(ex - obstacle_pos[b, j, 0], world)
+            dy = min_image(ey - obstacle_pos[b, j, 1], world)
+            d2 = dx * dx + dy * dy
+            if d2 < avoid_o * avoid_o:
+                d = math.sqrt(d2) + 1e-9
+                push = 3.0 * (avoid_o - d) / (avoid_o - 1.0)
+                vx += push * dx / d + obstacle_vel[b, j, 0] * 0.5
+                vy += push * dy / d + obstacle_vel[b, j, 1] * 0.5
+        dx = min_image(ex - px, world)
+        dy = min_image(ey - py, world)
+        lim = payload_r[b] + avoid_p - 1.5 + 0.5
+        d2 = dx * dx + dy * dy
+        if d2 < lim * lim:
+            d = math.sqrt(d2) + 1e-9
+            push = 3.0 * (lim - d) / 0.7
+            vx += push * dx / d
+            vy += push * dy / d
+        sp = math.sqrt(vx * vx + vy * vy)
+        if sp > max_speed:
+            vx *= max_speed / sp
+            vy *= max_speed / sp
+        out[b, k, 0] = vx
+        out[b, k, 1] = vy
+
+
+@nb.njit(cache=True, parallel=True)
+def interceptor_kernel(payload_pos, payload_vel, payload_r, escort_pos, active, obstacle_pos, obstacle_vel, P,
+                       max_speed, world, out):
+    for b in nb.prange(escort_pos.shape[0]):
+        _interceptor_one(b, payload_pos, payload_vel, payload_r, escort_pos, active, obstacle_pos, obstacle_vel,
+                         P, max_speed, world, out)
+
+
+class Interceptor:
+    """The ``interceptor`` baseline (privileged): block the most urgent threats, else formation."""
+
+    name = "interceptor"
+
+    def __init__(self, cfg: InterceptorConfig = InterceptorConfig()) -> None:
+        self.cfg = cfg
+        c = cfg
+        self._p = (float(c.horizon), float(c.watch_radius), float(c.threat_margin), float(c.block_distance),
+                   float(c.gain), float(c.avoid_obstacle), float(c.avoid_payload), float(c.formation_radius))
+
+    def __call__(self, obs: np.ndarray, env) -> np.ndarray:
+        st = env.state
+        out = np.zeros((env.num_envs, env.max_escorts, 2), np.float32)
+        interceptor_kernel(st.payload_pos, env.payload_vel, st.payload_radius, st.escort_pos, st.active,
+                           st.obstacle_pos, st.obstacle_vel, self._p, float(env.cfg.escorts.max_speed),
+                           float(env.cfg.world.size), out)
+        return out

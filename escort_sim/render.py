@@ -185,8 +185,8 @@ def frame_indices(n_frames: int, stride: int = 1, max_frames: int | None = None)
     if n_frames <= 0:
         return []
     stride = max(1, int(stride))
-    if max_frames is not None and max_frames > 0:
-        stride = max(stride, math.ceil(n_frames / max_frames))
+    if max_frames is not None and max_frames > 0 and n_frames > max_frames:
+        stride = max(stride, math.ceil((n_frames - 1) / max(max_frames - 1, 1)))
     idx = list(range(0, n_frames, stride))
     if idx[-1] != n_frames - 1:
         idx.append(n_frames - 1)

@@ -47,7 +47,8 @@ def test_round_trip_decoded_fields_equal(synth):  # noqa: F811
         if topic == COMMAND_LOG_TOPIC:
             c = json.loads(msg.data)
             assert set(c) == {"escort", "step", "recv_time_ns", "vx", "vy", "status"}
-            assert c["recv_time_ns"] == et and c["status"] == "ok" and c["escort"] in ESCORTS
+            assert c["recv_time_ns"] == 10**18 + et + 100_000_000  # as given (wall clock here)
+            assert c["status"] == "ok" and c["escort"] in ESCORTS
             continue
         assert ros_equal(msg, emsg) is None, topic  # every field, incl. the 512 float32 ranges
     assert type(msg).__name__ == "String"
@@ -190,9 +191,9 @@ def test_recorder_api_errors_and_idempotent_close(tmp_path):
     from escort_sim.ros.mcap_io import COMMAND_LOG_TOPIC, open_recording
 
     r = open_recording(path, require_escort=False)
-    cmds = [json.loads(m.data) for _t, m, _l, _p in r.iter_decoded([COMMAND_LOG_TOPIC])]
-    assert cmds == [{"escort": 1, "step": 2, "recv_time_ns": 7, "vx": None, "vy": 0.5,
-                     "status": "nonfinite"}]
+    cmds = [(json.loads(m.data), lt) for _t, m, lt, _p in r.iter_decoded([COMMAND_LOG_TOPIC])]
+    assert cmds == [({"escort": 1, "step": 2, "recv_time_ns": 7, "vx": None, "vy": 0.5,
+                      "status": "nonfinite"}, 5)]  # log time: the recording's clock
 
 
 def test_maybe_flush_closes_a_chunk_per_period(tmp_path):

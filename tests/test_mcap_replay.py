@@ -86,7 +86,7 @@ def test_other_escort_count_replays(tmp_path, capsys):
     assert main(["render", s.path, "--out", out, "--rays", "--size", "200", "--stride", "4"]) == 0
     from PIL import Image
 
-    assert Image.open(out).n_frames == 7  # frames 0,4,..,20 of 21
+    assert Image.open(out).n_frames == 6  # frames 0,4,..,20 of 21
 
 
 # --------------------------------------------------------------------------- bad input
@@ -252,7 +252,9 @@ def test_frame_indices_documented_subsampling():
     assert frame_indices(21) == list(range(21))
     assert frame_indices(21, 4) == [0, 4, 8, 12, 16, 20]
     assert frame_indices(22, 4) == [0, 4, 8, 12, 16, 20, 21]
-    assert len(frame_indices(1000, 1, max_frames=100)) == 100
+    few = frame_indices(1000, 1, max_frames=100)
+    assert len(few) <= 100 and few[0] == 0 and few[-1] == 999
+    assert frame_indices(50, 1, max_frames=100) == list(range(50))
     assert frame_indices(0) == []
 
 
@@ -289,7 +291,8 @@ def test_play_publishes_to_an_in_process_subscriber(synth, ros_context):  # noqa
     th.start()
     deadline = t_start + 30
     try:
-        while (th.is_alive() or len(got["odom"]) < synth.n_states) and time.monotonic() < deadline:
+        while (th.is_alive() or len(got["odom"]) < synth.n_states or len(got["events"]) < 4) \
+                and time.monotonic() < deadline:
             ex.spin_once(timeout_sec=0.05)
     finally:
         stop.set()

@@ -166,9 +166,9 @@ def build_recording(path: str, *, flush_period_ns: int = 1_000_000_000,
         for s in range(1, L + 1):
             t += DT_NS
             gstep += 1
-            for k in ESC:  # the commands applied at this step
-                rec.record_command(k, gstep, t - DT_NS // 2, 0.05, 0.0, "ok")
-                out.append(("/escort_sim/command_log", None, t - DT_NS // 2))
+            for k in ESC:  # the commands applied at this step (received between the states)
+                rec.record_command(k, gstep, 10**18 + t - DT_NS // 2, 0.05, 0.0, "ok")
+                out.append(("/escort_sim/command_log", None, t - DT_NS))  # log time: last state
             if s <= last:
                 state(t, pay[s], obs[s], esc[s], goal)
             if rec.maybe_flush(t):

@@ -37,6 +37,7 @@ import numpy as np
 
 import escort_msgs_py  # noqa: F401  (sets AMENT_PREFIX_PATH / RMW_IMPLEMENTATION)
 import rclpy
+import torch
 from rclpy.node import Node
 
 from escort_msgs_py import convert, qos, topics

@@ -127,6 +127,7 @@ class McapRecorder:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, tuple[int, str]] = {}  # topic -> (channel id, type name)
         self._seq: dict[int, int] = {}
+        self._now_ns = 0  # latest log time written (the recording's clock)
         self._counts: dict[str, int] = {}
         self.flush_period_ns = int(flush_period_ns)
         self._last_flush_ns: int | None = None
@@ -200,6 +201,8 @@ class McapRecorder:
             cid = entry[0]
             seq = self._seq[cid] = self._seq[cid] + 1
             t = int(log_time_ns)
+            if t > self._now_ns:
+                self._now_ns = t
             self._writer.add_message(channel_id=cid, log_time=t, data=data,
                                      publish_time=t if publish_time_ns is None else int(publish_time_ns),
                                      sequence=seq & 0xFFFFFFFF)
@@ -207,7 +210,12 @@ class McapRecorder:
 
     def record_command(self, escort_id: int, step_applied: int, recv_time_ns: int, vx: float,
                        vy: float, status: str) -> None:
-        """Log one received command on :data:`COMMAND_LOG_TOPIC` (log time = receive time)."""
+        """Log one received command on :data:`COMMAND_LOG_TOPIC`.
+
+        The JSON keeps ``recv_time_ns`` as given (any clock, e.g. wall time); the message's log
+        time is the recording's current time (the latest log time written so far, i.e. the sim
+        time of the last published step), so playback timing and the file's duration stay in
+        one time base."""
         from std_msgs.msg import String
 
         if COMMAND_LOG_TOPIC not in self._channels:
@@ -226,7 +234,12 @@ class McapRecorder:
                    "recv_time_ns": int(recv_time_ns), "vx": num(vx), "vy": num(vy),
                    "status": str(status)}
         msg = String(data=json.dumps(payload, separators=(",", ":")))
-        self.write(COMMAND_LOG_TOPIC, msg, int(recv_time_ns))
+        self.write(COMMAND_LOG_TOPIC, msg, self._now_ns)
+
+    @property
+    def now_ns(self) -> int:
+        """The latest log time written so far."""
+        return self._now_ns
 
     # ------------------------------------------------------------------ durability
     def maybe_flush(self, now_ns: int) -> bool:

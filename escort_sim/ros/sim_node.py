@@ -72,10 +72,17 @@ SUMMARY_END = "=== end of summary ==="
 
 def _single_numba_thread() -> None:
     """One env (B = 1) gains nothing from numba's parallel kernels, and on busy cores the
-    thread pool costs ~100x the step itself (6.6 ms against 0.07 ms measured on 2 cores)."""
+    thread pool costs ~100x the step itself (6.6 ms against 0.07 ms measured on 2 cores).
+
+    When torch shares the process (in-process tests: sim and escort nodes in one executor),
+    numba's OpenMP layer and torch fight over the OpenMP thread count (each policy call then
+    takes ~30 ms); the workqueue layer avoids that, if numba has not started its threads yet."""
     try:
         import numba
+        from numba.np.ufunc import parallel as _nb_parallel
 
+        if "torch" in sys.modules and not getattr(_nb_parallel, "_is_initialized", True):
+            numba.config.THREADING_LAYER = "workqueue"
         numba.set_num_threads(1)
     except Exception:  # pragma: no cover
         pass
