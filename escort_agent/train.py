@@ -61,6 +61,14 @@ class TrainConfig:
     eval_seed: int = 1
     """Held-out episodes use this base seed; training episodes use ``seed`` (disjoint streams)."""
     threads: int = 2
+    teacher: str = "interceptor"
+    """Privileged controller distilled into the policy before PPO ('' = PPO from scratch)."""
+    distill_steps: int = 1_500_000
+    """Samples of DAgger distillation (counted in total_steps)."""
+    distill_beta_frac: float = 0.5
+    """The teacher's share of executed actions decays 1 -> 0 over this fraction of distill_steps."""
+    finetune_log_std: float = -1.2
+    """Policy log std (m/s) when PPO takes over from distillation (exp(-1.2) = 0.3 m/s)."""
 
     def __post_init__(self) -> None:
         checks = [
@@ -73,6 +81,9 @@ class TrainConfig:
             (self.max_grad_norm > 0, "max_grad_norm", "> 0"), (self.eval_episodes >= 1, "eval_episodes", ">= 1"),
             (self.seed != self.eval_seed, "eval_seed", "different from seed (held-out episodes)"),
             (self.threads >= 1, "threads", ">= 1"),
+            (self.teacher in ("", "interceptor", "static"), "teacher", "'', 'interceptor' or 'static'"),
+            (self.distill_steps >= 0, "distill_steps", ">= 0"),
+            (0 < self.distill_beta_frac <= 1, "distill_beta_frac", "in (0, 1]"),
         ]
         for ok, key, expected in checks:
             if not ok:
@@ -167,7 +178,7 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
     from escort_sim.metrics import summarize
 
     from .export import export_policy
-    from .model import build_model
+    from .model import build_model, clip_norm
     from .ppo import compute_gae, explained_variance, ppo_loss
 
     torch.set_num_threads(tc.threads)
@@ -227,7 +238,7 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
             with torch.no_grad(), autocast():
                 a, lp, _, v = model.get_action_and_value(flat_obs[idx], generator=gen)
             act[idx], logp[idx], val[idx] = a.float(), lp.float(), v.float()
-        return act, logp, val
+        return act, act, logp, val
 
     def values_of(flat_obs: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         out_v = torch.zeros(N)
@@ -254,6 +265,65 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
                             progress=False)
         return summarize(recs)
 
+
+    def rollout(choose):
+        """Collect T steps into the buffers; ``choose(obs (N,H,C), mask (N,))`` returns
+        (executed actions (N,2), stored actions (N,2), logp (N,), value (N,)). Returns GAE."""
+        nonlocal obs_np, global_step, recent
+        obs_t = torch.from_numpy(obs_np.reshape(N, H, C))
+        mask_t = torch.from_numpy(env.active.reshape(N).copy())
+        for t in range(T):
+            obs_buf[t].copy_(obs_t)
+            valid_buf[t] = mask_t
+            execd, stored, logp, val = choose(obs_buf[t], mask_t)
+            act_buf[t], logp_buf[t], val_buf[t] = stored, logp, val
+            obs_np, rew, term, trunc, info = env.step(execd.numpy().reshape(B, E, 2))
+            rew_buf[t] = torch.from_numpy(np.repeat(rew, E))
+            done_env = torch.from_numpy(np.repeat(term, E))
+            trunc_env = torch.from_numpy(np.repeat(trunc, E))
+            left = torch.from_numpy(info["left"].reshape(N).copy())
+            done_buf[t] = mask_t & done_env
+            trunc_buf[t] = mask_t & (trunc_env | left)
+            # rows that end without termination (time limit, escort left) bootstrap from V(final obs)
+            boot = trunc_buf[t]
+            nv = torch.zeros(N)
+            if boot.any():
+                final = torch.from_numpy(info["final_obs"].reshape(N, H, C))
+                nv = torch.where(boot, values_of(final, boot), nv)
+            nextval_buf[t] = nv
+            if t > 0:
+                cont_prev = valid_buf[t - 1] & ~done_buf[t - 1] & ~trunc_buf[t - 1]
+                nextval_buf[t - 1] = torch.where(cont_prev, val_buf[t], nextval_buf[t - 1])
+            global_step += int(mask_t.sum())
+            recent.extend(info["episodes"])
+            obs_t = torch.from_numpy(obs_np.reshape(N, H, C))
+            mask_t = torch.from_numpy(env.active.reshape(N).copy())
+        last_v = values_of(obs_t, mask_t)
+        cont_last = valid_buf[T - 1] & ~done_buf[T - 1] & ~trunc_buf[T - 1]
+        nextval_buf[T - 1] = torch.where(cont_last, last_v, nextval_buf[T - 1])
+        return compute_gae(rew_buf, val_buf, nextval_buf, done_buf, trunc_buf, tc.gamma, tc.gae_lambda,
+                           valid=valid_buf)
+
+    teacher = None
+    if tc.teacher:
+        from escort_sim.baselines import Interceptor, StaticFormation
+
+        teacher = Interceptor() if tc.teacher == "interceptor" else StaticFormation()
+
+    def teacher_step(flat_obs: torch.Tensor, mask: torch.Tensor, beta: float):
+        """DAgger: execute the teacher's action with probability beta, else the student's mean;
+        the stored label is always the teacher's action at the visited state."""
+        label = torch.from_numpy(teacher(obs_np, env).reshape(N, 2))
+        idx = mask.nonzero().squeeze(-1)
+        student = torch.zeros((N, 2))
+        val = torch.zeros(N)
+        if idx.numel():
+            with torch.no_grad(), autocast():
+                mean, _, v = model(flat_obs[idx])
+            student[idx], val[idx] = clip_norm(mean.float(), sim.escorts.max_speed), v.float()
+        use_teacher = (torch.rand(N, generator=gen) < beta)[:, None]
+        return torch.where(use_teacher, label, student), label, torch.zeros(N), val
+
     samples_per_update_est = max(1, T * B * max(1, sim.escorts.count))
     num_updates = max(1, math.ceil(tc.total_steps / samples_per_update_est))
     bar = None
@@ -267,49 +337,22 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
     t_start = time.perf_counter() - wall_offset
     update = start_update
     last_stats: dict = {}
+    was_distilling = teacher is not None and global_step < tc.distill_steps
     while global_step < tc.total_steps:
+        distilling = teacher is not None and global_step < tc.distill_steps
+        if was_distilling and not distilling:
+            with torch.no_grad():  # PPO takes over: start exploring narrowly around the clone
+                model.log_std.fill_(tc.finetune_log_std)
+        was_distilling = distilling
         if tc.anneal_lr:
             frac = max(0.0, 1.0 - global_step / tc.total_steps)
             opt.param_groups[0]["lr"] = tc.lr * max(frac, 0.05)
         t_roll = time.perf_counter()
-        # ---------------------------------------------------------------- rollout
-        obs_t = torch.from_numpy(obs_np.reshape(N, H, C))
-        mask_t = torch.from_numpy(env.active.reshape(N).copy())
-        for t in range(T):
-            obs_buf[t].copy_(obs_t)
-            valid_buf[t] = mask_t
-            act, logp, val = policy_step(obs_buf[t], mask_t)
-            act_buf[t], logp_buf[t], val_buf[t] = act, logp, val
-            obs_np, rew, term, trunc, info = env.step(act.numpy().reshape(B, E, 2))
-            rew_t = torch.from_numpy(np.repeat(rew, E))
-            rew_buf[t] = rew_t
-            done_env = torch.from_numpy(np.repeat(term, E))
-            trunc_env = torch.from_numpy(np.repeat(trunc, E))
-            left = torch.from_numpy(info["left"].reshape(N).copy())
-            done_buf[t] = mask_t & done_env
-            trunc_buf[t] = mask_t & (trunc_env | left)
-            # bootstrap values for rows that end without termination (time limit or left)
-            boot = trunc_buf[t]
-            nxt_obs = torch.from_numpy(obs_np.reshape(N, H, C))
-            new_mask = torch.from_numpy(env.active.reshape(N).copy())
-            nv = torch.zeros(N)
-            if boot.any():
-                final = torch.from_numpy(info["final_obs"].reshape(N, H, C))
-                nv = torch.where(boot, values_of(final, boot), nv)
-            nextval_buf[t] = nv  # filled for continuing rows below
-            if t > 0:
-                cont_prev = valid_buf[t - 1] & ~done_buf[t - 1] & ~trunc_buf[t - 1]
-                nextval_buf[t - 1] = torch.where(cont_prev, val_buf[t], nextval_buf[t - 1])
-            global_step += int(mask_t.sum())
-            for rec in info["episodes"]:
-                recent.append(rec)
-            obs_t, mask_t = nxt_obs, new_mask
-        last_v = values_of(obs_t, mask_t)
-        cont_last = valid_buf[T - 1] & ~done_buf[T - 1] & ~trunc_buf[T - 1]
-        nextval_buf[T - 1] = torch.where(cont_last, last_v, nextval_buf[T - 1])
-        # rows continuing at t whose slot is inactive at t+1 can only be "left" (handled) or idle
-        adv, ret = compute_gae(rew_buf, val_buf, nextval_buf, done_buf, trunc_buf, tc.gamma, tc.gae_lambda,
-                               valid=valid_buf)
+        if distilling:
+            beta = max(0.0, 1.0 - global_step / (tc.distill_beta_frac * tc.distill_steps))
+            adv, ret = rollout(lambda o, m: teacher_step(o, m, beta))
+        else:
+            adv, ret = rollout(policy_step)
         t_learn = time.perf_counter()
         # ---------------------------------------------------------------- update
         idx_all = valid_buf.reshape(-1).nonzero().squeeze(-1)
@@ -325,11 +368,19 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
             perm = idx_all[torch.randperm(n_samples, generator=gen)]
             for s in range(0, n_samples, mb):
                 mbi = perm[s:s + mb]
-                with autocast():
-                    _, newlogp, entropy, newv = model.get_action_and_value(b_obs[mbi], b_act[mbi])
-                loss, st = ppo_loss(newlogp.float(), b_logp[mbi], b_adv[mbi], newv.float(), b_val[mbi], b_ret[mbi],
-                                    entropy.float(), clip_coef=tc.clip_coef, vf_coef=tc.vf_coef,
-                                    ent_coef=tc.ent_coef, clip_vloss=tc.clip_vloss)
+                if distilling:  # behaviour cloning of the teacher's labels + value regression
+                    with autocast():
+                        mean, _, newv = model(b_obs[mbi])
+                    bc = torch.nn.functional.mse_loss(mean.float(), b_act[mbi])
+                    v_loss = 0.5 * torch.nn.functional.mse_loss(newv.float(), b_ret[mbi])
+                    loss = bc + tc.vf_coef * v_loss
+                    st = {"bc_loss": float(bc.detach()), "v_loss": float(v_loss.detach()), "approx_kl": 0.0}
+                else:
+                    with autocast():
+                        _, newlogp, entropy, newv = model.get_action_and_value(b_obs[mbi], b_act[mbi])
+                    loss, st = ppo_loss(newlogp.float(), b_logp[mbi], b_adv[mbi], newv.float(), b_val[mbi],
+                                        b_ret[mbi], entropy.float(), clip_coef=tc.clip_coef, vf_coef=tc.vf_coef,
+                                        ent_coef=tc.ent_coef, clip_vloss=tc.clip_vloss)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(model.parameters(), tc.max_grad_norm)
@@ -337,7 +388,7 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
                 for k, v in st.items():
                     stats_acc[k] = stats_acc.get(k, 0.0) + float(v)
                 n_mb += 1
-                if tc.target_kl and st["approx_kl"] > tc.target_kl:
+                if not distilling and tc.target_kl and st["approx_kl"] > tc.target_kl:
                     stop = True
                     break
             if stop:
@@ -346,6 +397,7 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
         t_end = time.perf_counter()
         last_stats = {k: v / max(1, n_mb) for k, v in stats_acc.items()}
         last_stats["explained_variance"] = explained_variance(b_val[idx_all], b_ret[idx_all])
+        last_stats["distilling"] = float(distilling)
         sps = n_samples / max(1e-9, t_end - t_roll)
         window = recent[-200:]
         succ = float(np.mean([r.success for r in window])) if window else float("nan")

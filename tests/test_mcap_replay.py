@@ -76,6 +76,18 @@ def test_info_detects_doctored_events(tmp_path, capsys, doctor, why):
     assert "MISMATCH" in capsys.readouterr().out
 
 
+def test_info_with_receive_time_log_times(tmp_path, capsys):
+    """escort-record logs receive times: states pair by header.stamp, events by their "t"."""
+    s = build_recording(str(tmp_path / "live.mcap"), receive_clock=True)
+    rc, rep, _ = _info(s.path, capsys)
+    assert rc == 0 and rep["check"] == "OK" and rep["event_time_base"] == "t"
+    assert [e["outcome_recomputed"] for e in rep["episodes"]] == ["goal", "payload_obstacle"]
+    s2 = build_recording(str(tmp_path / "live_bad.mcap"), receive_clock=True,
+                         doctor={0: {"breach_time": 5.0}})
+    rc, rep, _ = _info(s2.path, capsys)
+    assert rc == 1 and rep["episodes"][0]["check"] == "MISMATCH"
+
+
 def test_other_escort_count_replays(tmp_path, capsys):
     s = build_recording(str(tmp_path / "two.mcap"), escorts=(1, 4))
     rc, rep, _ = _info(s.path, capsys)

@@ -90,9 +90,11 @@ def independent_breach_steps(ep: int) -> int:
 
 def build_recording(path: str, *, flush_period_ns: int = 1_000_000_000,
                     compression: str = "zstd", doctor: dict[int, dict[str, Any]] | None = None,
-                    close: bool = True, escorts: tuple[int, ...] = ESCORTS) -> Synth:
+                    close: bool = True, escorts: tuple[int, ...] = ESCORTS,
+                    receive_clock: bool = False) -> Synth:
     """Write the synthetic two-episode recording to ``path``. ``doctor`` overrides fields of
-    episode_end events ({episode: {field: value}})."""
+    episode_end events ({episode: {field: value}}). ``receive_clock`` logs every message at a
+    jittered wall-clock receive time (as escort-record does) instead of its sim time."""
     from escort_msgs_py import convert, events, qos, topics as T
     from geometry_msgs.msg import PoseArray
     from nav_msgs.msg import Odometry
@@ -123,7 +125,11 @@ def build_recording(path: str, *, flush_period_ns: int = 1_000_000_000,
     n_states = 0
     doctor = doctor or {}
 
+    jitter = np.random.default_rng(11)
+
     def put(topic: str, msg: Any, t: int) -> None:
+        if receive_clock:
+            t = 1_700_000_000 * 10**9 + t + int(jitter.integers(0, 3_000_000))
         rec.write(topic, msg, t)
         out.append((topic, msg, t))
 

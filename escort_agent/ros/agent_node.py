@@ -241,7 +241,12 @@ def main(args: Sequence[str] | None = None) -> int:
     from rclpy.utilities import remove_ros_args
 
     argv = list(sys.argv if args is None else ["escort-agent", *args])
-    ns = build_parser().parse_args(remove_ros_args(argv)[1:])
+    try:
+        rest = remove_ros_args(argv)[1:]
+    except Exception as exc:  # malformed --ros-args, unreadable params file
+        print(f"escort-agent: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
+    ns = build_parser().parse_args(rest)
     if ns.id < 0:
         print("escort-agent: error: --id must be >= 0", file=sys.stderr)
         return 2

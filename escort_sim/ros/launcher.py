@@ -237,6 +237,8 @@ def build_children(args, policy_path: str) -> list[Child]:
     if args.obstacles is not None:
         common += _p("obstacles.count", args.obstacles)
     common += _p("escorts.count", args.escorts)
+    if getattr(args, "max_count", None):
+        common += _p("escorts.max_count", args.max_count)
 
     sim = [py, "-u", "-m", "escort_sim.ros.sim_node", "--ros-args"] + common
     sim += _p("mode", args.mode) + _p("episodes", args.episodes)
@@ -258,19 +260,55 @@ def build_children(args, policy_path: str) -> list[Child]:
     return children
 
 
+def launch_config(args):
+    """The config tree every node of this launch resolves (params file not included)."""
+    from escort_sim.config import SimConfig, parse_set_args, with_overrides
+
+    over: dict = dict(parse_set_args(args.set))
+    if args.obstacles is not None:
+        over["obstacles.count"] = args.obstacles
+    over["escorts.count"] = args.escorts
+    base = SimConfig()
+    if args.params_file:
+        base = _config_from_params_file(args.params_file)
+    if args.escorts > base.escorts.max_count and "escorts.max_count" not in over:
+        over["escorts.max_count"] = args.escorts
+    return with_overrides(base, over)
+
+
+def _config_from_params_file(path: str):
+    """Config leaves from a ROS params file (``/**`` and ``escort_sim`` sections)."""
+    import yaml
+
+    from escort_sim.config import ConfigError, SimConfig, leaf_types, with_overrides
+
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = yaml.safe_load(fh) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"cannot read params file {path!r}: {exc}") from None
+    flat: dict = {}
+
+    def walk(d, prefix=""):
+        for k, v in d.items():
+            if isinstance(v, dict):
+                walk(v, f"{prefix}{k}.")
+            else:
+                flat[f"{prefix}{k}"] = v
+
+    for node_name, section in data.items():
+        if node_name in ("/**", "escort_sim", "/escort_sim") and isinstance(section, dict):
+            walk(section.get("ros__parameters", {}) or {})
+    leaves = leaf_types(SimConfig)
+    return with_overrides(SimConfig(), {k: v for k, v in flat.items() if k in leaves})
+
+
 def _export_untrained(args, tmpdir: str) -> str:
     """One untrained policy for the whole team (exported once, so every escort runs the same net)."""
-    from escort_sim.config import ConfigError, SimConfig, parse_set_args, with_overrides
-
-    cfg = SimConfig()
-    try:
-        cfg = with_overrides(cfg, parse_set_args(args.set))
-    except ConfigError:
-        raise
     from escort_agent.export import export_untrained
 
     path = os.path.join(tmpdir, "untrained_policy.pt")
-    export_untrained(path, cfg, "compact")
+    export_untrained(path, launch_config(args), "compact")
     return path
 
 
@@ -287,6 +325,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.policy != "untrained" and not os.path.isfile(args.policy):
         print(f"escort-launch: error: policy file {args.policy!r} not found", file=sys.stderr)
         return 2
+    try:
+        cfg = launch_config(args)
+    except ConfigError as exc:
+        print(f"escort-launch: error: {exc}", file=sys.stderr)
+        return 2
+    if args.policy != "untrained":
+        from escort_agent.policy import PolicyError, load_policy
+
+        try:
+            load_policy(args.policy, cfg, probe=False)
+        except PolicyError as exc:
+            print(f"escort-launch: error: {exc}", file=sys.stderr)
+            return 2
     env = dict(os.environ)
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
@@ -311,6 +362,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                   "do not defend -- pass --policy PATH for a trained one)", flush=True)
         else:
             print(f"[launch] policy: {policy}", flush=True)
+        from escort_sim.config import SimConfig
+
+        if cfg.escorts.max_count != SimConfig().escorts.max_count:
+            args.max_count = cfg.escorts.max_count  # e.g. raised for --escorts 10
         try:
             children = build_children(args, policy)
         except ValueError as exc:

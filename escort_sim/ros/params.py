@@ -49,8 +49,8 @@ SIM_NODE_PARAMS: dict[str, NodeParam] = {
     "mode": NodeParam(str, "lockstep", "lockstep (wait for every escort's reply each step) or "
                       "realtime (fixed-rate timer, latest command)", lambda v: v in MODES,
                       " or ".join(MODES)),
-    "rate": NodeParam(float, 1.0, "realtime: real-time factor (1.0 = one control period of "
-                      "world.dt per wall second x 1)", _pos, "a number > 0"),
+    "rate": NodeParam(float, 1.0, "realtime: real-time factor (1.0 = one step per world.dt of "
+                      "wall time, i.e. 5 Hz; 2.0 = twice as fast)", _pos, "a number > 0"),
     "step_timeout": NodeParam(float, 1.0, "lockstep: seconds to wait for an escort's reply "
                               "before it idles for that step", _pos, "a number > 0 (seconds)"),
     "escort_timeout": NodeParam(float, 0.5, "watchdog: an escort that has not answered any scan "

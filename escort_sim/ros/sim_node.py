@@ -693,7 +693,11 @@ def main(args: Sequence[str] | None = None) -> int:
     from rclpy.utilities import remove_ros_args
 
     argv = list(sys.argv if args is None else ["escort-sim", *args])
-    rest = remove_ros_args(argv)[1:]
+    try:
+        rest = remove_ros_args(argv)[1:]
+    except Exception as exc:  # malformed --ros-args, unreadable params file
+        print(f"escort-sim: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
     if rest:
         if rest[0] in ("-h", "--help"):
             print(__doc__)
