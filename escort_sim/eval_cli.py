@@ -16,7 +16,7 @@ import json
 import sys
 import time
 
-from .baselines import NoEscorts, StaticFormation, StaticFormationConfig
+from .baselines import Interceptor, NoEscorts, StaticFormation, StaticFormationConfig
 from .config import ConfigError, SimConfig, load_yaml, parse_set_args, to_dict, with_overrides
 from .evaluation import run_episodes
 from .metrics import summarize, summary_table
@@ -28,7 +28,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="escort-eval", description=__doc__.split("\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--controller", required=True,
-                   help="'static', 'none', or the path of an exported TorchScript policy (.pt)")
+                   help="'static', 'none', 'interceptor' (privileged expert), or the path of an exported "
+                        "TorchScript policy (.pt)")
     p.add_argument("--escorts", type=int, default=None,
                    help=f"team size (default: escorts.count = {SimConfig().escorts.count}; 0 for 'none')")
     p.add_argument("--obstacles", type=int, default=None,
@@ -71,6 +72,8 @@ def make_controller(name: str, cfg: SimConfig, args: argparse.Namespace):
                                                                                       "radius": args.formation_radius}
     if name == "none":
         return NoEscorts(), {"name": "none"}
+    if name == "interceptor":
+        return Interceptor(), {"name": "interceptor", "privileged": True}
     from escort_agent.policy import PolicyError, TorchPolicyController, load_policy  # torch only when needed
 
     try:
@@ -94,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
         if not 0 <= args.seed < 2**63:
             raise ConfigError(f"--seed={args.seed} is invalid: expected an integer in [0, 2**63)")
         cfg = resolve_config(args)
-        if args.controller not in ("static", "none") and cfg.escorts.count == 0:
+        if args.controller not in ("static", "none", "interceptor") and cfg.escorts.count == 0:
             raise ConfigError("a policy needs at least one escort: --escorts must be >= 1")
         controller, desc = make_controller(args.controller, cfg, args)
     except (ConfigError, ValueError) as exc:

@@ -126,10 +126,13 @@ def build_recording(path: str, *, flush_period_ns: int = 1_000_000_000,
     doctor = doctor or {}
 
     jitter = np.random.default_rng(11)
+    last_rx: dict[str, int] = {}
 
     def put(topic: str, msg: Any, t: int) -> None:
-        if receive_clock:
-            t = 1_700_000_000 * 10**9 + t + int(jitter.integers(0, 3_000_000))
+        if receive_clock:  # jittered, but in order per topic (DDS keeps a writer's order)
+            t = max(1_700_000_000 * 10**9 + t + int(jitter.integers(0, 3_000_000)),
+                    last_rx.get(topic, 0) + 1)
+            last_rx[topic] = t
         rec.write(topic, msg, t)
         out.append((topic, msg, t))
 

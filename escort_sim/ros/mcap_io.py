@@ -583,21 +583,22 @@ def _xy(pose: Any) -> tuple[float, float]:
 
 
 def stamp_ns(msg: Any, fallback: int) -> int:
-    """``msg.header.stamp`` in ns, or ``fallback`` when the message has no (or a zero) stamp."""
+    """``msg.header.stamp`` in ns (0 is a valid stamp: the sim's first step), or ``fallback``
+    when the message has no header."""
     header = getattr(msg, "header", None)
     if header is None:
         return fallback
-    t = int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
-    return t if t != 0 else fallback
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
 
 
-def load_timeline(rec: Recording) -> Timeline:
+def load_timeline(rec: Recording, *, use_log_time: bool = False) -> Timeline:
     """Frames (payload, obstacles, escorts) and events of a recording, in time order.
 
     States are keyed by their ``header.stamp`` (the sim stamps every message of one step alike),
     so recordings made by the sim (log time = stamp) and by ``escort-record`` (log time =
-    receive time) pair the same way. Several payload states with one stamp (a terminal state
-    and the next episode's reset state) pair by rank: payload #i with obstacles #i. Events are
+    receive time) pair the same way (``use_log_time``, or a publisher that never stamps: key by
+    log time). Several payload states with one stamp (a terminal state and the next episode's
+    reset state) pair by rank in write/receive order: payload #i with obstacles #i. Events are
     placed at their log time when log times are the stamps, else at their ``"t"`` (seconds)."""
     import numpy as np
     from escort_msgs_py import topics as T
@@ -624,7 +625,7 @@ def load_timeline(rec: Recording) -> Timeline:
             if isinstance(ev, dict):
                 raw_events.append((log_ns, ev))
             continue
-        t = stamp_ns(msg, log_ns)
+        t = log_ns if use_log_time else stamp_ns(msg, log_ns)
         if topic == T.PAYLOAD_ODOM:
             payload.append((t, order, _xy(msg.pose.pose)))
             total += 1
@@ -635,6 +636,9 @@ def load_timeline(rec: Recording) -> Timeline:
         else:
             k = escort_odom[topic]
             escorts.setdefault(t, {}).setdefault(k, []).append(_xy(msg.pose.pose))
+    if not use_log_time and len(payload) > 1 and all(t == 0 for t, _o, _xy in payload):
+        # a publisher that does not stamp: fall back to log times for everything
+        return load_timeline(rec, use_log_time=True)
     payload.sort(key=lambda x: (x[0], x[1]))
     frames: list[Frame] = []
     rank: dict[int, int] = {}
@@ -755,24 +759,29 @@ def split_episodes(tl: Timeline, config: dict[str, str]) -> list[Episode]:
         window = [f for f in frames if f.t_ns >= t0 and (t1 is None or f.t_ns <= t1)]
         ep = Episode(number=num, start=s[1] if s else None, end=e[1] if e else None,
                      start_ns=t0, end_ns=t1, frames=[])
-        # at the start time keep the last frame (an earlier one is the previous episode's end)
+        # Several states at the start time: the reset state is the one the next state continues
+        # from (else the last written; an earlier one is the previous episode's end). At the end
+        # time: the state continuous with the one before (a later one is the next reset).
         at_start = [f for f in window if f.t_ns == t0]
         rest = [f for f in window if f.t_ns != t0]
+        middle = [f for f in rest if t1 is None or f.t_ns < t1]
         chosen: list[Frame] = []
         if at_start:
-            chosen.append(at_start[-1])
+            pick = at_start[-1]
+            if len(at_start) > 1 and middle:
+                cont = [f for f in at_start if _continuous(f, middle[0], max_step, size)]
+                pick = cont[-1] if cont else pick
+            chosen.append(pick)
             ep.has_reset = s is not None
         if t1 is not None and t1 != t0:
-            middle = [f for f in rest if f.t_ns < t1]
             at_end = [f for f in rest if f.t_ns == t1]
             chosen.extend(middle)
-            if at_end:
-                cand = at_end[0]
-                if not chosen or _continuous(chosen[-1], cand, max_step, size):
-                    chosen.append(cand)
-                    ep.has_terminal = True
+            cont = [f for f in at_end if not chosen or _continuous(chosen[-1], f, max_step, size)]
+            if cont:
+                chosen.append(cont[0])
+                ep.has_terminal = True
         else:
-            chosen.extend(rest)
+            chosen.extend(middle)
         ep.frames = chosen
         if ep.length is not None and ep.has_terminal:
             n_steps = len(chosen) - (1 if ep.has_reset else 0)

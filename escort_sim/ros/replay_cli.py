@@ -310,6 +310,8 @@ def analyze(rec: Recording, timeline: Timeline | None = None) -> dict[str, Any]:
                                          float(bool(r["success_recomputed"])) for r in checked]),
         "breach_time_mean": mean([r["breach_time"] for r in checked]),
         "breach_time_mean_recomputed": mean([r["breach_time_recomputed"] for r in checked]),
+        "breach_time_mean_recomputed_max": mean([
+            r.get("breach_time_recomputed_max", r["breach_time_recomputed"]) for r in checked]),
         "mismatches": sum(r["check"] == "MISMATCH" for r in rows),
     }
     events = {}
@@ -390,11 +392,14 @@ def format_report(rep: dict[str, Any]) -> str:
     if rep["episodes"]:
         lines.append("episodes:")
         lines.append(f"  {'ep':>4} {'outcome':<17} {'recomputed':<17} {'len':>5} "
-                     f"{'breach%':>8} {'recomp%':>8}  check")
+                     f"{'breach%':>8} {'recomputed%':>14}  check")
         for r in rep["episodes"]:
+            recomp = f(r["breach_time_recomputed"])
+            if r.get("breach_time_recomputed_max") is not None:  # last step's state not recorded
+                recomp += f"..{r['breach_time_recomputed_max']:.2f}"
             lines.append(f"  {r['episode']:>4} {str(r['outcome']):<17} "
                          f"{str(r['outcome_recomputed'] or '-'):<17} {str(r['length']):>5} "
-                         f"{f(r['breach_time']):>8} {f(r['breach_time_recomputed']):>8}  {r['check']}")
+                         f"{f(r['breach_time']):>8} {recomp:>14}  {r['check']}")
             for p in r["problems"]:
                 lines.append(f"         {'!' if r['check'] == 'MISMATCH' else '-'} {p}")
         s = rep["summary"]
@@ -402,8 +407,14 @@ def format_report(rep: dict[str, Any]) -> str:
         lines.append(f"success rate:  recorded {f(s['success_rate'], '{:.1%}')}   "
                      f"recomputed {f(s['success_rate_recomputed'], '{:.1%}')}   "
                      f"({s['episodes_checked']} of {s['episodes']} episodes checked)")
+        hi = s.get("breach_time_mean_recomputed_max")
         lines.append(f"breach time:   recorded {f(s['breach_time_mean'])}%   "
-                     f"recomputed {f(s['breach_time_mean_recomputed'])}%")
+                     f"recomputed {f(s['breach_time_mean_recomputed'])}"
+                     + (f"..{hi:.2f}" if hi is not None and hi != s['breach_time_mean_recomputed']
+                        else "") + "%")
+        if any(r.get("breach_time_recomputed_max") is not None for r in rep["episodes"]):
+            lines.append("               (a..b: the state after an episode's last step is not "
+                         "recorded, so that step's breach is unknown)")
     else:
         lines.append("episodes:   none (no episode_start/episode_end events)")
     lines.append(f"check:         {rep['check']}")
@@ -463,7 +474,9 @@ def build_scene(rec: Recording, ep: Episode, config: dict[str, str], *, rays: bo
     g = (ep.start or {}).get("goal")
     if isinstance(g, (list, tuple)) and len(g) == 2 and all(_num(v) is not None for v in g):
         goal = np.array([float(g[0]), float(g[1])])
-    elif ep.has_reset and Tn >= 2:
+    if goal is None:
+        goal = _goal_from_markers(rec, ep)
+    if goal is None and ep.has_reset and Tn >= 2:
         d = torus_delta(pay[1], pay[0], ph.size)
         n = float(np.hypot(*d))
         if n > 1e-9:
@@ -480,6 +493,26 @@ def build_scene(rec: Recording, ep: Episode, config: dict[str, str], *, rays: bo
                  escort_radius=ph.escort_r, goal=goal,
                  times=np.array([f.t_ns / 1e9 for f in frames]), steps=steps, rays=ray_arr,
                  max_range=ph.max_range, title=title)
+
+
+def _goal_from_markers(rec: Recording, ep: Episode) -> Any:
+    """The goal marker (namespace ``goal``) of the episode's first MarkerArray, if recorded."""
+    import numpy as np
+    from escort_msgs_py import topics as T
+
+    try:
+        from escort_msgs_py.convert import MARKER_NS_GOAL
+    except ImportError:  # pragma: no cover
+        MARKER_NS_GOAL = "goal"
+    if T.MARKERS not in rec.topics or not ep.frames:
+        return None
+    lo, hi = ep.frames[0].t_ns, ep.frames[-1].t_ns
+    for _t, msg, log_ns, _p in rec.iter_decoded([T.MARKERS]):
+        for m in msg.markers:
+            t = stamp_ns(m, log_ns)
+            if lo <= t <= hi and m.ns == MARKER_NS_GOAL and m.action == m.ADD:
+                return np.array([m.pose.position.x, m.pose.position.y])
+    return None
 
 
 def _load_rays(rec: Recording, ep: Episode, ids: list[int], col: dict[int, int]) -> Any:
@@ -798,6 +831,9 @@ def _cmd_recover(a: argparse.Namespace) -> int:
         f"torn at byte {rep.torn_at}: {rep.reason}"
     print(f"escort-replay: recovered {rep.messages} messages on {rep.channels} channels, "
           f"{rep.metadata} metadata records into {a.dst}; input: {state}", file=sys.stderr)
+    if rep.messages == 0:
+        print("escort-replay: warning: no complete message could be salvaged (the file was torn "
+              "before the first flush)", file=sys.stderr)
     if rep.dropped:
         print(f"escort-replay: warning: {rep.dropped} messages had no channel and were dropped",
               file=sys.stderr)
