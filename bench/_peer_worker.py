@@ -3,9 +3,10 @@
 Protocol: one JSON object per line on stdin, one JSON reply per line on stdout.
   {"op": "hello"}                                     -> versions
   {"op": "vmas_init", "B": 64, "N": 50, "substeps": 1} -> builds + resets + warms up the env
-  {"op": "vmas_time", "steps": k}                      -> {"seconds": wall time of k env.step calls}
+  {"op": "vmas_time", "steps": k}                      -> {"seconds": wall time of k env.step calls,
+                                                           "cpu_seconds": this process's CPU time}
   {"op": "psf_init", "N": 50, "seed": 0}               -> builds + warms up a PySocialForce sim
-  {"op": "psf_time", "steps": k}                       -> {"seconds": wall time of k sim.step() calls}
+  {"op": "psf_time", "steps": k}                       -> {"seconds", "cpu_seconds" of k step_once calls}
   {"op": "quit"}
 Errors come back as {"error": "..."}. Nothing else is written to stdout (PySocialForce's logging
 is silenced; it is imported in a temporary working directory because it writes ./file.log).
@@ -84,11 +85,11 @@ def _vmas_time(msg):
     env, zeros = _STATE["vmas"]
     k = int(msg["steps"])
     with torch.no_grad():
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(k):
             env.step(zeros)
-        dt = time.perf_counter() - t0
-    return {"seconds": dt}
+        dt, dc = time.perf_counter() - t0, time.process_time() - c0
+    return {"seconds": dt, "cpu_seconds": dc}
 
 
 def _psf_init(msg):
@@ -105,16 +106,16 @@ def _psf_init(msg):
     sim = psf.Simulator(state, groups=None, obstacles=None)
     sim.step(int(msg.get("warmup", 3)))  # numba compiles its helpers on the first call
     _STATE["psf"] = sim
-    return {"n": n}
+    return {"n": n, "step_width": float(sim.peds.step_width)}
 
 
 def _psf_time(msg):
     sim = _STATE["psf"]
     k = int(msg["steps"])
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(k):
         sim.step_once()
-    return {"seconds": time.perf_counter() - t0}
+    return {"seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - c0}
 
 
 OPS = {"hello": _hello, "vmas_init": _vmas_init, "vmas_time": _vmas_time, "psf_init": _psf_init,

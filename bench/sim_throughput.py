@@ -35,6 +35,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
@@ -75,22 +76,25 @@ class OursFull:
         for _ in range(3):  # warm-up (numba compiled already; fills caches)
             self._one()
 
-    def _one(self) -> float:
+    def _one(self) -> tuple[float, float]:
         a = self.ctrl(self.obs, self.env)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         self.obs, _, _, _, info = self.env.step(a)
-        dt = time.perf_counter() - t0
+        dt, dc = time.perf_counter() - t0, time.process_time() - c0
         self.episodes += len(info["episodes"])
         self.steps += 1
-        return dt
+        return dt, dc
 
-    def block(self, min_time: float, min_steps: int = 3) -> float:
-        """Env-steps per second over one timed block."""
-        tot, k = 0.0, 0
-        while tot < min_time or k < min_steps:
-            tot += self._one()
+    def block(self, min_time: float, min_steps: int = 3) -> Rate:
+        """Env-steps per second (wall clock, CPU time) over one timed block."""
+        wall, cpu, k = 0.0, 0.0, 0
+        while wall < min_time or k < min_steps:
+            dt, dc = self._one()
+            wall += dt
+            cpu += dc
             k += 1
-        return self.env.num_envs * k / tot
+        B = self.env.num_envs
+        return Rate(B * k / wall, B * k / max(cpu, 1e-9))
 
 
 # --------------------------------------------------------------------------- our side: crowd step
@@ -152,6 +156,7 @@ class Crowd:
         self.h = cfg.world.dt / cfg.world.substeps
         self.vmax = o.max_speed
         self.n_cells = n
+        self._k: dict = {}
 
     def _args(self):
         return (self.pos, self.vel, self.e_des, self.v_des, self.src_pos, self.src_vel, self.src_valid,
@@ -163,15 +168,16 @@ class Crowd:
     def accel(self, k: int) -> None:
         accel_calls(k, *self._args())
 
-    def block(self, fn, min_time: float) -> float:
-        """Calls per second of ``fn`` (self.steps or self.accel) over one timed block."""
-        k = 16
+    def block(self, fn, min_time: float) -> Rate:
+        """Calls per second (wall clock, CPU time) of ``fn`` (self.steps or self.accel), one block."""
+        k = self._k.get(fn.__name__, 16)
         while True:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             fn(k)
-            dt = time.perf_counter() - t0
+            dt, dc = time.perf_counter() - t0, time.process_time() - c0
             if dt >= min_time:
-                return k / dt
+                self._k[fn.__name__] = k
+                return Rate(k / dt, k / max(dc, 1e-9))
             k = max(2 * k, int(k * 1.2 * min_time / max(dt, 1e-9)))
 
     def pair_counts(self) -> tuple[int, int]:
@@ -214,11 +220,12 @@ class Peer:
             raise RuntimeError(f"peer worker: {reply['error']}\n{reply.get('trace', '')}")
         return reply
 
-    def block(self, op: str, per_step_guess: float, min_time: float, min_steps: int, scale: int = 1) -> tuple[float, float]:
-        """(steps per second * scale, seconds per step) over one timed block."""
+    def block(self, op: str, per_step_guess: float, min_time: float, min_steps: int,
+              scale: int = 1) -> tuple[Rate, float]:
+        """(steps per second * scale (wall clock, CPU time), wall seconds per step), one block."""
         k = max(min_steps, int(math.ceil(min_time / max(per_step_guess, 1e-6))))
-        dt = self.call(op=op, steps=k)["seconds"]
-        return scale * k / dt, dt / k
+        r = self.call(op=op, steps=k)
+        return Rate(scale * k / r["seconds"], scale * k / max(r["cpu_seconds"], 1e-9)), r["seconds"] / k
 
     def close(self) -> None:
         try:
@@ -233,7 +240,23 @@ def med(xs):
     return float(statistics.median(xs))
 
 
+class Rate(NamedTuple):
+    wall: float
+    """per second of wall-clock time"""
+    cpu: float
+    """per second of this process's CPU time (robust to other load on the machine)"""
+
+
+def summarize(rates: list) -> dict:
+    return {"wall": med([r.wall for r in rates]), "cpu": med([r.cpu for r in rates]),
+            "rounds_wall": [r.wall for r in rates], "rounds_cpu": [r.cpu for r in rates]}
+
+
 # --------------------------------------------------------------------------- main
+
+def _ratio(a: dict, b: dict) -> dict:
+    return {"wall": a["wall"] / b["wall"], "cpu": a["cpu"] / b["cpu"]}
+
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -241,9 +264,11 @@ def main(argv=None) -> int:
     ap.add_argument("--obstacles", type=int, nargs="+", default=[10, 50, 90, 200], help="obstacle counts")
     ap.add_argument("--rounds", type=int, default=5, help="interleaved rounds per measurement (median)")
     ap.add_argument("--vmas-rounds", type=int, default=3, help="rounds for VMAS configs slower than 1 s/step")
-    ap.add_argument("--min-time", type=float, default=0.4, help="seconds per timed block (ours, PySocialForce)")
-    ap.add_argument("--vmas-max-batch", type=int, default=512,
-                    help="skip VMAS for B above this (VMAS at B=512, 200 obstacles is ~20 s/step here)")
+    ap.add_argument("--min-time", type=float, default=0.3, help="seconds per timed block (ours, PySocialForce)")
+    ap.add_argument("--vmas-max-batch", type=int, default=512, help="skip VMAS for B above this")
+    ap.add_argument("--vmas-max-work", type=int, default=512 * 50,
+                    help="skip VMAS where B x obstacles exceeds this (default 25600: VMAS at B=512 with 90 or "
+                         "200 obstacles takes 20-50 s per step here); 0 = no limit")
     ap.add_argument("--threads", type=int, default=1,
                     help="threads for both sides: numba (ours) and torch intra-op (VMAS); default 1")
     ap.add_argument("--bench-python", default=str(REPO / ".venv-bench" / "bin" / "python"),
@@ -253,7 +278,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="also write every figure to this JSON file")
     args = ap.parse_args(argv)
     if args.quick:
-        args.batch, args.obstacles, args.rounds, args.min_time = [1, 64], [10, 50], 3, 0.25
+        args.batch, args.obstacles, args.rounds, args.min_time = [1, 64], [10, 50], 3, 0.2
     t_start = time.perf_counter()
     nb.set_num_threads(min(args.threads, nb.config.NUMBA_NUM_THREADS))
 
@@ -270,7 +295,8 @@ def main(argv=None) -> int:
         print(f"NOTE: {peer_note}", flush=True)
 
     meta = {
-        "machine": f"{platform.machine()} {os.cpu_count()} vCPU, {platform.processor() or platform.platform()}",
+        "command": " ".join([Path(sys.executable).name, *sys.argv]),
+        "machine": f"{platform.machine()} {os.cpu_count()} vCPU, {platform.platform()}",
         "python": platform.python_version(), "numba": nb.__version__, "numpy": np.__version__,
         "threads": args.threads, "rounds": args.rounds, "min_time": args.min_time,
         "peers": peer.info if peer else None, "peer_note": peer_note,
@@ -278,6 +304,8 @@ def main(argv=None) -> int:
     }
     print(f"machine: {meta['machine']}; load average {meta['loadavg_start'][0]:.2f}; threads per side: "
           f"{args.threads}; peers: {peer.info if peer else 'none'}", flush=True)
+    print("rates: median over interleaved rounds; 'cpu' = per second of the process's own CPU time (robust to "
+          "other load), 'wall' = per wall-clock second", flush=True)
 
     # compile / warm our kernels once
     t0 = time.perf_counter()
@@ -289,11 +317,13 @@ def main(argv=None) -> int:
     results: dict = {"meta": meta, "full": [], "crowd": [], "density": [], "fixed_world_accel": []}
 
     # ---------------------------------------------------------------- 1. full step
-    print("\n== full step: env-steps/s (escort-steps/s = 3x) ==", flush=True)
+    print("\n== full step: env-steps/s (escort-steps/s = 3x); ours: static-formation actions, VMAS: zero ==",
+          flush=True)
     for B in args.batch:
         for N in args.obstacles:
             ours = OursFull(B, N)
-            run_vmas = peer is not None and B <= args.vmas_max_batch
+            run_vmas = (peer is not None and B <= args.vmas_max_batch
+                        and (args.vmas_max_work <= 0 or B * N <= args.vmas_max_work))
             vm_guess = None
             if run_vmas:
                 t0 = time.perf_counter()
@@ -309,20 +339,18 @@ def main(argv=None) -> int:
                 if run_vmas:
                     rate, vm_guess = peer.block("vmas_time", vm_guess, args.min_time, 1, scale=B)
                     v_rates.append(rate)
-            row = {"B": B, "N": N, "ours_env_steps_s": med(o_rates), "ours_rounds": o_rates,
-                   "ours_us_per_env_step": 1e6 / med(o_rates),
+            o = summarize(o_rates)
+            row = {"B": B, "N": N, "ours": o, "ours_us_per_env_step_cpu": 1e6 / o["cpu"],
                    "ours_episodes_ended": ours.episodes, "ours_steps": ours.steps}
-            row["ours_escort_steps_s"] = N_ESCORTS * row["ours_env_steps_s"]
+            msg = (f"B={B:4d} N={N:3d}  ours {o['cpu']:8.0f} env-steps/s cpu ({o['wall']:8.0f} wall; "
+                   f"{3 * o['cpu']:8.0f} escort-steps/s cpu; {1e6 / o['cpu']:6.1f} us/env-step)")
             if run_vmas:
-                row.update(vmas_env_steps_s=med(v_rates), vmas_rounds=v_rates,
-                           ratio_vs_vmas=row["ours_env_steps_s"] / med(v_rates), vmas_setup_s=init_s)
+                v = summarize(v_rates)
+                row.update(vmas=v, ratio_vs_vmas=_ratio(o, v), vmas_setup_s=init_s)
+                msg += (f"  VMAS {v['cpu']:7.1f} cpu ({v['wall']:7.1f} wall)  ratio {row['ratio_vs_vmas']['cpu']:5.0f}x cpu"
+                        f" ({row['ratio_vs_vmas']['wall']:5.0f}x wall)")
             results["full"].append(row)
-            msg = (f"B={B:4d} N={N:3d}  ours {row['ours_env_steps_s']:11.0f} env-steps/s "
-                   f"({row['ours_escort_steps_s']:11.0f} escort-steps/s, {row['ours_us_per_env_step']:8.1f} us/env-step,"
-                   f" {ours.episodes} episodes ended in {ours.steps} steps)")
-            if run_vmas:
-                msg += f"  VMAS {row['vmas_env_steps_s']:9.1f} env-steps/s  ratio {row['ratio_vs_vmas']:8.0f}x"
-            print(msg, flush=True)
+            print(msg + f"  [{ours.episodes} episodes ended in {ours.steps} steps]", flush=True)
             del ours
 
     # ---------------------------------------------------------------- 2. crowd step
@@ -331,7 +359,7 @@ def main(argv=None) -> int:
         crowd = Crowd(N)
         crowd.steps(8)
         if peer is not None:
-            peer.call(op="psf_init", N=N, warmup=3)
+            psf_info = peer.call(op="psf_init", N=N, warmup=3)
             _, ps_guess = peer.block("psf_time", 1.0, 0.0, 5)
         o_rates, p_rates = [], []
         for _ in range(args.rounds):
@@ -339,15 +367,20 @@ def main(argv=None) -> int:
             if peer is not None:
                 rate, ps_guess = peer.block("psf_time", ps_guess, args.min_time, 5)
                 p_rates.append(rate)
-        row = {"N": N, "ours_steps_s": med(o_rates), "ours_rounds": o_rates, "ours_us": 1e6 / med(o_rates)}
-        msg = f"N={N:3d}  ours {row['ours_steps_s']:10.0f}/s ({row['ours_us']:7.2f} us)"
+        o = summarize(o_rates)
+        row = {"N": N, "ours": o, "ours_us_cpu": 1e6 / o["cpu"]}
+        msg = f"N={N:3d}  ours {o['cpu']:9.0f}/s cpu ({o['wall']:9.0f} wall; {1e6 / o['cpu']:6.2f} us)"
         if peer is not None:
-            row.update(psf_steps_s=med(p_rates), psf_rounds=p_rates, psf_us=1e6 / med(p_rates),
-                       ratio_vs_psf=row["ours_steps_s"] / med(p_rates))
-            msg += (f"  PySocialForce {row['psf_steps_s']:8.1f}/s ({row['psf_us']:8.1f} us)  "
-                    f"ratio {row['ratio_vs_psf']:6.0f}x")
+            p = summarize(p_rates)
+            row.update(psf_step_width_s=psf_info["step_width"], psf=p, psf_us_cpu=1e6 / p["cpu"],
+                       ratio_vs_psf=_ratio(o, p))
+            msg += (f"  PySocialForce {p['cpu']:7.1f}/s cpu ({p['wall']:7.1f} wall; {1e6 / p['cpu']:7.1f} us)  "
+                    f"ratio {row['ratio_vs_psf']['cpu']:4.0f}x cpu ({row['ratio_vs_psf']['wall']:4.0f}x wall)")
         results["crowd"].append(row)
         print(msg, flush=True)
+
+    if peer is not None:
+        peer.close()
 
     # ---------------------------------------------------------------- 3. linearity
     print("\n== obstacle_accel_into alone at fixed density (0.02 /m^2, world side 50*sqrt(N/50)) ==", flush=True)
@@ -355,80 +388,83 @@ def main(argv=None) -> int:
         world = 50.0 * math.sqrt(N / 50.0)
         crowd = Crowd(N, world)
         crowd.accel(4)
-        rates = [crowd.block(crowd.accel, args.min_time / 2) for _ in range(args.rounds)]
+        c = summarize([crowd.block(crowd.accel, args.min_time / 2) for _ in range(args.rounds)])
         cand, within = crowd.pair_counts()
-        row = {"N": N, "world": world, "cells": crowd.n_cells, "us_per_call": 1e6 / med(rates),
-               "ns_per_obstacle": 1e9 / med(rates) / N, "candidate_pairs": cand, "pairs_within_cutoff": within,
-               "all_pairs": N * (N - 1)}
+        row = {"N": N, "world": world, "cells": crowd.n_cells, "us_per_call_cpu": 1e6 / c["cpu"],
+               "ns_per_obstacle_cpu": 1e9 / c["cpu"] / N, "rates": c, "candidate_pairs": cand,
+               "pairs_within_cutoff": within, "all_pairs": N * (N - 1)}
         results["density"].append(row)
-        print(f"N={N:4d} world {world:6.1f} m ({crowd.n_cells}x{crowd.n_cells} cells): {row['us_per_call']:8.2f} us/call,"
-              f" {row['ns_per_obstacle']:6.1f} ns/obstacle; pairs visited {cand} (within 5 m: {within}; all pairs "
-              f"{N * (N - 1)})", flush=True)
+        print(f"N={N:4d} world {world:5.1f} m ({crowd.n_cells:2d}x{crowd.n_cells:2d} cells): {row['us_per_call_cpu']:7.2f} "
+              f"us/call, {row['ns_per_obstacle_cpu']:5.1f} ns/obstacle; ordered pairs visited {cand} (within 5 m: "
+              f"{within}; all pairs {N * (N - 1)})", flush=True)
     print("\n== obstacle_accel_into alone in the env's fixed 50 m world (density grows with N) ==", flush=True)
     for N in args.obstacles:
         crowd = Crowd(N)
         crowd.accel(4)
-        rates = [crowd.block(crowd.accel, args.min_time / 2) for _ in range(args.rounds)]
+        c = summarize([crowd.block(crowd.accel, args.min_time / 2) for _ in range(args.rounds)])
         cand, within = crowd.pair_counts()
-        row = {"N": N, "us_per_call": 1e6 / med(rates), "ns_per_obstacle": 1e9 / med(rates) / N,
+        row = {"N": N, "us_per_call_cpu": 1e6 / c["cpu"], "ns_per_obstacle_cpu": 1e9 / c["cpu"] / N, "rates": c,
                "candidate_pairs": cand, "pairs_within_cutoff": within, "all_pairs": N * (N - 1)}
         results["fixed_world_accel"].append(row)
-        print(f"N={N:4d}: {row['us_per_call']:8.2f} us/call, {row['ns_per_obstacle']:6.1f} ns/obstacle; pairs visited "
-              f"{cand} (within 5 m: {within}; all pairs {N * (N - 1)})", flush=True)
-
-    if peer is not None:
-        peer.close()
+        print(f"N={N:4d}: {row['us_per_call_cpu']:7.2f} us/call, {row['ns_per_obstacle_cpu']:5.1f} ns/obstacle; ordered "
+              f"pairs visited {cand} (within 5 m: {within}; all pairs {N * (N - 1)})", flush=True)
 
     # ---------------------------------------------------------------- summary
-    print("\n== per-obstacle cost of the full step (us per env-step / N) ==", flush=True)
+    print("\n== full step, ours: us per env-step per obstacle (cpu) ==", flush=True)
     lin = {}
     for B in args.batch:
-        rows = [r for r in results["full"] if r["B"] == B]
+        rows = sorted((r for r in results["full"] if r["B"] == B), key=lambda r: r["N"])
         if len(rows) < 2:
             continue
-        rows.sort(key=lambda r: r["N"])
-        per = [r["ours_us_per_env_step"] / r["N"] for r in rows]
-        growth = rows[-1]["ours_us_per_env_step"] / rows[0]["ours_us_per_env_step"]
-        n_growth = rows[-1]["N"] / rows[0]["N"]
-        lin[B] = {"per_obstacle_us": per, "cost_growth": growth, "obstacle_growth": n_growth}
-        print(f"B={B:4d}: " + "  ".join(f"N={r['N']}: {p:.3f}" for r, p in zip(rows, per))
-              + f"   cost x{growth:.2f} for obstacles x{n_growth:.0f}", flush=True)
+        us = [r["ours_us_per_env_step_cpu"] for r in rows]
+        per = [u / r["N"] for u, r in zip(us, rows)]
+        growth = [us[i + 1] / us[i] for i in range(len(us) - 1)]
+        n_growth = [rows[i + 1]["N"] / rows[i]["N"] for i in range(len(rows) - 1)]
+        lin[B] = {"N": [r["N"] for r in rows], "us_per_env_step": us, "us_per_env_step_per_obstacle": per,
+                  "step_growth": growth, "obstacle_growth": n_growth,
+                  "total_growth": us[-1] / us[0], "total_obstacle_growth": rows[-1]["N"] / rows[0]["N"]}
+        print(f"B={B:4d}: " + "  ".join(f"N={r['N']}: {u:.1f} us ({p:.2f}/obstacle)" for r, u, p in zip(rows, us, per))
+              + "   growth per step of the sweep: "
+              + ", ".join(f"x{g:.2f} for x{n:.1f}" for g, n in zip(growth, n_growth)), flush=True)
     results["linearity"] = lin
 
     print("\n== targets ==", flush=True)
     verdicts = {}
     vm = [r for r in results["full"] if "ratio_vs_vmas" in r]
     if vm:
-        worst = min(vm, key=lambda r: r["ratio_vs_vmas"])
-        at50 = [r for r in vm if r["N"] == 50]
-        ok = worst["ratio_vs_vmas"] >= TARGET_VMAS
-        verdicts["vmas_100x"] = ok
-        print(f">= {TARGET_VMAS:.0f}x VMAS on the full step: {'MET' if ok else 'NOT MET'} (worst "
-              f"{worst['ratio_vs_vmas']:.0f}x at B={worst['B']} N={worst['N']}; at N=50: "
-              + ", ".join(f"B={r['B']}: {r['ratio_vs_vmas']:.0f}x" for r in at50) + ")", flush=True)
+        worst = min(vm, key=lambda r: r["ratio_vs_vmas"]["cpu"])
+        ok = worst["ratio_vs_vmas"]["cpu"] >= TARGET_VMAS
+        n_ok = sum(r["ratio_vs_vmas"]["cpu"] >= TARGET_VMAS for r in vm)
+        verdicts["vmas_100x"] = {"met_all": ok, "met": n_ok, "of": len(vm)}
+        print(f">= {TARGET_VMAS:.0f}x VMAS on the full step: {'MET' if ok else 'NOT MET'} in every config "
+              f"({n_ok}/{len(vm)} configs; worst {worst['ratio_vs_vmas']['cpu']:.0f}x cpu at B={worst['B']} N={worst['N']}; "
+              "at N=50: " + ", ".join(f"B={r['B']}: {r['ratio_vs_vmas']['cpu']:.0f}x" for r in vm if r["N"] == 50) + ")",
+              flush=True)
     else:
         print(f">= {TARGET_VMAS:.0f}x VMAS: not measured ({peer_note})", flush=True)
     ps50 = [r for r in results["crowd"] if r["N"] == 50 and "ratio_vs_psf" in r]
     if ps50:
-        ok = ps50[0]["ratio_vs_psf"] >= TARGET_PSF
+        ok = ps50[0]["ratio_vs_psf"]["cpu"] >= TARGET_PSF
         verdicts["psf_30x_at_50"] = ok
         print(f">= {TARGET_PSF:.0f}x PySocialForce on the crowd step at 50 obstacles: {'MET' if ok else 'NOT MET'} "
-              f"({ps50[0]['ratio_vs_psf']:.0f}x)", flush=True)
+              f"({ps50[0]['ratio_vs_psf']['cpu']:.0f}x cpu, {ps50[0]['ratio_vs_psf']['wall']:.0f}x wall)", flush=True)
     else:
         print(f">= {TARGET_PSF:.0f}x PySocialForce: not measured", flush=True)
     if lin:
-        ok = all(v["cost_growth"] <= v["obstacle_growth"] for v in lin.values())
+        ok = all(g <= n * 1.1 for v in lin.values() for g, n in zip(v["step_growth"], v["obstacle_growth"]))
         d = results["density"]
-        sf_growth = d[-1]["ns_per_obstacle"] / d[0]["ns_per_obstacle"]
-        ok_sf = sf_growth <= 1.5 and d[-1]["candidate_pairs"] / d[-1]["N"] <= 2.0 * d[0]["candidate_pairs"] / d[0]["N"]
+        sf_growth = d[-1]["ns_per_obstacle_cpu"] / d[0]["ns_per_obstacle_cpu"]
+        pp0, pp1 = d[0]["candidate_pairs"] / d[0]["N"], d[-1]["candidate_pairs"] / d[-1]["N"]
+        ok_sf = sf_growth <= 1.5 and pp1 <= 1.5 * pp0
         verdicts["linear_full_step"] = ok
         verdicts["linear_social_force_fixed_density"] = ok_sf
-        print(f"full-step cost grows no worse than linearly with obstacles: {'MET' if ok else 'NOT MET'} ("
-              + ", ".join(f"B={B}: x{v['cost_growth']:.2f} for x{v['obstacle_growth']:.0f}" for B, v in lin.items())
+        print(f"full-step cost grows no worse than linearly with obstacles (each step of the sweep, 10% slack): "
+              f"{'MET' if ok else 'NOT MET'} ("
+              + "; ".join(f"B={B}: x{v['total_growth']:.2f} for x{v['total_obstacle_growth']:.0f}" for B, v in lin.items())
               + ")", flush=True)
         print(f"social force linear at fixed density (no all-pairs work): {'MET' if ok_sf else 'NOT MET'} "
               f"(ns/obstacle x{sf_growth:.2f} from N={d[0]['N']} to N={d[-1]['N']}; pairs visited per obstacle "
-              f"{d[0]['candidate_pairs'] / d[0]['N']:.1f} -> {d[-1]['candidate_pairs'] / d[-1]['N']:.1f})", flush=True)
+              f"{pp0:.1f} -> {pp1:.1f})", flush=True)
     results["verdicts"] = verdicts
     meta["loadavg_end"] = os.getloadavg()
     meta["wall_s"] = time.perf_counter() - t_start

@@ -134,6 +134,23 @@ class EscortEnv:
         self._needs_reset = False
         return self.obs
 
+    def start_next_episode(self, env_index: int = 0) -> bool:
+        """With ``auto_reset=False``: start env b's next episode (id + B) once the caller has
+        read the final state of the one that ended. The team is the config's (``spawn_escorts``)
+        or the slots active now. Returns False if ``num_episodes`` is exhausted (env stays idle)."""
+        b = self._check_env(env_index)
+        nxt = int(self.episode_ids[b]) + self.num_envs
+        if self.num_episodes is not None and nxt >= self.num_episodes:
+            self.idle[b] = True
+            return False
+        self.episode_ids[b] = nxt
+        team = self._team.copy() if self.spawn_escorts else self.active.copy()
+        mask = np.zeros(self.num_envs, np.bool_)
+        mask[b] = True
+        self.idle[b] = False
+        kernels.reset_kernel(mask, team, np.uint64(self.seed), self.episode_ids, self._S, self.params)
+        return True
+
     def step(self, actions: np.ndarray):
         """Advance every non-idle env one control period.
 

@@ -415,3 +415,28 @@ def test_kernels_python_path_matches_compiled():
     for key in ("pos", "esc", "rew"):
         assert np.allclose(np.asarray(a[key]), np.asarray(b[key]), atol=1e-3), key
     assert np.allclose(np.asarray(a["obs"]), np.asarray(b["obs"]), atol=1e-3)
+
+
+def test_manual_reset_matches_auto_reset():
+    """auto_reset=False + start_next_episode (the ROS sim: publish the final state first) gives the
+    same episodes as auto-reset."""
+    cfg = cfg_of(**{"escorts.count": 2, "obstacles.count": 30, "episode.max_steps": 40})
+    auto = EscortEnv(cfg, 1, seed=4)
+    manual = EscortEnv(cfg, 1, seed=4, auto_reset=False, num_episodes=3)
+    auto.reset()
+    manual.reset()
+    a = zero_actions(auto)
+    ended = []
+    for _ in range(200):
+        _, _, _, _, ia = auto.step(a)
+        _, _, _, _, im = manual.step(a)
+        assert [r.to_dict() for r in ia["episodes"]] == [r.to_dict() for r in im["episodes"]]
+        if im["done"][0]:
+            ended.append(im["episodes"][0].episode_id)
+            assert manual.idle[0]
+            more = manual.start_next_episode(0)
+            assert more == (len(ended) < 3)
+            if not more:
+                break
+        assert np.array_equal(auto.state.obstacle_pos, manual.state.obstacle_pos)
+    assert ended == [0, 1, 2]

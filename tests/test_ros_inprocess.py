@@ -115,7 +115,7 @@ class FakeEscort:
     """A hand-written escort: answers each scan triple with ``reply(n, stamp) ->`` ``None`` (stay
     silent), ``(vx, vy)``, or ``(vx, vy, stamp_override)``."""
 
-    def __init__(self, h: Harness, k: int, reply, *, stamped: bool = False) -> None:
+    def __init__(self, h: Harness, k: int, reply, *, stamped: bool = False, dedupe: bool | None = None) -> None:
         from geometry_msgs.msg import Twist, TwistStamped
         from sensor_msgs.msg import LaserScan
 
@@ -124,6 +124,8 @@ class FakeEscort:
         self.node = h.add(rclpy.create_node(topics.escort_node_name(k), namespace=topics.escort_ns(k),
                                             context=h.ctx))
         self.k, self.reply, self.stamped, self.n = k, reply, stamped, 0
+        # a plain-Twist escort must answer each stamp once (re-sent triples are ignored)
+        self.dedupe = (not stamped) if dedupe is None else dedupe
         self.sync = ExactStampSync(3)
         self.stamps: list[int] = []
         if stamped:
@@ -138,6 +140,8 @@ class FakeEscort:
             st = convert.nanoseconds_from_stamp(msg.header.stamp)
             triple = self.sync.add(i, st, msg)
             if triple is None:
+                return
+            if self.dedupe and self.stamps and self.stamps[-1] == st:
                 return
             self.stamps.append(st)
             out = self.reply(self.n, st)
@@ -329,7 +333,7 @@ def test_plain_twist_owed_reply_after_timeout(harness):
 
 def test_stamped_late_and_stale_answers_rejected(harness):
     """A TwistStamped echoing an older step is 'late', one naming no published step is 'stale';
-    neither is applied, and the step waits for the right one."""
+    neither is applied; the sim re-sends the triple and the right answer follows."""
     def reply(n, st):
         if n == 4:
             return (3.0, 0.0, st - sim.dt_ns)  # the previous step's stamp
@@ -342,7 +346,7 @@ def test_stamped_late_and_stale_answers_rejected(harness):
     assert spin_until(harness.ex, lambda: sim.steps >= 10, 20.0)
     link = sim.links[0]
     assert link.rejected.get("late") == 1 and link.rejected.get("stale") == 1
-    assert sim.step_timeouts == 2  # the two bad answers did not count: those steps timed out
+    assert sim.step_timeouts == 0 and sim.resends == 2  # each bad answer: one re-sent triple
     assert float(np.abs(sim.env.state.escort_vel[0, 0]).max()) < 0.2 + 1e-4
 
 
@@ -353,7 +357,7 @@ def test_hung_escort_removed_by_watchdog_and_rejoins(harness, policy):
     state = {"hung": False}
     sim = make_sim(harness, wait_for_escorts=2, escort_timeout=0.4, step_timeout=2.0)
     make_agent(harness, 0, policy)
-    FakeEscort(harness, 1, lambda n, st: None if state["hung"] else (0.0, 0.0))
+    fake = FakeEscort(harness, 1, lambda n, st: None if state["hung"] else (0.0, 0.0))
     assert spin_until(harness.ex, lambda: sim.started and sim.steps >= 10, 30.0)
     episode = int(sim.env.episode_ids[0])
     state["hung"] = True
@@ -369,15 +373,9 @@ def test_hung_escort_removed_by_watchdog_and_rejoins(harness, policy):
     if int(sim.env.episode_ids[0]) == episode:
         assert not [e for e in sim.event_log if e["kind"] == events.EPISODE_END]
     # it comes back to life: its next answer makes it rejoin (a fresh spawn)
+    assert sim.links[1].state == "evicted"
     state["hung"] = False
-    fake_pub_node = [n for n in harness.nodes if getattr(n, "get_namespace", lambda: "")() == "/escort_1"][0]
-    from geometry_msgs.msg import Twist
-
-    fake_pub_node.create_publisher  # (the fake only answers scans; poke it once)
-    sim_link = sim.links[1]
-    assert sim_link.state == "evicted"
-    pub = [p for p in fake_pub_node.publishers if p.topic_name == "/escort_1/cmd_vel"][0]
-    pub.publish(Twist())
+    fake.pub.publish(convert.make_twist(0.0, 0.0))
     assert spin_until(harness.ex, lambda: bool(sim.env.active[0, 1]), 3.0)
     joined = [e for e in sim.event_log if e["kind"] == events.ESCORT_JOINED and e["escort"] == 1]
     assert len(joined) == 2

@@ -165,6 +165,8 @@ class EscortAgentNode(Node):
         self.triples = 0
         self.resets = 0
         self.bad_scans = 0
+        self.duplicates = 0
+        self._last_msg = None
         self.last_action = np.zeros(2, np.float32)
         self.frame_id = topics.base_frame(k)
         cmd_q = qos.cmd_qos(liveliness_lease_s=AGENT_LIVELINESS_LEASE_S)
@@ -196,6 +198,14 @@ class EscortAgentNode(Node):
     def _on_triple(self, msgs) -> None:
         st = msgs[0].header.stamp
         stamp_ns = st.sec * NS + st.nanosec
+        if stamp_ns == self._last_stamp_ns:
+            # The simulator re-sent a triple whose answer it has not seen (lost to discovery):
+            # answer again, unchanged. A plain Twist cannot say which step it answers, so a
+            # plain-Twist escort answers each stamp exactly once.
+            self.duplicates += 1
+            if self.stamped and self._last_msg is not None:
+                self._pub.publish(self._last_msg)
+            return
         try:
             convert.scans_to_array(msgs, self.n_beams, self.max_range, out=self._ranges)
         except ValueError as exc:
@@ -214,9 +224,11 @@ class EscortAgentNode(Node):
         vx, vy, _status = convert.sanitize_velocity(float(act[0]), float(act[1]), self.max_speed)
         self.last_action[:] = (vx, vy)
         if self.stamped:
-            self._pub.publish(convert.make_twist_stamped(vx, vy, st, self.frame_id))
+            out = convert.make_twist_stamped(vx, vy, st, self.frame_id)
         else:
-            self._pub.publish(convert.make_twist(vx, vy))
+            out = convert.make_twist(vx, vy)
+        self._last_msg = out
+        self._pub.publish(out)
         self.triples += 1
 
 

@@ -101,6 +101,7 @@ class Launcher:
                 child.argv, env=self.env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                 stderr=subprocess.STDOUT, text=True, bufsize=1, preexec_fn=_child_preexec)
             child.started = time.monotonic()
+            self.log("launch", f"started {child.name} (pid {child.proc.pid})")
             child.reader = threading.Thread(target=self._pump, args=(child,), daemon=True)
             child.reader.start()
 

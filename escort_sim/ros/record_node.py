@@ -19,7 +19,6 @@ Exit codes: 0 ok, 2 bad arguments / unwritable output.
 from __future__ import annotations
 
 import argparse
-import os
 import signal
 import sys
 import threading

@@ -21,11 +21,10 @@ import math
 import os
 import platform
 import subprocess
-import sys
 import threading
 from typing import Any, Mapping
 
-from escort_sim.ros.mcap_io import (COMMAND_LOG_TOPIC, META_CONFIG, META_VERSIONS,
+from escort_sim.ros.mcap_io import (COMMAND_LOG_TOPIC, META_VERSIONS,
                                     MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING, ensure_ros_env,
                                     qos_to_yaml, schema_text, type_hash, type_name_of)
 

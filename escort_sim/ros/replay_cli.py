@@ -21,7 +21,7 @@ import os
 import sys
 import threading
 import time
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Sequence
 
 from escort_sim.ros.mcap_io import (COMMAND_LOG_TOPIC, META_CONFIG, Episode, Frame, Recording,
                                     RecordingError, ScanResult, Timeline, cfg_value,
@@ -554,7 +554,7 @@ def _load_rays(rec: Recording, ep: Episode, ids: list[int], col: dict[int, int])
 def play(rec: Recording, node: Any, *, rate: float = 1.0, loop: bool = False,
          topics: Sequence[str] | None = None, clock: bool = True, delay_s: float = 0.2,
          stop: threading.Event | None = None, max_loops: int | None = None,
-         log: Callable[[str], None] = lambda s: None) -> int:
+         log: Callable[[str], None] = lambda s: None, progress: dict | None = None) -> int:
     """Republish ``rec`` through ``node`` with the recorded timing (log times / ``rate``), each
     channel with its recorded QoS, and /clock from the log times (unless ``clock`` is False, in
     which case a recorded /clock channel is replayed as is). Returns messages published."""
@@ -614,6 +614,8 @@ def play(rec: Recording, node: Any, *, rate: float = 1.0, loop: bool = False,
                 last_clock = m.log_time
             pubs[ch.id].publish(bytes(m.data))
             published += 1
+            if progress is not None:
+                progress["published"] = published
         loops += 1
         if not loop or (max_loops is not None and loops >= max_loops) or stop.is_set():
             return published
@@ -771,20 +773,20 @@ def _cmd_play(a: argparse.Namespace) -> int:
 
     rclpy.init(args=None)
     node = rclpy.create_node("escort_replay")
-    n = 0
+    progress = {"published": 0}
     try:
         span = (rec.end_ns - rec.start_ns) / 1e9 / a.rate
         print(f"escort-replay: playing {rec.message_count} messages ({span:.1f} s at rate "
               f"{a.rate}){' in a loop' if a.loop else ''}; Ctrl-C stops", file=sys.stderr)
-        n = play(rec, node, rate=a.rate, loop=a.loop, topics=a.topics, clock=not a.no_clock,
-                 delay_s=max(0.0, a.delay), log=lambda s: print(f"escort-replay: {s}",
-                                                                file=sys.stderr))
+        play(rec, node, rate=a.rate, loop=a.loop, topics=a.topics, clock=not a.no_clock,
+             delay_s=max(0.0, a.delay), progress=progress,
+             log=lambda s: print(f"escort-replay: {s}", file=sys.stderr))
     except (KeyboardInterrupt, ExternalShutdownException):
-        print(f"escort-replay: interrupted after {n} messages", file=sys.stderr)
+        print("escort-replay: interrupted", file=sys.stderr)
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-    print(f"escort-replay: published {n} messages", file=sys.stderr)
+    print(f"escort-replay: published {progress['published']} messages", file=sys.stderr)
     return EXIT_OK
 
 

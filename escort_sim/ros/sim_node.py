@@ -63,6 +63,9 @@ from escort_sim.ros.params import ParamError, SimSettings, declare_sim_parameter
 NS = 1_000_000_000
 TICK_S = 0.005
 """Housekeeping timer: step timeouts, the watchdog, joins waiting for matched subscriptions."""
+RESEND_AFTER_S = 0.1
+MAX_RESENDS = 3
+"""lockstep: an escort that has not answered step g after 0.1, 0.2, 0.3 s gets the triple again."""
 MAX_EVENTS_PER_REASON = 20
 """command_rejected events per (escort, reason) before they are thinned to every 100th."""
 
@@ -110,6 +113,7 @@ class EscortLink:
     owed: int = 0
     latest: tuple[float, float] = (0.0, 0.0)
     first_unanswered: float | None = None
+    resends: int = 0
     last_cmd_wall: float = 0.0
     joined_wall: float = 0.0
     rejected: dict = field(default_factory=dict)
@@ -151,6 +155,7 @@ class EscortSimNode(Node):
         self.g = 0  # global step counter; stamp = g * dt
         self.steps = 0  # env steps taken
         self.step_timeouts = 0
+        self.resends = 0
         self.event_log: deque = deque(maxlen=10000)
         self.latencies_ns: deque = deque(maxlen=200_000)
         self._pub_wall: dict[int, float] = {}  # stamp_ns -> wall time of publication (recent)
@@ -175,6 +180,9 @@ class EscortSimNode(Node):
         self._pub_events = self._publisher(String, topics.EVENTS, qos.EVENTS_QOS)
         self._pub_markers = self._publisher(MarkerArray, topics.MARKERS, qos.MARKERS_QOS) if s.markers else None
 
+        # Command subscriptions for every slot exist from the start, so a new escort's publisher
+        # matches them as soon as it is created (its first answer is not lost to discovery).
+        self._cmd_subs: dict[int, list] = {k: self._make_cmd_subs(k) for k in range(self.E)}
         self._graph_timer = self.create_timer(s.graph_period, self._poll_graph)
         self._tick_timer = self.create_timer(TICK_S, self._tick)
         self._rt_timer = None
@@ -241,9 +249,14 @@ class EscortSimNode(Node):
             link.scan_pubs.append(self._publisher(LaserScan, topics.escort_topic(k, rel), qos.SCAN_QOS))
             link.scan_msgs.append(LaserScan())
         link.odom_pub = self._publisher(Odometry, topics.escort_topic(k, topics.ODOM), qos.ODOM_QOS)
+        self.links[k] = link
+        self.get_logger().info(f"escort {k} discovered; waiting for its scan subscriptions")
+        return link
+
+    def _make_cmd_subs(self, k: int) -> list:
         from rclpy.event_handler import SubscriptionEventCallbacks
 
-        def on_matched(info, k=k):
+        def on_matched(info):
             if info.current_count_change < 0:
                 self._graph_due = True  # a publisher went away: look at the graph now
 
@@ -251,22 +264,17 @@ class EscortSimNode(Node):
             cbs = SubscriptionEventCallbacks(matched=on_matched)
         except TypeError:  # pragma: no cover - older rclpy
             cbs = None
-        link.subs.append(self.create_subscription(
-            Twist, topics.escort_topic(k, topics.CMD_VEL), lambda m, k=k: self._on_cmd(k, m, False),
-            qos.CMD_QOS, event_callbacks=cbs))
-        link.subs.append(self.create_subscription(
-            TwistStamped, topics.escort_topic(k, topics.CMD_VEL_STAMPED),
-            lambda m, k=k: self._on_cmd(k, m, True), qos.CMD_QOS, event_callbacks=cbs))
-        self.links[k] = link
-        self.get_logger().info(f"escort {k} discovered; waiting for its scan subscriptions")
-        return link
+        return [
+            self.create_subscription(Twist, topics.escort_topic(k, topics.CMD_VEL),
+                                     lambda m, k=k: self._on_cmd(k, m, False), qos.CMD_QOS, event_callbacks=cbs),
+            self.create_subscription(TwistStamped, topics.escort_topic(k, topics.CMD_VEL_STAMPED),
+                                     lambda m, k=k: self._on_cmd(k, m, True), qos.CMD_QOS, event_callbacks=cbs),
+        ]
 
     def _destroy_link(self, link: EscortLink) -> None:
         for p in link.scan_pubs + [link.odom_pub]:
             if p is not None:
                 self.destroy_publisher(p)
-        for sub in link.subs:
-            self.destroy_subscription(sub)
         self.links.pop(link.k, None)
 
     def _scan_topics(self, k: int) -> list[str]:
@@ -277,19 +285,24 @@ class EscortSimNode(Node):
         and at least one of those is not a leftover of a dead instance."""
         if link.ready:
             return True
+        if not any(sub.get_publisher_count() > 0 for sub in self._cmd_subs[link.k]):
+            return self._join_timed_out(link)
         for pub, topic in zip(link.scan_pubs, self._scan_topics(link.k)):
             infos = self.get_subscriptions_info_by_topic(topic)
             fresh = _gids(infos) - link.stale_sub_gids
             if not fresh or pub.get_subscription_count() < len(infos):
-                if time.monotonic() - link.pending_since > self.settings.join_timeout:
-                    self.get_logger().warning(
-                        f"escort {link.k}: scan subscriptions did not match within "
-                        f"{self.settings.join_timeout:.1f} s; adding it anyway")
-                    link.ready = True
-                    return True
-                return False
+                return self._join_timed_out(link)
         link.ready = True
         return True
+
+    def _join_timed_out(self, link: EscortLink) -> bool:
+        if time.monotonic() - link.pending_since > self.settings.join_timeout:
+            self.get_logger().warning(
+                f"escort {link.k}: its topics did not match within {self.settings.join_timeout:.1f} s; "
+                f"adding it anyway")
+            link.ready = True
+            return True
+        return False
 
     def _join(self, link: EscortLink) -> bool:
         if not self.env.add_escort(0, link.k):
@@ -420,6 +433,8 @@ class EscortSimNode(Node):
             st = convert.nanoseconds_from_stamp(msg.header.stamp)
             if st == cur and k in self._expect and k not in self._replies:
                 accept = True
+            elif st == cur and k in self._replies:
+                return  # the same answer again (to a re-sent triple): already applied
             else:
                 accept = False
                 self._reject(link, "late" if st < cur else "stale", raw_vx, raw_vy, recv_ns,
@@ -565,6 +580,7 @@ class EscortSimNode(Node):
                                                                stamp, topics.MAP_FRAME, frame), st_ns)
             if link.first_unanswered is None:
                 link.first_unanswered = now
+            link.resends = 0
             expect.add(k)
         self._publish(self._pub_payload, convert.make_odometry(state.payload_pos[0], env.payload_vel[0], stamp,
                                                                topics.MAP_FRAME, topics.PAYLOAD_FRAME), st_ns)
@@ -619,7 +635,17 @@ class EscortSimNode(Node):
             if now - self._last_step_wall >= self.cfg.world.dt / s.rate:
                 self._advance()
             return
-        if now - self._publish_wall > s.step_timeout:
+        age = now - self._publish_wall
+        for k in self._expect.difference(self._replies):
+            link = self.links.get(k)
+            if link is not None and link.resends < MAX_RESENDS and age > RESEND_AFTER_S * (link.resends + 1):
+                # An overdue answer: the first scans after a join (or the answer) may have been
+                # lost to discovery; re-send the same triple (same stamp, not re-recorded).
+                link.resends += 1
+                self.resends += 1
+                for pub, msg in zip(link.scan_pubs, link.scan_msgs):
+                    pub.publish(msg)
+        if age > s.step_timeout:
             missing = sorted(self._expect - set(self._replies))
             self.step_timeouts += 1
             self.event(events.STEP_TIMEOUT, missing=missing, timeout_s=s.step_timeout)
@@ -657,6 +683,7 @@ class EscortSimNode(Node):
             "episodes": [r.to_dict() for r in self.records],
             "steps": self.steps,
             "step_timeouts": self.step_timeouts,
+            "resends": self.resends,
             "stop_reason": self.stop_reason,
             "wall_s": time.monotonic() - self.start_wall,
             "latency_ms": ({"n": int(lat.size), "p50": float(np.percentile(lat, 50)),

@@ -1,0 +1,81 @@
+"""escort-train end to end: a small learning test that can fail, export, resume, bad input."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from escort_agent import train
+from escort_agent.policy import TorchPolicyController, load_policy
+from escort_sim.config import SimConfig
+from escort_sim.evaluation import run_episodes
+from escort_sim.metrics import summarize
+
+
+def _success(cfg, policy_path, episodes=60, seed=99):
+    ctrl = TorchPolicyController(load_policy(policy_path, cfg))
+    return summarize(run_episodes(cfg, ctrl, episodes, seed, progress=False))["success_rate"]
+
+
+@pytest.mark.slow
+def test_ppo_from_scratch_clearly_improves_one_escort(tmp_path):
+    """1 escort, no obstacles: an untrained policy stands still and the payload often runs
+    into it; PPO must learn to keep clear (budget: well under 2 minutes)."""
+    torch.set_num_threads(2)
+    sim = SimConfig().replace(**{"escorts.count": 1, "escorts.max_count": 1, "obstacles.count": 0,
+                                 "episode.max_steps": 400})
+    tc = train.TrainConfig(total_steps=40_000, num_envs=32, rollout_steps=64, epochs=4, minibatch_size=1024,
+                           lr=1e-3, teacher="", eval_every=0, eval_episodes=20, seed=5, eval_seed=6)
+    from escort_agent.export import export_untrained
+
+    export_untrained(tmp_path / "untrained.pt", sim)
+    before = _success(sim, tmp_path / "untrained.pt")
+    result = train.train_ppo(sim, tc, tmp_path / "run", progress=False)
+    after = _success(sim, tmp_path / "run" / "policy.pt")
+    assert result["samples"] >= 40_000
+    assert after >= before + 0.15, (before, after)
+    assert after >= 0.8, (before, after)
+
+
+def test_short_run_writes_everything_and_resumes(tmp_path):
+    out = tmp_path / "run"
+    argv = ["--escorts", "2", "--obstacles", "5", "--total-steps", "1500", "--out", str(out), "--no-progress",
+            "--set", "train.num_envs=4", "--set", "train.rollout_steps=16", "--set", "train.eval_episodes=2",
+            "--set", "train.eval_every=0", "--set", "train.distill_steps=500", "--set", "train.bf16=false"]
+    assert train.main(argv) == 0
+    for name in ("config.json", "checkpoint.pt", "policy.pt", "evals.jsonl"):
+        assert (out / name).is_file(), name
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["sim"]["escorts"]["count"] == 2 and saved["train"]["total_steps"] == 1500
+    ck = torch.load(out / "checkpoint.pt", weights_only=False)
+    first_steps = ck["global_step"]
+    meta = load_policy(out / "policy.pt", SimConfig().replace(**{"escorts.count": 2, "escorts.max_count": 2,
+                                                                  "obstacles.count": 5})).meta
+    assert meta["trained"] is True and meta["train_steps"] == first_steps
+    # resume: continues from the checkpoint with the saved config, to a larger budget
+    assert train.main(["--out", str(out), "--resume", "--total-steps", "3000", "--no-progress"]) == 0
+    ck2 = torch.load(out / "checkpoint.pt", weights_only=False)
+    assert ck2["global_step"] >= 3000 > first_steps and ck2["update"] > ck["update"]
+    assert len(ck2["evals"]) == 2
+    assert not any(torch.equal(ck["model"][k], ck2["model"][k]) for k in ck["model"] if "weight" in k)
+
+
+def test_variable_team_spec():
+    assert train.team_overrides("1-6")["escorts.count_min"] == 1
+    assert train.team_overrides("3")["escorts.max_count"] == 3
+
+
+@pytest.mark.parametrize("argv,match", [
+    (["--escorts", "0"], "--escorts '0' is invalid"),
+    (["--escorts", "5-2"], "is invalid"),
+    (["--set", "train.lr=-1"], "train.lr=-1.0 is invalid"),
+    (["--set", "train.nope=1"], "unknown config key 'nope'"),
+    (["--set", "obstacles.count=900"], "obstacles.count=900"),
+    (["--resume"], "no checkpoint"),
+])
+def test_bad_input_exits_2(tmp_path, argv, match, capsys):
+    assert train.main(["--out", str(tmp_path / "r")] + argv) == 2
+    assert match in capsys.readouterr().err
