@@ -255,7 +255,11 @@ def summarize(rates: list) -> dict:
 # --------------------------------------------------------------------------- main
 
 def _ratio(a: dict, b: dict) -> dict:
-    return {"wall": a["wall"] / b["wall"], "cpu": a["cpu"] / b["cpu"]}
+    """Ratio of medians, and the median of the per-round ratios (each ours/peer pair ran back to back)."""
+    return {"wall": a["wall"] / b["wall"], "cpu": a["cpu"] / b["cpu"],
+            "paired_cpu": med([x / y for x, y in zip(a["rounds_cpu"], b["rounds_cpu"])]),
+            "paired_cpu_min": min(x / y for x, y in zip(a["rounds_cpu"], b["rounds_cpu"])),
+            "paired_cpu_max": max(x / y for x, y in zip(a["rounds_cpu"], b["rounds_cpu"]))}
 
 
 def main(argv=None) -> int:
@@ -347,8 +351,9 @@ def main(argv=None) -> int:
             if run_vmas:
                 v = summarize(v_rates)
                 row.update(vmas=v, ratio_vs_vmas=_ratio(o, v), vmas_setup_s=init_s)
-                msg += (f"  VMAS {v['cpu']:7.1f} cpu ({v['wall']:7.1f} wall)  ratio {row['ratio_vs_vmas']['cpu']:5.0f}x cpu"
-                        f" ({row['ratio_vs_vmas']['wall']:5.0f}x wall)")
+                q = row["ratio_vs_vmas"]
+                msg += (f"  VMAS {v['cpu']:7.1f} cpu ({v['wall']:7.1f} wall)  ratio {q['cpu']:5.0f}x cpu"
+                        f" ({q['wall']:5.0f}x wall; per round {q['paired_cpu_min']:.0f}-{q['paired_cpu_max']:.0f}x)")
             results["full"].append(row)
             print(msg + f"  [{ours.episodes} episodes ended in {ours.steps} steps]", flush=True)
             del ours
@@ -375,7 +380,8 @@ def main(argv=None) -> int:
             row.update(psf_step_width_s=psf_info["step_width"], psf=p, psf_us_cpu=1e6 / p["cpu"],
                        ratio_vs_psf=_ratio(o, p))
             msg += (f"  PySocialForce {p['cpu']:7.1f}/s cpu ({p['wall']:7.1f} wall; {1e6 / p['cpu']:7.1f} us)  "
-                    f"ratio {row['ratio_vs_psf']['cpu']:4.0f}x cpu ({row['ratio_vs_psf']['wall']:4.0f}x wall)")
+                    f"ratio {row['ratio_vs_psf']['cpu']:4.0f}x cpu ({row['ratio_vs_psf']['wall']:4.0f}x wall; per round "
+                    f"{row['ratio_vs_psf']['paired_cpu_min']:.0f}-{row['ratio_vs_psf']['paired_cpu_max']:.0f}x)")
         results["crowd"].append(row)
         print(msg, flush=True)
 
@@ -458,10 +464,16 @@ def main(argv=None) -> int:
         ok_sf = sf_growth <= 1.5 and pp1 <= 1.5 * pp0
         verdicts["linear_full_step"] = ok
         verdicts["linear_social_force_fixed_density"] = ok_sf
-        print(f"full-step cost grows no worse than linearly with obstacles (each step of the sweep, 10% slack): "
-              f"{'MET' if ok else 'NOT MET'} ("
+        print(f"full-step cost grows no worse than linearly with obstacles in the env's fixed 50 m world (us per "
+              f"env-step per obstacle never rises by more than 10% along the sweep): {'MET' if ok else 'NOT MET'} ("
               + "; ".join(f"B={B}: x{v['total_growth']:.2f} for x{v['total_obstacle_growth']:.0f}" for B, v in lin.items())
               + ")", flush=True)
+        fw = results["fixed_world_accel"]
+        if len(fw) >= 2:
+            print(f"  (in the fixed world the pairs within 5 m grow like N^2: {fw[0]['pairs_within_cutoff']} at "
+                  f"N={fw[0]['N']} -> {fw[-1]['pairs_within_cutoff']} at N={fw[-1]['N']}; the grid visits "
+                  f"{fw[-1]['candidate_pairs'] / max(fw[-1]['pairs_within_cutoff'], 1):.1f} candidates per such pair)",
+                  flush=True)
         print(f"social force linear at fixed density (no all-pairs work): {'MET' if ok_sf else 'NOT MET'} "
               f"(ns/obstacle x{sf_growth:.2f} from N={d[0]['N']} to N={d[-1]['N']}; pairs visited per obstacle "
               f"{pp0:.1f} -> {pp1:.1f})", flush=True)

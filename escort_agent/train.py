@@ -155,6 +155,10 @@ def main(argv: list[str] | None = None) -> int:
             train = from_dict(saved["train"], TrainConfig)
             if args.total_steps is not None:
                 train = dataclasses.replace(train, total_steps=args.total_steps)
+            sets = parse_set_args(args.set)
+            if any(not k.startswith("train.") for k in sets):
+                raise ConfigError("--resume keeps the run's sim config: only train.* keys may be --set")
+            train = with_overrides(train, {k[len("train."):]: v for k, v in sets.items()})
         else:
             sim, train = resolve(args)
     except (ConfigError, ValueError, OSError, KeyError) as exc:

@@ -179,13 +179,13 @@ class InterceptorConfig:
     """Look-ahead for closest-approach prediction, s."""
     watch_radius: float = 9.0
     """Obstacles farther than this from the payload are ignored, m."""
-    threat_margin: float = 1.2
+    threat_margin: float = 2.5
     """An obstacle is a threat if its predicted miss distance < payload + obstacle radius + this."""
     block_distance: float = 1.6
     """The escort holds this far from the obstacle's centre, on its side toward the payload, m."""
     gain: float = 2.5
     """Proportional gain toward the target point, 1/s."""
-    avoid_obstacle: float = 1.7
+    avoid_obstacle: float = 1.4
     """Escorts are pushed away from obstacles closer than this (centre distance), m."""
     avoid_payload: float = 2.7
     """... and from the payload centre when closer than payload radius + this - 1.5, m."""
@@ -230,6 +230,13 @@ def _interceptor_one(b, payload_pos, payload_vel, payload_r, escort_pos, active,
         dy = min_image(py - oy, world)
         d = math.sqrt(dx * dx + dy * dy) + 1e-9
         tx, ty = ox + block * dx / d, oy + block * dy / d  # between the obstacle and the payload
+        # never aim inside the payload's keep-out disc: project the target out along payload->obstacle
+        keep = payload_r[b] + 0.5 + 0.6
+        qx = min_image(tx - px, world)
+        qy = min_image(ty - py, world)
+        qd = math.sqrt(qx * qx + qy * qy)
+        if qd < keep:
+            tx, ty = px - keep * dx / d, py - keep * dy / d
         best, bk = 1e18, -1
         for k in range(E):
             if active[b, k] and not used[k]:
@@ -245,30 +252,42 @@ def _interceptor_one(b, payload_pos, payload_vel, payload_r, escort_pos, active,
         ey = min_image(ty - escort_pos[b, bk, 1], world)
         out[b, bk, 0] = obstacle_vel[b, j, 0] + gain * ex
         out[b, bk, 1] = obstacle_vel[b, j, 1] + gain * ey
-    # collision avoidance for every escort (obstacles and payload)
+    # safety filter for every escort: cap the nominal command, then remove velocity components
+    # toward anything inside its keep-out distance and push outward
     for k in range(E):
         if not active[b, k]:
             continue
         vx, vy = out[b, k, 0], out[b, k, 1]
+        sp = math.sqrt(vx * vx + vy * vy)
+        if sp > max_speed:
+            vx *= max_speed / sp
+            vy *= max_speed / sp
         ex, ey = escort_pos[b, k, 0], escort_pos[b, k, 1]
-        for j in range(N):
-            dx = min_image(ex - obstacle_pos[b, j, 0], world)
-            dy = min_image(ey - obstacle_pos[b, j, 1], world)
+        for j in range(N + 1):
+            if j < N:
+                dx = min_image(ex - obstacle_pos[b, j, 0], world)
+                dy = min_image(ey - obstacle_pos[b, j, 1], world)
+                lim, contact = avoid_o, 1.0
+                rvx, rvy = obstacle_vel[b, j, 0], obstacle_vel[b, j, 1]
+            else:
+                dx = min_image(ex - px, world)
+                dy = min_image(ey - py, world)
+                contact = payload_r[b] + 0.5
+                lim = contact + avoid_p - 2.0
+                rvx, rvy = vpx, vpy
             d2 = dx * dx + dy * dy
-            if d2 < avoid_o * avoid_o:
-                d = math.sqrt(d2) + 1e-9
-                push = 3.0 * (avoid_o - d) / (avoid_o - 1.0)
-                vx += push * dx / d + obstacle_vel[b, j, 0] * 0.5
-                vy += push * dy / d + obstacle_vel[b, j, 1] * 0.5
-        dx = min_image(ex - px, world)
-        dy = min_image(ey - py, world)
-        lim = payload_r[b] + avoid_p - 1.5 + 0.5
-        d2 = dx * dx + dy * dy
-        if d2 < lim * lim:
+            if d2 >= lim * lim:
+                continue
             d = math.sqrt(d2) + 1e-9
-            push = 3.0 * (lim - d) / 0.7
-            vx += push * dx / d
-            vy += push * dy / d
+            nx, ny = dx / d, dy / d  # outward normal
+            # relative velocity along the normal must not be negative (no closing in)
+            closing = (vx - rvx) * nx + (vy - rvy) * ny
+            if closing < 0.0:
+                vx -= closing * nx
+                vy -= closing * ny
+            push = max_speed * (lim - d) / max(lim - contact, 1e-3)
+            vx += push * nx
+            vy += push * ny
         sp = math.sqrt(vx * vx + vy * vy)
         if sp > max_speed:
             vx *= max_speed / sp

@@ -228,22 +228,35 @@ def test_parity_with_vectorized_env(harness, policy):
         make_agent(harness, k, policy)
     tap = StateTap(harness)
     assert spin_until(harness.ex, lambda: sim.finished, 60.0)
-    spin_until(harness.ex, lambda: len(tap.payload) >= sim.steps, 5.0)
+    n_states = sim.steps + episodes
+    spin_until(harness.ex, lambda: min([len(tap.payload), len(tap.obstacles)]
+                                       + [len(tap.escort[k]) for k in range(3)]) >= n_states, 5.0)
 
     cfg = _cfg(**{"escorts.count": 3})
-    env = EscortEnv(cfg, 1, seed=seed)  # spawn_escorts=True: the team 0..2 at every reset
+    # spawn_escorts=True: the team 0..2 at every reset; auto_reset=False to see each final state
+    env = EscortEnv(cfg, 1, seed=seed, auto_reset=False)
     obs = env.reset()
     ref_states, ref_records = [], []
-    while len(ref_records) < episodes:
+
+    def snap():
         st = env.state
         ref_states.append((st.payload_pos[0].copy(), st.obstacle_pos[0].copy(), st.escort_pos[0, :3].copy()))
+
+    snap()
+    while len(ref_records) < episodes:
         a = np.zeros((1, cfg.escorts.max_count, 2), np.float32)
         for k in range(3):  # one escort at a time, as each ROS node does
             a[0, k] = policy.act(obs[0, k])
         obs, _r, _te, _tr, info = env.step(a)
+        snap()  # after the last step of an episode: its final state (the sim publishes it too)
         ref_records += info["episodes"]
+        if info["done"][0] and len(ref_records) < episodes:
+            env.start_next_episode(0)
+            snap()
     ros_stamps = sorted(tap.payload)
-    assert len(ros_stamps) == len(ref_states) == sim.steps
+    # every step's state, plus each episode's reset state (the final state of the last step is
+    # published, the reset of the episode that would follow the run is not)
+    assert len(ros_stamps) == len(ref_states) == sim.steps + episodes
     worst = 0.0
     for i, stamp in enumerate(ros_stamps):
         p, o, e = ref_states[i]
@@ -435,3 +448,27 @@ def test_events_are_valid_json(harness, policy):
         json.dumps(e)
     end = tap.kinds("episode_end")[0]
     assert end["length"] <= 10 and isinstance(end["success"], bool)
+
+
+def test_record_parameter_writes_every_step(harness, policy, tmp_path):
+    """record:=PATH: every published triple, the commands and the events end up in the MCAP."""
+    from escort_sim.ros.mcap_io import COMMAND_LOG_TOPIC, open_recording
+
+    path = tmp_path / "run.mcap"
+    sim = make_sim(harness, episodes=1, wait_for_escorts=2, record=str(path), **{"episode.max_steps": 15})
+    for k in range(2):
+        make_agent(harness, k, policy)
+    assert spin_until(harness.ex, lambda: sim.finished, 30.0)
+    published = sim.steps  # triples: the reset state and every step but the last
+    sim.close()
+    rec = open_recording(str(path))
+    counts = {t: c.count for t, c in rec.topics.items()}
+    for k in range(2):
+        for rel in topics.SCAN_TOPICS:
+            assert counts[topics.escort_topic(k, rel)] == published
+        assert counts[topics.escort_topic(k, topics.ODOM)] == published + 1  # + the final state
+    assert counts[topics.PAYLOAD_ODOM] == counts[topics.OBSTACLES] == counts[topics.CLOCK] == published + 1
+    assert counts[COMMAND_LOG_TOPIC] == 2 * sim.steps
+    kinds = [json.loads(m.data)["kind"] for _t, m, _l, _p in rec.iter_decoded([topics.EVENTS])]
+    assert kinds.count("episode_end") == 1 and kinds.count("escort_joined") == 2
+    assert rec.config.get("obstacles.count") == "20"

@@ -45,7 +45,8 @@ from escort_msgs_py import convert, qos, topics
 from escort_sim.observation import ObservationHistory
 from escort_sim.ros.params import (AGENT_NODE_PARAMS, SIM_NODE_PARAMS, ParamError, build_config,
                                    check_unknown_overrides, declare_config_parameters,
-                                   declare_node_parameters, all_agent_param_names)
+                                   declare_node_parameters, all_agent_param_names, ensure_dds_profile,
+                                   make_executor)
 
 NS = 1_000_000_000
 AGENT_LIVELINESS_LEASE_S = 0.5
@@ -265,6 +266,7 @@ def main(args: Sequence[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
+    ensure_dds_profile()
     try:
         rclpy.init(args=argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     except Exception as exc:  # malformed --ros-args / params file
@@ -286,9 +288,7 @@ def main(args: Sequence[str] | None = None) -> int:
         except (PolicyError, ParamError) as exc:
             print(f"escort-agent: error: {exc}", file=sys.stderr)
             return 2
-        from rclpy.executors import SingleThreadedExecutor
-
-        ex = SingleThreadedExecutor()
+        ex = make_executor()
         ex.add_node(node)
         while stop["sig"] is None and rclpy.ok():
             ex.spin_once(timeout_sec=0.1)

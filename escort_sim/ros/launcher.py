@@ -343,6 +343,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
     env["PYTHONUNBUFFERED"] = "1"
+    from escort_sim.ros.params import ensure_dds_profile
+
+    ensure_dds_profile(env)
     if args.domain_id is not None:
         if not 0 <= args.domain_id <= 232:
             print("escort-launch: error: --domain-id must be in 0..232", file=sys.stderr)

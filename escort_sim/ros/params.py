@@ -56,9 +56,9 @@ SIM_NODE_PARAMS: dict[str, NodeParam] = {
     "escort_timeout": NodeParam(float, 0.5, "watchdog: an escort that has not answered any scan "
                                 "for this long is removed (hung or dead)", _pos, "a number > 0 (seconds)"),
     "record": NodeParam(str, "", "MCAP path to record this run to (\"\" = no recording)"),
-    "wait_for_escorts": NodeParam(int, 0, "lockstep: hold the first episode until escorts "
-                                  "0..K-1 have joined, then spawn them in slot order exactly as "
-                                  "EscortEnv does (parity runs); 0 = start at once",
+    "wait_for_escorts": NodeParam(int, 0, "hold the first episode until escorts 0..K-1 have "
+                                  "joined, then spawn them in slot order exactly as EscortEnv does "
+                                  "(lockstep parity runs, benchmarks); 0 = start at once",
                                   lambda v: v >= 0, "an integer >= 0"),
     "join_timeout": NodeParam(float, 2.0, "seconds to wait for a new escort's scan "
                               "subscriptions to match before it is added anyway", _pos,
@@ -69,6 +69,10 @@ SIM_NODE_PARAMS: dict[str, NodeParam] = {
     "markers": NodeParam(bool, True, "publish /escort_sim/markers (rate-limited to markers_rate)"),
     "markers_rate": NodeParam(float, 10.0, "maximum marker publications per wall second", _pos,
                               "a number > 0 (Hz)"),
+    "steps": NodeParam(int, 0, "stop after this many control steps in total (0 = no limit; "
+                       "benchmarks and smoke runs)", lambda v: v >= 0, "an integer >= 0"),
+    "summary_file": NodeParam(str, "", "write the run summary (episodes, statistics, timings) as "
+                              "JSON to this file at exit (\"\" = don't)"),
     "start_delay": NodeParam(float, 0.0, "seconds to wait before the first step (lets a viewer "
                              "or recorder connect)", lambda v: math.isfinite(v) and v >= 0,
                              "a number >= 0 (seconds)"),
@@ -188,6 +192,8 @@ class SimSettings:
     graph_period: float
     markers: bool
     markers_rate: float
+    steps: int
+    summary_file: str
     start_delay: float
 
 
@@ -203,10 +209,82 @@ def declare_sim_parameters(node, overrides: Mapping[str, Any] | None = None) -> 
     if vals["wait_for_escorts"] > cfg.escorts.max_count:
         raise ParamError(f"parameter wait_for_escorts={vals['wait_for_escorts']} is invalid: expected "
                          f"an integer in [0, escorts.max_count={cfg.escorts.max_count}]")
-    if vals["wait_for_escorts"] and vals["mode"] != "lockstep":
-        raise ParamError("parameter wait_for_escorts is only meaningful with mode:=lockstep")
     return SimSettings(cfg=cfg, **vals)
 
 
 def config_leaf_types() -> dict[str, type]:
     return leaf_types(SimConfig)
+
+
+# --------------------------------------------------------------------------- DDS discovery
+
+FASTDDS_PROFILE_XML = """<?xml version="1.0" encoding="UTF-8" ?>
+<!-- escort nodes: faster participant discovery (escort_sim/ros/params.py, docs/ros.md).
+     Fast DDS's defaults announce a participant 5 times at 0.1 s and then every 3 s; on this
+     kind of machine a node's first endpoints were then seen by the others 2.8-2.9 s after
+     creation. Announcing every 0.5 s (10 initial announcements) brings that to 0.002-0.1 s. -->
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <participant profile_name="escort_participant" is_default_profile="true">
+    <rtps>
+      <builtin>
+        <discovery_config>
+          <leaseDuration><sec>20</sec></leaseDuration>
+          <leaseAnnouncement><sec>0</sec><nanosec>500000000</nanosec></leaseAnnouncement>
+          <initialAnnouncements>
+            <count>10</count>
+            <period><sec>0</sec><nanosec>100000000</nanosec></period>
+          </initialAnnouncements>
+        </discovery_config>
+      </builtin>
+    </rtps>
+  </participant>
+</profiles>
+"""
+
+_PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
+
+def ensure_dds_profile(env: dict | None = None) -> str | None:
+    """Point Fast DDS at :data:`FASTDDS_PROFILE_XML` unless the user chose a profile file.
+
+    Sets ``FASTRTPS_DEFAULT_PROFILES_FILE`` (Fast DDS 2.x, ROS 2 Jazzy) and
+    ``FASTDDS_DEFAULT_PROFILES_FILE`` in ``env`` (default ``os.environ``; call before
+    ``rclpy.init``). ``ESCORT_DDS_PROFILE=0`` disables this. Returns the file used, or None."""
+    import hashlib
+    import os
+    import tempfile
+
+    env = os.environ if env is None else env
+    if env.get("ESCORT_DDS_PROFILE", "1") == "0" or any(env.get(v) for v in _PROFILE_VARS):
+        return None
+    if env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") not in ("rmw_fastrtps_cpp", "rmw_fastrtps_dynamic_cpp"):
+        return None
+    digest = hashlib.sha256(FASTDDS_PROFILE_XML.encode()).hexdigest()[:12]
+    path = os.path.join(tempfile.gettempdir(), f"escort_fastdds_{digest}.xml")
+    if not os.path.isfile(path):
+        fd, tmp = tempfile.mkstemp(prefix=".escort_fastdds_", suffix=".xml", dir=os.path.dirname(path))
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(FASTDDS_PROFILE_XML)
+        os.replace(tmp, path)
+    for v in _PROFILE_VARS:
+        env[v] = path
+    return path
+
+
+def make_executor(context=None):
+    """The executor the entry points spin: rclpy's C++ ``EventsExecutor`` (rclpy >= 7.1,
+    experimental) when available -- measured 1.6x the steps/s of ``SingleThreadedExecutor``
+    and half its latency with four nodes on two busy cores -- else ``SingleThreadedExecutor``.
+    ``ESCORT_EXECUTOR=single`` forces the latter."""
+    import os
+
+    from rclpy.executors import SingleThreadedExecutor
+
+    if os.environ.get("ESCORT_EXECUTOR", "events") != "single":
+        try:
+            from rclpy.experimental import EventsExecutor
+
+            return EventsExecutor(context=context)
+        except Exception:  # pragma: no cover - older rclpy
+            pass
+    return SingleThreadedExecutor(context=context)

@@ -58,7 +58,8 @@ from visualization_msgs.msg import MarkerArray
 from escort_msgs_py import convert, events, qos, topics
 from escort_sim.env import EscortEnv
 from escort_sim.metrics import EpisodeRecord, summarize, summary_table
-from escort_sim.ros.params import ParamError, SimSettings, declare_sim_parameters
+from escort_sim.ros.params import (ParamError, SimSettings, declare_sim_parameters, ensure_dds_profile,
+                                   make_executor)
 
 NS = 1_000_000_000
 TICK_S = 0.005
@@ -140,7 +141,8 @@ class EscortSimNode(Node):
         s = self.settings
         cfg = self.cfg = s.cfg
         _single_numba_thread()
-        self.env = EscortEnv(cfg, 1, seed=s.seed, spawn_escorts=False)
+        # auto_reset=False: the final state of each episode is published before the next starts
+        self.env = EscortEnv(cfg, 1, seed=s.seed, spawn_escorts=False, auto_reset=False)
         self.env.reset()
         self.E = cfg.escorts.max_count
         self.dt_ns = round(cfg.world.dt * NS)
@@ -168,6 +170,8 @@ class EscortSimNode(Node):
         self._graph_due = False
         self.started = False
         self.start_wall = time.monotonic()
+        self.run_start_wall: float | None = None
+        self.run_end_wall: float | None = None
         self._t0_wall = time.monotonic()
         self.recorder = None
         self._serialize = None
@@ -491,6 +495,7 @@ class EscortSimNode(Node):
             for k in team:
                 self._activate(self.links[k])
         self.started = True
+        self.run_start_wall = time.monotonic()
         self.event(events.EPISODE_START, episode=int(self.env.episode_ids[0]),
                    n_escorts=int(self.env.active[0].sum()))
         self._add_ready()
@@ -530,6 +535,13 @@ class EscortSimNode(Node):
         _obs, _r, _term, _trunc, info = self.env.step(actions)
         self.steps += 1
         self._last_step_wall = time.monotonic()
+        self.g += 1
+        done = bool(info["done"][0])
+        if done:
+            # The final state of the episode (the collision, the goal): ground truth only, at
+            # stamp g -- no scans, there is nothing left to answer. The next episode starts at
+            # g + 1, so the escorts see a gap of two periods between triples.
+            self._publish_step(with_scans=False)
         for rec in info["episodes"]:
             self.records.append(rec)
             d = rec.to_dict()
@@ -539,21 +551,23 @@ class EscortSimNode(Node):
             self.get_logger().info(
                 f"episode {rec.episode_id}: {rec.outcome} ({'success' if rec.success else 'failure'}), "
                 f"{rec.length} steps, breach {rec.breach_time:.1f}%, {rec.n_escorts} escorts")
-        if bool(info["done"][0]):
+        if self.settings.steps and self.steps >= self.settings.steps:
+            self._finish("steps done")
+            return
+        if done:
             if self.settings.episodes and len(self.records) >= self.settings.episodes:
-                self.g += 1
                 self._finish("episodes done")
                 return
-            self.g += 2
+            self.env.start_next_episode(0)
+            self.g += 1
             self.event(events.EPISODE_START, episode=int(self.env.episode_ids[0]),
                        n_escorts=int(self.env.active[0].sum()))
-        else:
-            self.g += 1
         self._add_ready()
         self._publish_step()
 
-    def _publish_step(self) -> None:
-        """Publish the current state as step ``g`` and (lockstep) start waiting for answers."""
+    def _publish_step(self, with_scans: bool = True) -> None:
+        """Publish the current state as step ``g`` and (lockstep) start waiting for answers.
+        ``with_scans=False``: the ground truth only (an episode's final state)."""
         env, st_ns = self.env, self.stamp_ns
         stamp = convert.stamp_from_nanoseconds(st_ns)
         state = env.state
@@ -572,12 +586,14 @@ class EscortSimNode(Node):
             if link.state != "active" or not active[k]:
                 continue
             frame = topics.base_frame(k)
-            for c in range(3):
+            for c in range(3 if with_scans else 0):
                 msg = convert.fill_scan(link.scan_msgs[c], scans[k, c], stamp, frame, range_max=rmax,
                                         scan_time=dt)
                 self._publish(link.scan_pubs[c], msg, st_ns)
             self._publish(link.odom_pub, convert.make_odometry(state.escort_pos[0, k], state.escort_vel[0, k],
                                                                stamp, topics.MAP_FRAME, frame), st_ns)
+            if not with_scans:
+                continue
             if link.first_unanswered is None:
                 link.first_unanswered = now
             link.resends = 0
@@ -597,6 +613,8 @@ class EscortSimNode(Node):
             self._publish(self._pub_markers, m, st_ns)
         if self.recorder is not None:
             self.recorder.maybe_flush(st_ns)
+        if not with_scans:
+            return
         self._expect = expect
         self._replies = {}
         self._publish_wall = now
@@ -611,7 +629,7 @@ class EscortSimNode(Node):
         if not self.started:
             if now - self._t0_wall < s.start_delay:
                 return
-            if self.lockstep and s.wait_for_escorts:
+            if s.wait_for_escorts:
                 need = range(s.wait_for_escorts)
                 if all(k in self.links and self.links[k].state == "pending" and self._check_ready(self.links[k])
                        for k in need):
@@ -663,6 +681,7 @@ class EscortSimNode(Node):
             return
         self.finished = True
         self.stop_reason = reason
+        self.run_end_wall = time.monotonic()
         for t in (self._graph_timer, self._tick_timer, self._rt_timer):
             if t is not None:
                 t.cancel()
@@ -686,6 +705,8 @@ class EscortSimNode(Node):
             "resends": self.resends,
             "stop_reason": self.stop_reason,
             "wall_s": time.monotonic() - self.start_wall,
+            "run_s": ((self.run_end_wall or time.monotonic()) - self.run_start_wall)
+            if self.run_start_wall is not None else 0.0,
             "latency_ms": ({"n": int(lat.size), "p50": float(np.percentile(lat, 50)),
                             "p99": float(np.percentile(lat, 99)), "max": float(lat.max())}
                            if lat.size else {"n": 0}),
@@ -703,9 +724,26 @@ class EscortSimNode(Node):
             lines.append("  (no episode finished)")
         lines.append("")
         lines.append(summary_table(s["stats"]) if s["episodes"] else "no completed episodes")
-        lines.append(f"steps {s['steps']}, {s['wall_s']:.1f} s wall, {s['steps'] / max(s['wall_s'], 1e-9):.1f} "
-                     f"steps/s, step timeouts {s['step_timeouts']}")
+        lines.append(f"steps {s['steps']} in {s['run_s']:.1f} s ({s['steps'] / max(s['run_s'], 1e-9):.1f} steps/s), "
+                     f"step timeouts {s['step_timeouts']}, re-sent triples {s['resends']}")
+        lat = s["latency_ms"]
+        if lat.get("n"):
+            lines.append(f"scan->command latency: p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms "
+                         f"({lat['n']} answers)")
         return "\n".join(lines)
+
+
+def write_summary_file(node: EscortSimNode) -> None:
+    path = node.settings.summary_file
+    if not path:
+        return
+    import json
+
+    try:
+        with open(path, "w", encoding="utf-8") as fh:
+            json.dump(node.summary(), fh, indent=1)
+    except OSError as exc:
+        print(f"escort-sim: cannot write summary_file {path!r}: {exc}", file=sys.stderr)
 
 
 def print_summary(node: EscortSimNode, out=None) -> None:
@@ -715,7 +753,7 @@ def print_summary(node: EscortSimNode, out=None) -> None:
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
     from rclpy.utilities import remove_ros_args
 
@@ -735,6 +773,7 @@ def main(args: Sequence[str] | None = None) -> int:
         print(f"escort-sim: error: unexpected arguments {rest}; parameters go after --ros-args "
               f"(e.g. escort-sim --ros-args -p obstacles.count:=30)", file=sys.stderr)
         return 2
+    ensure_dds_profile()
     try:
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:
@@ -753,7 +792,7 @@ def main(args: Sequence[str] | None = None) -> int:
         except ParamError as exc:
             print(f"escort-sim: error: {exc}", file=sys.stderr)
             return 2
-        ex = SingleThreadedExecutor()
+        ex = make_executor()
         ex.add_node(node)
         while stop["sig"] is None and not node.finished and rclpy.ok():
             ex.spin_once(timeout_sec=0.05)
@@ -762,6 +801,7 @@ def main(args: Sequence[str] | None = None) -> int:
             node._finish("signal")
         node.close()
         print_summary(node)
+        write_summary_file(node)
         return 0
     except (KeyboardInterrupt, ExternalShutdownException):
         if node is not None:

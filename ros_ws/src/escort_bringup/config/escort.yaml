@@ -63,9 +63,11 @@ escort_sim:
     seed: 0
     # Episodes to run, then exit (0 = forever)
     episodes: 0
-    # lockstep (wait for every escort's reply each step) or realtime (fixed-rate timer, latest command)
+    # lockstep (wait for every escort's reply each step) or realtime (fixed-rate timer, latest
+    # command)
     mode: "lockstep"
-    # realtime: real-time factor (1.0 = one step per world.dt of wall time, i.e. 5 Hz; 2.0 = twice as fast)
+    # realtime: real-time factor (1.0 = one step per world.dt of wall time, i.e. 5 Hz; 2.0 = twice
+    # as fast)
     rate: 1.0
     # lockstep: seconds to wait for an escort's reply before it idles for that step
     step_timeout: 1.0
@@ -73,7 +75,8 @@ escort_sim:
     escort_timeout: 0.5
     # MCAP path to record this run to ("" = no recording)
     record: ""
-    # lockstep: hold the first episode until escorts 0..K-1 have joined, then spawn them in slot order exactly as EscortEnv does (parity runs); 0 = start at once
+    # hold the first episode until escorts 0..K-1 have joined, then spawn them in slot order
+    # exactly as EscortEnv does (lockstep parity runs, benchmarks); 0 = start at once
     wait_for_escorts: 0
     # seconds to wait for a new escort's scan subscriptions to match before it is added anyway
     join_timeout: 2.0
@@ -83,16 +86,22 @@ escort_sim:
     markers: true
     # maximum marker publications per wall second
     markers_rate: 10.0
+    # stop after this many control steps in total (0 = no limit; benchmarks and smoke runs)
+    steps: 0
+    # write the run summary (episodes, statistics, timings) as JSON to this file at exit ("" =
+    # don't)
+    summary_file: ""
     # seconds to wait before the first step (lets a viewer or recorder connect)
     start_delay: 0.0
 
 /*/*:
   ros__parameters:
     use_sim_time: true
-    # TorchScript policy file, or "untrained" (an exported untrained network, demo only);
-    # the --policy option wins over this
+    # TorchScript policy file, or "untrained" (an exported untrained network, demo only); the
+    # --policy option wins over this
     policy: "untrained"
-    # publish geometry_msgs/TwistStamped on cmd_vel_stamped echoing the scan stamp (exact step matching); false = plain Twist on cmd_vel
+    # publish geometry_msgs/TwistStamped on cmd_vel_stamped echoing the scan stamp (exact step
+    # matching); false = plain Twist on cmd_vel
     stamped: true
     # architecture of the 'untrained' policy
     arch: "compact"

@@ -1,0 +1,172 @@
+#!/usr/bin/env python
+"""ROS 2 runtime benchmark: lockstep steps/s with 1, 3, 6 escort processes, and the
+scan -> command latency (p50/p99) in real-time mode.
+
+    .venv/bin/python bench/ros_lockstep.py                 # writes docs/performance.md
+    .venv/bin/python bench/ros_lockstep.py --no-write --escorts 3 --steps 500
+
+Every run goes through ``escort-launch`` (separate OS processes, untrained compact policy, so
+the policy inference is included), on its own ROS domain with LOCALHOST discovery. The
+simulator measures: steps/s from the first step to the last (start-up excluded), and per
+answered scan triple the wall time from publishing the step to receiving the escort's
+TwistStamped for that stamp (same clock, the simulator's). Results go into the
+"ROS 2 runtime" section of docs/performance.md (the rest of the file is kept).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SECTION = "## ROS 2 runtime"
+TARGET_STEPS = 150.0
+TARGET_P99_MS = 20.0
+
+
+def run_launch(escorts: int, mode: str, steps: int, policy: str, domain: int, obstacles: int,
+               rate: float | None, timeout: float) -> dict:
+    with tempfile.TemporaryDirectory(prefix="escort-bench-") as tmp:
+        summary = os.path.join(tmp, "summary.json")
+        argv = [sys.executable, "-m", "escort_sim.ros.launcher", "--escorts", str(escorts), "--obstacles",
+                str(obstacles), "--mode", mode, "--episodes", "0", "--policy", policy, "--domain-id", str(domain),
+                "--localhost", "--sim-arg", f"steps:={steps}", "--sim-arg", f"summary_file:={summary}"]
+        if rate is not None:
+            argv += ["--rate", str(rate)]
+        if mode == "realtime":  # measure the steady state: start when the whole team is up
+            argv += ["--sim-arg", f"wait_for_escorts:={escorts}"]
+        t0 = time.monotonic()
+        proc = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+        wall = time.monotonic() - t0
+        if proc.returncode != 0 or not os.path.exists(summary):
+            raise RuntimeError(f"escort-launch failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-2000:]}")
+        with open(summary, encoding="utf-8") as fh:
+            s = json.load(fh)
+    s["launch_wall_s"] = wall
+    s["steps_per_s"] = s["steps"] / max(s["run_s"], 1e-9)
+    return s
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    return f"{os.cpu_count()} CPU cores ({cpu}), load average {load:.1f} at start, Python {platform.python_version()}"
+
+
+def write_section(path: str, text: str) -> None:
+    old = ""
+    if os.path.exists(path):
+        with open(path, encoding="utf-8") as fh:
+            old = fh.read()
+    if SECTION in old:
+        head, rest = old.split(SECTION, 1)
+        nxt = rest.find("\n## ")
+        tail = rest[nxt + 1:] if nxt >= 0 else ""
+        new = head + text.rstrip("\n") + "\n" + ("\n" + tail if tail else "")
+    else:
+        new = (old.rstrip("\n") + "\n\n" if old.strip() else "# Performance\n\n") + text
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write(new if new.endswith("\n") else new + "\n")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--escorts", type=int, nargs="+", default=[1, 3, 6])
+    ap.add_argument("--steps", type=int, default=1500, help="lockstep steps per run")
+    ap.add_argument("--obstacles", type=int, default=50)
+    ap.add_argument("--realtime-escorts", type=int, default=3)
+    ap.add_argument("--realtime-rate", type=float, default=4.0, help="real-time factor (4 = 20 Hz)")
+    ap.add_argument("--realtime-steps", type=int, default=400)
+    ap.add_argument("--out", default=os.path.join(ROOT, "docs", "performance.md"))
+    ap.add_argument("--no-write", action="store_true")
+    ap.add_argument("--json", default=None, help="also write the raw results here")
+    args = ap.parse_args(argv)
+
+    sys.path.insert(0, ROOT)
+    from escort_agent.export import export_untrained
+    from escort_sim.config import SimConfig
+
+    info = machine()
+    print(f"machine: {info}", flush=True)
+    domain0 = 120 + os.getpid() % 60
+    results = {"machine": info, "lockstep": {}, "realtime": None}
+    with tempfile.TemporaryDirectory(prefix="escort-bench-policy-") as tmp:
+        policy = os.path.join(tmp, "untrained.pt")
+        export_untrained(policy, SimConfig().replace(**{"obstacles.count": args.obstacles}), "compact")
+        for i, k in enumerate(args.escorts):
+            s = run_launch(k, "lockstep", args.steps, policy, domain0 + i, args.obstacles, None,
+                           timeout=120 + args.steps / 20)
+            results["lockstep"][k] = s
+            lat = s["latency_ms"]
+            print(f"lockstep, {k} escort(s): {s['steps_per_s']:.1f} steps/s ({s['steps']} steps, "
+                  f"{len(s['episodes'])} episodes), round trip p50 {lat.get('p50', float('nan')):.2f} ms "
+                  f"p99 {lat.get('p99', float('nan')):.2f} ms, timeouts {s['step_timeouts']}", flush=True)
+        k = args.realtime_escorts
+        s = run_launch(k, "realtime", args.realtime_steps, policy, domain0 + len(args.escorts), args.obstacles,
+                       args.realtime_rate, timeout=120 + args.realtime_steps * 0.2 / args.realtime_rate * 2)
+        results["realtime"] = s
+        lat = s["latency_ms"]
+        print(f"realtime x{args.realtime_rate}, {k} escorts: scan->TwistStamped latency p50 {lat['p50']:.2f} ms, "
+              f"p99 {lat['p99']:.2f} ms, max {lat['max']:.2f} ms over {lat['n']} answers", flush=True)
+
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump(results, fh, indent=1, default=str)
+    rows = []
+    for k, s in results["lockstep"].items():
+        lat = s["latency_ms"]
+        rows.append(f"| lockstep | {k} | {s['steps_per_s']:.0f} | {lat.get('p50', float('nan')):.2f} | "
+                    f"{lat.get('p99', float('nan')):.2f} | {s['steps']} steps, {len(s['episodes'])} episodes, "
+                    f"{s['step_timeouts']} timeouts |")
+    rt = results["realtime"]
+    lat = rt["latency_ms"]
+    rows.append(f"| realtime x{args.realtime_rate:g} | {args.realtime_escorts} | {rt['steps_per_s']:.0f} | "
+                f"{lat['p50']:.2f} | {lat['p99']:.2f} | {lat['n']} answers, max {lat['max']:.1f} ms |")
+    three = results["lockstep"].get(3)
+    verdict = []
+    if three is not None:
+        v = three["steps_per_s"]
+        verdict.append(f"lockstep with 3 escorts: {v:.0f} steps/s against the >= {TARGET_STEPS:.0f} target "
+                       f"({'met' if v >= TARGET_STEPS else 'NOT met'})")
+    verdict.append(f"real-time p99 scan->command latency {lat['p99']:.1f} ms against the <= {TARGET_P99_MS:.0f} ms "
+                   f"target ({'met' if lat['p99'] <= TARGET_P99_MS else 'NOT met'})")
+    text = f"""{SECTION}
+
+Measured by `bench/ros_lockstep.py` ({time.strftime('%Y-%m-%d')}) on {info}.
+Each row is one `escort-launch` run: the simulator and K escort processes (untrained compact
+policy, so inference is included; one torch thread per escort), {args.obstacles} obstacles,
+512-beam scans, markers at 10 Hz, LOCALHOST discovery. Steps/s count from the first step to
+the last (start-up excluded). Latency is the simulator's wall time from publishing a step to
+receiving an escort's TwistStamped for that stamp (lockstep: the round trip the step waits for;
+real time: one sample per escort and step).
+
+| mode | escorts | steps/s | latency p50 (ms) | latency p99 (ms) | notes |
+|---|---|---|---|---|---|
+""" + "\n".join(rows) + "\n\n" + "\n".join(f"- {v}" for v in verdict) + f"""
+
+Command: `.venv/bin/python bench/ros_lockstep.py` (options: `--escorts 1 3 6 --steps {args.steps}
+--realtime-rate {args.realtime_rate:g} --realtime-steps {args.realtime_steps}`).
+"""
+    print("\n" + text)
+    if not args.no_write:
+        write_section(args.out, text)
+        print(f"wrote the '{SECTION[3:]}' section of {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
