@@ -6,8 +6,8 @@ BIN   := $(VENV)/bin
 # The demo, in one place. Later: $(BIN)/escort-launch ... (the distributed ROS 2 system).
 DEMO_CMD ?= $(BIN)/escort-eval --controller static --escorts 3 --obstacles 50 --episodes 20 --seed 1
 
-# Benchmarks (bench/, in progress): the entry script the bench suite provides.
-BENCH_SCRIPT ?= bench/run.py
+# Benchmarks (bench/): the simulator throughput benchmark (see bench/README.md for the others).
+BENCH_SCRIPT ?= bench/sim_throughput.py
 BENCH_CMD ?= $(BIN)/python $(BENCH_SCRIPT)
 
 export VENV

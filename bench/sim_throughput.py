@@ -20,7 +20,10 @@ What is timed (details and the figures: docs/performance.md, "Simulator throughp
      at fixed density (N in {50, 200, 800}, world side scaled by sqrt(N / 50)) with the number of
      candidate pairs the cell grid visits, against all pairs.
 Each measurement is repeated ``--rounds`` times, ours and the peer's blocks interleaved
-(ours, peer, ours, peer, ...); medians are reported and the ratios are ratios of medians.
+(ours, peer, ours, peer, ...); medians are reported and the ratios are ratios of medians (the
+per-round ratios' range is printed too). Rates are per second of each process's own CPU time
+(robust to other load on a shared machine; one thread per side by default) and per wall-clock
+second; the verdicts use CPU time.
 """
 
 from __future__ import annotations

@@ -263,6 +263,7 @@ def test_parity_with_vectorized_env(harness, policy):
         worst = max(worst, float(np.abs(tap.payload[stamp] - p).max()),
                     float(np.abs(tap.obstacles[stamp] - o).max()),
                     max(float(np.abs(tap.escort[k][stamp] - e[k]).max()) for k in range(3)))
+    print(f"parity: max position difference {worst} m over {len(ros_stamps)} states")
     assert worst <= 1e-5, f"trajectories differ by {worst} m"
     ros = sim.summary()["episodes"]
     assert [(r["outcome"], r["length"], r["success"]) for r in ros] == \

@@ -7,10 +7,13 @@ Published every step (stamp = sim time of the step, ``convert.stamp_for_step``):
 * ``/payload/odom``, ``/obstacles`` (PoseArray), ``/clock``; ``/escort_sim/markers`` (rate
   limited, wall time) and ``/escort_sim/events`` (JSON, :mod:`escort_msgs_py.events`).
 
-Sim time is ``g * dt`` for a global step counter ``g`` that never goes back; at every episode
-reset ``g`` advances by two, so the first triple of an episode is two periods after the last one
-of the previous episode. Escort nodes restart their observation history on any stamp gap that is
-not one period (the env restarts it at reset and at a join).
+Sim time is ``g * dt`` for a global step counter ``g`` that never goes back. When a step ends an
+episode, its final state (the collision, the goal, the time limit) is published at ``g`` as
+ground truth only (odometry, obstacles, clock, markers -- no scans: nothing is left to answer),
+and the next episode's reset state follows at ``g + 1`` with scans. The escorts therefore see
+two periods between the last triple of an episode and the first of the next, and restart their
+observation history on any stamp gap that is not one period (the env restarts it at a reset and
+at a join).
 
 Modes (``mode`` parameter):
 
