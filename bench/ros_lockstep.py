@@ -152,7 +152,8 @@ policy, so inference is included; one torch thread per escort), {args.obstacles}
 512-beam scans, markers at 10 Hz, LOCALHOST discovery. Steps/s count from the first step to
 the last (start-up excluded). Latency is the simulator's wall time from publishing a step to
 receiving an escort's TwistStamped for that stamp (lockstep: the round trip the step waits for;
-real time: one sample per escort and step).
+real time: one sample per escort and step). On a shared machine the figures move with the other
+load (compare runs made together).
 
 | mode | escorts | steps/s | latency p50 (ms) | latency p99 (ms) | notes |
 |---|---|---|---|---|---|

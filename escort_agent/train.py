@@ -69,6 +69,8 @@ class TrainConfig:
     """The teacher's share of executed actions decays 1 -> 0 over this fraction of distill_steps."""
     finetune_log_std: float = -1.2
     """Policy log std (m/s) when PPO takes over from distillation (exp(-1.2) = 0.3 m/s)."""
+    max_wall_s: float = 0.0
+    """Stop after this much wall time (0 = no limit): for equal-wall-time comparisons."""
 
     def __post_init__(self) -> None:
         checks = [
@@ -343,6 +345,8 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
     last_stats: dict = {}
     was_distilling = teacher is not None and global_step < tc.distill_steps
     while global_step < tc.total_steps:
+        if tc.max_wall_s and time.perf_counter() - t_start >= tc.max_wall_s:
+            break
         distilling = teacher is not None and global_step < tc.distill_steps
         if was_distilling and not distilling:
             with torch.no_grad():  # PPO takes over: start exploring narrowly around the clone

@@ -473,3 +473,16 @@ def test_record_parameter_writes_every_step(harness, policy, tmp_path):
     kinds = [json.loads(m.data)["kind"] for _t, m, _l, _p in rec.iter_decoded([topics.EVENTS])]
     assert kinds.count("episode_end") == 1 and kinds.count("escort_joined") == 2
     assert rec.config.get("obstacles.count") == "20"
+
+
+def test_duplicate_id_refused(harness, policy):
+    sim = make_sim(harness, wait_for_escorts=1, escort_timeout=5.0)
+    make_agent(harness, 0, policy)
+    assert spin_until(harness.ex, lambda: sim.started and sim.steps >= 3, 30.0)
+    FakeEscort(harness, 0, lambda n, st: (3.0, 0.0), stamped=True)  # a second node claiming id 0
+    assert spin_until(harness.ex, lambda: any(e["kind"] == events.ESCORT_REFUSED for e in sim.event_log), 5.0)
+    ev = next(e for e in sim.event_log if e["kind"] == events.ESCORT_REFUSED)
+    assert ev["escort"] == 0 and "duplicate" in ev["reason"]
+    steps = sim.steps
+    assert spin_until(harness.ex, lambda: sim.steps >= steps + 5, 10.0)  # the run goes on
+    assert sum(e["kind"] == events.ESCORT_REFUSED for e in sim.event_log) == 1

@@ -29,7 +29,7 @@ QUIET = {"obstacles.count": 0, "payload.speed": 0.001, "episode.max_steps": 1000
 
 def write_zero_policy(path: str, cfg) -> str:
     """A valid exported policy that always answers (0, 0): escorts hold still."""
-    from escort_agent.export import META_FILE, make_metadata
+    from escort_agent.export import META_FILE, make_metadata, quiet_jit
 
     class Zero(torch.nn.Module):
         def forward(self, obs: torch.Tensor) -> torch.Tensor:
@@ -38,7 +38,8 @@ def write_zero_policy(path: str, cfg) -> str:
             return torch.zeros(obs.size(0), 2)
 
     meta = make_metadata(cfg, "compact", trained=False, train_steps=0, extra={"note": "test: zero policy"})
-    torch.jit.save(torch.jit.script(Zero()), path, _extra_files={META_FILE: json.dumps(meta)})
+    with quiet_jit():
+        torch.jit.save(torch.jit.script(Zero()), path, _extra_files={META_FILE: json.dumps(meta)})
     return path
 
 

@@ -30,7 +30,6 @@ import os
 import signal
 import sys
 import tempfile
-import time
 from typing import Any, Callable, Sequence
 
 import numpy as np

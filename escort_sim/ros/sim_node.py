@@ -810,6 +810,7 @@ def main(args: Sequence[str] | None = None) -> int:
         if node is not None:
             node.close()
             print_summary(node)
+            write_summary_file(node)
         return 0
     finally:
         for s, h in old.items():
