@@ -1,4 +1,6 @@
-"""The sim node records a lockstep run losslessly: every scan triple and every received command.
+"""The sim node records a lockstep run losslessly: every scan triple and every received command,
+and each episode's final state (ground truth at its own stamp, no scans), so ``escort-replay
+info`` recomputes every episode exactly.
 
 In-process: the real ``EscortSimNode`` with ``record:=PATH`` and three hand-written escorts that
 answer each scan triple with a TwistStamped echoing its stamp (no torch), one executor, private
@@ -77,11 +79,27 @@ def test_lockstep_recording_is_lossless(ros_context, tmp_path, capsys):
 
     rec = open_recording(path)
     dt_ns = 200_000_000
+    n_eps = len(summary["episodes"])
+    assert n_eps == 2
     states = sorted(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
                     for _t, m, _l, _p in rec.iter_decoded([T.PAYLOAD_ODOM]))
-    # one state per step: the first episode's reset state, then every step but the last one
-    # (the sim publishes no state after the final step of the run)
-    assert len(states) == len(set(states)) == summary["steps"]
+    # one state per stamp, no stamp skipped: each episode's reset state and the state after each
+    # of its steps, the last of which (the final state) has a stamp of its own
+    assert len(states) == len(set(states)) == summary["steps"] + n_eps
+    assert states == [g * dt_ns for g in range(len(states))]
+    ev = [(lt, json.loads(m.data)) for _t, m, lt, _p in rec.iter_decoded([T.EVENTS])]
+    starts = [lt for lt, e in ev if e.get("kind") == "episode_start"]
+    ends = [lt for lt, e in ev if e.get("kind") == "episode_end"]
+    assert [e["length"] for lt, e in ev if e.get("kind") == "episode_end"] == \
+        [r["length"] for r in summary["episodes"]]
+    # episode i ends at the stamp of its final state, the next one starts one period later
+    assert len(starts) == len(ends) == n_eps and starts[0] == 0
+    for i, r in enumerate(summary["episodes"]):
+        assert ends[i] == starts[i] + r["length"] * dt_ns, i
+        if i + 1 < n_eps:
+            assert starts[i + 1] == ends[i] + dt_ns, i
+    assert ends[-1] == states[-1]  # the run's last message is the final state of its last episode
+    finals = set(ends)
     scans: dict[int, Counter] = {k: Counter() for k in range(3)}
     odom: dict[int, set] = {k: set() for k in range(3)}
     for k in range(3):
@@ -93,9 +111,12 @@ def test_lockstep_recording_is_lossless(ros_context, tmp_path, capsys):
         odom[k] = {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
                    for _t, m, _l, _p in rec.iter_decoded([T.escort_topic(k, T.ODOM)])}
     for k in range(3):
-        # every published triple is in the file, complete, once per channel
+        # every published triple is in the file, complete, once per channel: one per step, at
+        # every state's stamp but the final states' (ground truth only: odometry, no scans)
         assert set(scans[k].values()) == {3}, k
-        assert set(scans[k]) == odom[k] == set(states), k
+        assert len(scans[k]) == summary["steps"], k
+        assert set(scans[k]) == set(states) - finals, k
+        assert odom[k] == set(states), k
         # and is exactly what the escort received
         assert sorted(escorts[k].answered) == sorted(scans[k]), k
     # every received command is logged, applied to the step whose scans it answered
@@ -105,7 +126,20 @@ def test_lockstep_recording_is_lossless(ros_context, tmp_path, capsys):
         assert len(mine) == len(escorts[k].answered)
         assert {c["status"] for c in mine} == {"applied"}
         assert sorted(c["step"] * dt_ns for c in mine) == sorted(escorts[k].answered)
-    # and the recording checks out against its own events
+    # no state without its obstacles and clock
+    for topic in (T.OBSTACLES, T.CLOCK):
+        stamps = sorted(lt for _t, _m, lt, _p in rec.iter_decoded([topic]))
+        assert stamps == states, topic
+    # and the recording checks out against its own events, exactly: the final states are there
     assert main(["info", path]) == 0
     out = capsys.readouterr().out
     assert "check:         OK" in out
+    assert ".." not in out.split("episodes:\n", 1)[1]  # no a..b breach range
+    assert main(["info", path, "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["check"] == "OK" and rep["states"] == len(states)
+    for row, r in zip(rep["episodes"], summary["episodes"]):
+        assert row["check"] == "OK" and row["terminal_recorded"] is True, row
+        assert "breach_time_recomputed_max" not in row, row
+        assert row["outcome_recomputed"] == row["outcome"] == r["outcome"], row
+        assert row["breach_time_recomputed"] == pytest.approx(r["breach_time"], abs=1e-4), row
