@@ -170,7 +170,8 @@ def static_formation_reference(payload_pos, payload_vel, escort_pos, active, *, 
 
 @dataclass(frozen=True)
 class InterceptorConfig:
-    """A privileged (ground-truth) controller that blocks obstacles on a collision course.
+    """A privileged (ground-truth) controller that blocks obstacles on a collision course;
+    escorts without a threat spread on a ring around the payload (no heading-locked slots).
 
     It is a stronger baseline than ``static`` and the teacher that training distils into the
     LiDAR-only policy before PPO fine-tuning (docs/training.md)."""
@@ -193,6 +194,45 @@ class InterceptorConfig:
 
 
 @nb.njit(cache=True)
+def _ring_spread_one(b, payload_pos, payload_vel, escort_pos, active, radius, gain, world, out):
+    """Ring law: hold radius R around the payload and push away (tangentially) from the other
+    escorts within LiDAR range, weighted by 1 - |angle gap| / pi; evenly spaced is the
+    equilibrium, and nothing depends on the payload's heading."""
+    E = escort_pos.shape[1]
+    px, py = payload_pos[b, 0], payload_pos[b, 1]
+    for k in range(E):
+        out[b, k, 0] = 0.0
+        out[b, k, 1] = 0.0
+        if not active[b, k]:
+            continue
+        dx = min_image(escort_pos[b, k, 0] - px, world)
+        dy = min_image(escort_pos[b, k, 1] - py, world)
+        rho = math.sqrt(dx * dx + dy * dy)
+        if rho > 1e-9:
+            erx, ery = dx / rho, dy / rho
+        else:
+            erx, ery = 1.0, 0.0
+        phi = math.atan2(dy, dx)
+        tang = 0.0
+        for j in range(E):
+            if j == k or not active[b, j]:
+                continue
+            ex = min_image(escort_pos[b, j, 0] - escort_pos[b, k, 0], world)
+            ey = min_image(escort_pos[b, j, 1] - escort_pos[b, k, 1], world)
+            if ex * ex + ey * ey > 64.0:  # beyond LiDAR range
+                continue
+            qx = min_image(escort_pos[b, j, 0] - px, world)
+            qy = min_image(escort_pos[b, j, 1] - py, world)
+            gap = _wrap_angle(phi - math.atan2(qy, qx))
+            w = 1.0 - abs(gap) / math.pi
+            tang += w if gap >= 0.0 else -w
+        vx = payload_vel[b, 0] + gain * (radius - rho) * erx + gain * radius * tang * (-ery)
+        vy = payload_vel[b, 1] + gain * (radius - rho) * ery + gain * radius * tang * erx
+        out[b, k, 0] = vx
+        out[b, k, 1] = vy
+
+
+@nb.njit(cache=True)
 def _interceptor_one(b, payload_pos, payload_vel, payload_r, escort_pos, active, obstacle_pos, obstacle_vel,
                      P, max_speed, world, out):
     (horizon, watch, margin, block, gain, avoid_o, avoid_p, form_r) = P
@@ -200,8 +240,9 @@ def _interceptor_one(b, payload_pos, payload_vel, payload_r, escort_pos, active,
     N = obstacle_pos.shape[1]
     px, py = payload_pos[b, 0], payload_pos[b, 1]
     vpx, vpy = payload_vel[b, 0], payload_vel[b, 1]
-    # default: the static formation
-    _static_one(b, payload_pos, payload_vel, escort_pos, active, form_r, 2.0, max_speed, world, out)
+    # default: spread evenly on a ring around the payload, using only what an escort's own LiDAR
+    # shows (payload and nearby escorts), so that a LiDAR-only student can imitate it
+    _ring_spread_one(b, payload_pos, payload_vel, escort_pos, active, form_r, 2.0, world, out)
     # threats sorted by time of closest approach
     tt = np.empty(N, np.float64)
     ti = np.empty(N, np.int64)

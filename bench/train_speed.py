@@ -1,0 +1,79 @@
+"""Training speed and time-to-quality.
+
+    .venv/bin/python bench/train_speed.py speed [--seconds 60]       # samples/s per variant
+    .venv/bin/python bench/train_speed.py ttq runs/e3_o50 [--static-episodes 200]
+
+``speed`` runs escort-train's loop (3 escorts, 50 obstacles) for a fixed wall time per variant,
+side by side in one process: compact fp32 / compact bf16 / paper bf16, PPO phase and DAgger phase.
+``ttq`` reads a run's held-out evaluations (``evals.jsonl``) and reports the wall time at which the
+policy first beat the static 3-escort formation at 50 obstacles: its success CI's lower bound above
+the static formation's CI upper bound (both Wilson 95%, evaluated on the same held-out seed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+from pathlib import Path
+
+from escort_agent.train import TrainConfig, train_ppo
+from escort_sim.baselines import StaticFormation
+from escort_sim.config import SimConfig
+from escort_sim.evaluation import run_episodes
+from escort_sim.metrics import summarize
+
+SIM = SimConfig().replace(**{"escorts.count": 3, "escorts.max_count": 3, "obstacles.count": 50})
+
+
+def speed(seconds: float, threads: int) -> list[dict]:
+    variants = [
+        ("compact fp32, PPO", dict(arch="compact", bf16=False, teacher="")),
+        ("compact bf16, PPO", dict(arch="compact", bf16=True, teacher="")),
+        ("compact bf16, DAgger", dict(arch="compact", bf16=True, teacher="interceptor", distill_steps=10**9)),
+        ("paper bf16, PPO", dict(arch="paper", bf16=True, teacher="")),
+        ("paper fp32, PPO", dict(arch="paper", bf16=False, teacher="")),
+    ]
+    rows = []
+    for name, kw in variants:
+        tc = TrainConfig(total_steps=10**9, max_wall_s=seconds, eval_every=0, eval_episodes=1, threads=threads, **kw)
+        with tempfile.TemporaryDirectory() as d:
+            res = train_ppo(SIM, tc, Path(d), progress=False)
+        sps = res["samples"] / res["wall_s"]
+        rows.append({"variant": name, "samples": res["samples"], "wall_s": res["wall_s"], "samples_per_s": round(sps)})
+        print(f"{name:24s} {sps:8.0f} samples/s  ({res['samples']} samples in {res['wall_s']:.0f} s)", flush=True)
+    return rows
+
+
+def ttq(run: Path, static_episodes: int, seed: int) -> dict:
+    cfg = json.loads((run / "config.json").read_text())
+    evals = [json.loads(line) for line in (run / "evals.jsonl").read_text().splitlines() if line.strip()]
+    st = summarize(run_episodes(SIM, StaticFormation(), static_episodes, seed, progress=False))
+    hi = st["success_ci95"][1]
+    first = next((e for e in evals if e["success_ci95"][0] > hi), None)
+    out = {"run": str(run), "eval_seed": cfg["train"]["eval_seed"], "static3": {
+        "success_rate": st["success_rate"], "success_ci95": st["success_ci95"], "episodes": static_episodes},
+        "first_beats_static": first, "evals": len(evals)}
+    print(json.dumps(out, indent=2))
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    s = sub.add_parser("speed")
+    s.add_argument("--seconds", type=float, default=60.0)
+    s.add_argument("--threads", type=int, default=2)
+    t = sub.add_parser("ttq")
+    t.add_argument("run", type=Path)
+    t.add_argument("--static-episodes", type=int, default=200)
+    t.add_argument("--seed", type=int, default=1)
+    a = p.parse_args()
+    if a.cmd == "speed":
+        speed(a.seconds, a.threads)
+    else:
+        ttq(a.run, a.static_episodes, a.seed)
+
+
+if __name__ == "__main__":
+    main()
