@@ -198,7 +198,8 @@ class TorchPolicyController:
 
     def __init__(self, policy: Union[LoadedPolicy, str, os.PathLike[str]], chunk_size: int = 4096,
                  cfg: Union[SimConfig, LidarConfig, None] = None) -> None:
-        self.policy = policy if isinstance(policy, LoadedPolicy) else load_policy(policy, cfg)
+        # anything with .act((N,H,C)) and .obs_shape serves (the trainer passes its live network)
+        self.policy = policy if hasattr(policy, "act") else load_policy(policy, cfg)
         if chunk_size < 1:
             raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
         self.chunk_size = int(chunk_size)

@@ -258,13 +258,13 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
         from .policy import TorchPolicyController
 
         class _Eager:  # the current weights behind the Controller protocol
+            obs_shape = (H, C)
+
             def act(self, o: np.ndarray) -> np.ndarray:
                 with torch.no_grad(), autocast():
                     return model.act_deterministic(torch.from_numpy(o)).float().numpy()
 
-        ctrl = TorchPolicyController.__new__(TorchPolicyController)
-        ctrl.policy, ctrl.chunk_size = _Eager(), 4096
-        ctrl.policy.obs_shape = (H, C)  # type: ignore[attr-defined]
+        ctrl = TorchPolicyController(_Eager())
         eval_cfg = with_overrides(sim, {"escorts.count_min": 0, "escorts.churn_prob": 0.0}) \
             if sim.escorts.count_min > 0 else sim
         recs = run_episodes(eval_cfg, ctrl, tc.eval_episodes, tc.eval_seed, num_envs=min(100, tc.eval_episodes),

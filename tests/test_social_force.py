@@ -63,7 +63,8 @@ def assert_both(result, expected, rtol=1e-5, atol=1e-6):
 
 def test_params_from_config_order_and_values():
     p = params_from_config(ObstacleConfig(), 50.0)
-    assert p == pytest.approx((0.7, 7.8, 0.3, 0.4, 5.0, math.cos(math.radians(100.0)), 0.0, 50.0))
+    # sigma = 1.0 m is the project default (docs/model.md, "Range sigma"); the rest is the paper / HM95
+    assert p == pytest.approx((0.7, 7.8, 1.0, 0.4, 5.0, math.cos(math.radians(100.0)), 0.0, 50.0))
     assert all(isinstance(x, float) for x in p)
 
 
