@@ -66,3 +66,19 @@ def ensure_ros_environment() -> dict[str, str]:
         os.environ["RMW_IMPLEMENTATION"] = DEFAULT_RMW_IMPLEMENTATION
         changed["RMW_IMPLEMENTATION"] = DEFAULT_RMW_IMPLEMENTATION
     return changed
+
+
+def destroy_node_and_shutdown(node) -> None:
+    """End of a ROS entry point: destroy ``node`` (if any) and shut rclpy down, never raising
+    (both may already be gone after Ctrl-C or an external shutdown)."""
+    import rclpy
+
+    if node is not None:
+        try:
+            node.destroy_node()
+        except Exception:  # noqa: BLE001 - best effort at exit
+            pass
+    try:
+        rclpy.try_shutdown()
+    except Exception:  # noqa: BLE001
+        pass

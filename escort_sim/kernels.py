@@ -304,19 +304,21 @@ def observe_escort(b, k, S, P):
 
 
 @nb.njit(cache=True)
+def _scan_scratch(S, P):
+    """Per-env scratch for scan_escort: masks and radii of the three channels."""
+    E = S[5].shape[1]
+    N = S[8].shape[1]
+    return (np.empty(E, np.bool_), np.full(E, P.escort_radius, np.float32), np.empty(1, np.float32),
+            np.ones(1, np.bool_), np.full(N, P.obstacle_radius, np.float32), np.ones(N, np.bool_))
+
+
+@nb.njit(cache=True)
 def sense_env(b, S, P):
     """Scans and observations of every active escort of env b (inactive slots are cleared
     when they become inactive, not here)."""
-    escort_pos, active = S[5], S[7]
-    E = escort_pos.shape[1]
-    N = S[8].shape[1]
-    valid_e = np.empty(E, np.bool_)
-    radii_e = np.full(E, P.escort_radius, np.float32)
-    radii_p = np.empty(1, np.float32)
-    valid_p = np.ones(1, np.bool_)
-    radii_o = np.full(N, P.obstacle_radius, np.float32)
-    valid_o = np.ones(N, np.bool_)
-    for k in range(E):
+    active = S[7]
+    valid_e, radii_e, radii_p, valid_p, radii_o, valid_o = _scan_scratch(S, P)
+    for k in range(active.shape[1]):
         if active[b, k]:
             scan_escort(b, k, S, P, valid_e, radii_e, radii_p, valid_p, radii_o, valid_o)
             observe_escort(b, k, S, P)
@@ -565,13 +567,6 @@ def reset_kernel(mask, team, seed, episode_ids, S, P):
 @nb.njit(cache=True)
 def sense_one(b, k, S, P):
     """Scan and observe one escort (after it joined between steps); others see it next step."""
-    E = S[5].shape[1]
-    N = S[8].shape[1]
-    valid_e = np.empty(E, np.bool_)
-    radii_e = np.full(E, P.escort_radius, np.float32)
-    radii_p = np.empty(1, np.float32)
-    valid_p = np.ones(1, np.bool_)
-    radii_o = np.full(N, P.obstacle_radius, np.float32)
-    valid_o = np.ones(N, np.bool_)
+    valid_e, radii_e, radii_p, valid_p, radii_o, valid_o = _scan_scratch(S, P)
     scan_escort(b, k, S, P, valid_e, radii_e, radii_p, valid_p, radii_o, valid_o)
     observe_escort(b, k, S, P)

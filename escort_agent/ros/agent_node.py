@@ -40,6 +40,7 @@ import torch
 from rclpy.node import Node
 
 from escort_msgs_py import convert, qos, topics
+from escort_msgs_py.ros_env import destroy_node_and_shutdown
 
 from escort_sim.observation import ObservationHistory
 from escort_sim.ros.params import (AGENT_NODE_PARAMS, SIM_NODE_PARAMS, ParamError, build_config,
@@ -297,15 +298,7 @@ def main(args: Sequence[str] | None = None) -> int:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
-        if node is not None:
-            try:
-                node.destroy_node()
-            except Exception:
-                pass
-        try:
-            rclpy.try_shutdown()
-        except Exception:
-            pass
+        destroy_node_and_shutdown(node)
     return rc
 
 

@@ -59,6 +59,7 @@ from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
 from escort_msgs_py import convert, events, qos, topics
+from escort_msgs_py.ros_env import destroy_node_and_shutdown
 from escort_sim.env import EscortEnv
 from escort_sim.metrics import EpisodeRecord, summarize, summary_table
 from escort_sim.ros.params import (ParamError, SimSettings, declare_sim_parameters, ensure_dds_profile,
@@ -815,15 +816,7 @@ def main(args: Sequence[str] | None = None) -> int:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
-        if node is not None:
-            try:
-                node.destroy_node()
-            except Exception:
-                pass
-        try:
-            rclpy.try_shutdown()
-        except Exception:
-            pass
+        destroy_node_and_shutdown(node)
 
 
 if __name__ == "__main__":
