@@ -1,0 +1,78 @@
+"""Evaluate the shipped policies and the baselines with escort-eval (200 held-out episodes).
+
+    .venv/bin/python bench/eval_models.py [--episodes 200] [--seed 1] [--only NAME ...]
+
+Writes ``models/<name>.eval.json`` (escort-eval --json output) for every row of ``ROWS`` and
+prints a markdown table for models/README.md. Seed 1 is never used by training (training uses
+``train.seed`` = 1000 and its held-out evaluations also use seed 1, which escort-train never
+trains on: episode j of seed s is seeded from (s, j) alone).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+MODELS = ROOT / "models"
+EVAL = [sys.executable, "-m", "escort_sim.eval_cli"]
+
+# name, controller, escorts, obstacles, extra --set
+ROWS = [
+    ("escorts3_obs50", "models/escorts3_obs50.pt", 3, 50, []),
+    ("static3_obs50", "static", 3, 50, []),
+    ("static5_obs50", "static", 5, 50, []),
+    ("interceptor3_obs50", "interceptor", 3, 50, []),
+    ("escorts1_obs30", "models/escorts1_obs30.pt", 1, 30, []),
+    ("none_obs30", "none", 0, 30, []),
+    ("static1_obs30", "static", 1, 30, []),
+    ("escorts2_obs50", "models/escorts2_obs50.pt", 2, 50, []),
+    ("static2_obs50", "static", 2, 50, []),
+    ("variable_3of6_obs50", "models/escorts1-6_obs50.pt", 3, 50, []),
+    ("variable_6_obs50", "models/escorts1-6_obs50.pt", 6, 50, []),
+]
+
+
+def run(name: str, controller: str, escorts: int, obstacles: int, extra: list[str], episodes: int,
+        seed: int) -> dict:
+    cmd = EVAL + ["--controller", controller, "--obstacles", str(obstacles), "--episodes", str(episodes),
+                  "--seed", str(seed), "--json", "--no-progress"]
+    if controller != "none":
+        cmd += ["--escorts", str(escorts)]
+    for s in extra:
+        cmd += ["--set", s]
+    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    if out.returncode != 0:
+        raise SystemExit(f"{name}: escort-eval failed ({out.returncode}): {out.stderr.strip()}")
+    res = json.loads(out.stdout)
+    res["command"] = "escort-eval " + " ".join(cmd[len(EVAL):])
+    (MODELS / f"{name}.eval.json").write_text(json.dumps(res, indent=1) + "\n")
+    return res
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--episodes", type=int, default=200)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--only", nargs="*", default=None)
+    a = p.parse_args()
+    print("| run | controller | escorts | obstacles | success (95% CI) | breach time | collisions | timeouts |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, ctrl, k, n, extra in ROWS:
+        if a.only and name not in a.only:
+            continue
+        if ctrl.endswith(".pt") and not (ROOT / ctrl).is_file():
+            print(f"| {name} | {ctrl} (missing) | | | | | | |")
+            continue
+        r = run(name, ctrl, k, n, extra, a.episodes, a.seed)
+        lo, hi = r["success_ci95"]
+        print(f"| {name} | `{ctrl}` | {k} | {n} | {100 * r['success_rate']:.1f}% ({100 * lo:.1f}–{100 * hi:.1f}) "
+              f"| {r['breach_time_mean']:.1f}% | {100 * r['collision_rate']:.1f}% | {100 * r['timeout_rate']:.1f}% |",
+              flush=True)
+
+
+if __name__ == "__main__":
+    main()
