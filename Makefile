@@ -3,8 +3,13 @@ SHELL := /bin/bash
 VENV  ?= .venv
 BIN   := $(VENV)/bin
 
-# The demo, in one place. Later: $(BIN)/escort-launch ... (the distributed ROS 2 system).
-DEMO_CMD ?= $(BIN)/escort-eval --controller static --escorts 3 --obstacles 50 --episodes 20 --seed 1
+# The demo, in one place: the simulator + 3 escort processes with the shipped policy, lockstep,
+# recorded to MCAP; escort-launch prints the episode table and metrics, escort-replay info
+# recomputes them from the recorded poses.
+DEMO_POLICY ?= models/escorts3_obs50.pt
+DEMO_MCAP ?= runs/demo.mcap
+DEMO_CMD ?= mkdir -p runs && $(BIN)/escort-launch --escorts 3 --obstacles 50 --episodes 3 --seed 1 \
+	--localhost --policy $(DEMO_POLICY) --record $(DEMO_MCAP) && $(BIN)/escort-replay info $(DEMO_MCAP)
 
 # Benchmarks (bench/): the simulator throughput benchmark (see bench/README.md for the others).
 BENCH_SCRIPT ?= bench/sim_throughput.py

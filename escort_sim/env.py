@@ -100,7 +100,7 @@ class EscortEnv:
         self._left = np.zeros((B, E), np.bool_)
         self._ep_outcome = np.zeros(B, np.int8)
         self._ep_length = np.zeros(B, np.int32)
-        self._ep_breach = np.zeros(B, f32)
+        self._ep_breach = np.zeros(B, np.int32)
         self._ep_return = np.zeros(B, f32)
         self._ep_escorts = np.zeros(B, np.int32)
         self.rejected_actions = 0
@@ -184,7 +184,8 @@ class EscortEnv:
             code = Outcome(int(self._ep_outcome[b]))
             episodes.append(EpisodeRecord(
                 episode_id=int(prev_ids[b]), success=code is Outcome.GOAL, outcome=code.label,
-                length=int(self._ep_length[b]), breach_time=float(self._ep_breach[b]),
+                length=int(self._ep_length[b]),
+                breach_time=100.0 * int(self._ep_breach[b]) / int(self._ep_length[b]),
                 return_=float(self._ep_return[b]), n_escorts=int(self._ep_escorts[b])))
         if not self.auto_reset and self._done.any():
             self.idle |= self._done

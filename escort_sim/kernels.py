@@ -541,7 +541,7 @@ def step_kernel(actions, running, auto_reset, seed, episode_ids, num_episodes, t
         final_obs[b] = obs[b]
         ep_outcome[b] = code
         ep_length[b] = step[b]
-        ep_breach[b] = 100.0 * S[13][b] / step[b]
+        ep_breach[b] = S[13][b]  # steps with a breach; the shell turns it into a percentage
         ep_return[b] = S[15][b]
         ep_escorts[b] = n_active
         if auto_reset:

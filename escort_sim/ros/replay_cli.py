@@ -208,7 +208,8 @@ def check_episode(ep: Episode, ph: Physics) -> dict[str, Any]:
         problems.append("episode_end has no breach_time")
     else:
         rec_count = rec_bt * L / 100.0
-        if not (lo - 1e-6 <= rec_count <= hi + 1e-6) or abs(rec_count - round(rec_count)) > 1e-3:
+        # breach time is a count of steps: compare counts (the event's percent may come from float32)
+        if not (lo - 1e-3 <= rec_count <= hi + 1e-3) or abs(rec_count - round(rec_count)) > 1e-3:
             problems.append(f"breach_time {rec_bt:.3f}% but the recorded poses give "
                             f"{100.0 * lo / L:.3f}%" + ("" if terminal else
                                                         f"..{100.0 * hi / L:.3f}%"))
