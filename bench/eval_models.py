@@ -1,11 +1,11 @@
 """Evaluate the shipped policies and the baselines with escort-eval (200 held-out episodes).
 
-    .venv/bin/python bench/eval_models.py [--episodes 200] [--seed 1] [--only NAME ...]
+    .venv/bin/python bench/eval_models.py [--episodes 200] [--seed 2] [--only NAME ...]
 
 Writes ``models/<name>.eval.json`` (escort-eval --json output) for every row of ``ROWS`` and
-prints a markdown table for models/README.md. Seed 1 is never used by training (training uses
-``train.seed`` = 1000 and its held-out evaluations also use seed 1, which escort-train never
-trains on: episode j of seed s is seeded from (s, j) alone).
+prints a markdown table for models/README.md. The default seed 2 is used neither by training
+(``train.seed`` = 1000) nor by the in-training evaluations that chose checkpoints (seed 1):
+episode j of seed s is seeded from (s, j) alone.
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def run(name: str, controller: str, escorts: int, obstacles: int, extra: list[st
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--episodes", type=int, default=200)
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=int, default=2)
     p.add_argument("--only", nargs="*", default=None)
     a = p.parse_args()
     print("| run | controller | escorts | obstacles | success (95% CI) | breach time | collisions | timeouts |")

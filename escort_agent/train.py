@@ -9,7 +9,8 @@ team reward, and rows end where an escort leaves (bootstrapped) or its episode e
 
 Outputs in ``--out``: ``config.json`` (resolved sim + train config), TensorBoard logs,
 ``checkpoint.pt`` (for ``--resume``), ``evals.jsonl`` (held-out evaluations), ``policy.pt``
-(TorchScript export, also written at every evaluation as ``policy_latest.pt``).
+(TorchScript export, also written at every evaluation as ``policy_latest.pt``, and as
+``policy_best.pt`` whenever the held-out success rate is the best so far).
 """
 
 from __future__ import annotations
@@ -430,6 +431,10 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
             evals.append(_record_eval(evaluate(), global_step, time.perf_counter() - t_start, out, writer))
             export_policy(model, out / "policy_latest.pt", cfg=sim, arch=tc.arch, trained=True,
                           train_steps=global_step)
+            if evals[-1]["success_rate"] >= max(e["success_rate"] for e in evals):
+                # chosen on the held-out eval seed: report final numbers on yet another seed
+                export_policy(model, out / "policy_best.pt", cfg=sim, arch=tc.arch, trained=True,
+                              train_steps=global_step, extra={"selected_on_eval_seed": tc.eval_seed})
             _checkpoint(out, model, opt, global_step, update, gen, time.perf_counter() - t_start, evals)
     if bar is not None:
         bar.close()
