@@ -122,7 +122,10 @@ def test_makefile_targets_and_demo_cmd():
     text = (REPO / "Makefile").read_text()
     assert len(re.findall(r"^DEMO_CMD\s*\??=", text, flags=re.M)) == 1
     if shutil.which("make"):
-        res = subprocess.run(["make", "-n", "demo", "test"], cwd=REPO, capture_output=True, text=True)
+        # under `make test` the parent make's MAKEFLAGS/MAKELEVEL would add "Entering directory" lines
+        env = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MAKELEVEL", "MFLAGS")}
+        res = subprocess.run(["make", "--no-print-directory", "-n", "demo", "test"], cwd=REPO,
+                             capture_output=True, text=True, env=env)
         assert res.returncode == 0, res.stderr
         lines = res.stdout.splitlines()
         assert lines[0].strip() == "./setup.sh"
