@@ -130,6 +130,23 @@ def _cell_index(x, cell_w, n):
     return c
 
 
+@nb.njit(cache=True, inline="always")
+def _obstacle_repulsion(xi, yi, ex, ey, j, pos, vel, e_des, V0, sigma, dt_e, cut2, cos_phi, out_weight,
+                        world_size):
+    """Weighted force on an obstacle at (xi, yi) looking along (ex, ey) from obstacle j
+    (its ellipse step is its current speed along its desired direction); 0 beyond the cutoff."""
+    rx = min_image(xi - np.float64(pos[j, 0]), world_size)
+    ry = min_image(yi - np.float64(pos[j, 1]), world_size)
+    if rx * rx + ry * ry >= cut2:
+        return 0.0, 0.0
+    wx = np.float64(vel[j, 0])
+    wy = np.float64(vel[j, 1])
+    step = dt_e * math.sqrt(wx * wx + wy * wy)
+    fx, fy = _pair_force(rx, ry, step * np.float64(e_des[j, 0]), step * np.float64(e_des[j, 1]), V0, sigma)
+    wgt = _view_weight(ex, ey, fx, fy, cos_phi, out_weight)
+    return wgt * fx, wgt * fy
+
+
 @nb.njit(cache=True)
 def obstacle_accel_into(pos, vel, e_des, v_des, src_pos, src_vel, src_valid,
                         tau, V0, sigma, dt_e, cutoff, cos_phi, out_weight, world_size,
@@ -199,19 +216,10 @@ def obstacle_accel_into(pos, vel, e_des, v_des, src_pos, src_vel, src_valid,
             for j in range(n_obs):
                 if j == i:
                     continue
-                rx = min_image(xi - np.float64(pos[j, 0]), world_size)
-                ry = min_image(yi - np.float64(pos[j, 1]), world_size)
-                if rx * rx + ry * ry >= cut2:
-                    continue
-                wx = np.float64(vel[j, 0])
-                wy = np.float64(vel[j, 1])
-                step = dt_e * math.sqrt(wx * wx + wy * wy)
-                sx = step * np.float64(e_des[j, 0])
-                sy = step * np.float64(e_des[j, 1])
-                fx, fy = _pair_force(rx, ry, sx, sy, V0, sigma)
-                wgt = _view_weight(ex, ey, fx, fy, cos_phi, out_weight)
-                ax += wgt * fx
-                ay += wgt * fy
+                fx, fy = _obstacle_repulsion(xi, yi, ex, ey, j, pos, vel, e_des, V0, sigma, dt_e, cut2,
+                                             cos_phi, out_weight, world_size)
+                ax += fx
+                ay += fy
             out[i, 0] += ax
             out[i, 1] += ay
         return
@@ -243,18 +251,10 @@ def obstacle_accel_into(pos, vel, e_des, v_des, src_pos, src_vel, src_valid,
                 j = cell_head[gx * n + gy]
                 while j >= 0:
                     if j != i:
-                        rx = min_image(xi - np.float64(pos[j, 0]), world_size)
-                        ry = min_image(yi - np.float64(pos[j, 1]), world_size)
-                        if rx * rx + ry * ry < cut2:
-                            wx = np.float64(vel[j, 0])
-                            wy = np.float64(vel[j, 1])
-                            step = dt_e * math.sqrt(wx * wx + wy * wy)
-                            sx = step * np.float64(e_des[j, 0])
-                            sy = step * np.float64(e_des[j, 1])
-                            fx, fy = _pair_force(rx, ry, sx, sy, V0, sigma)
-                            wgt = _view_weight(ex, ey, fx, fy, cos_phi, out_weight)
-                            ax += wgt * fx
-                            ay += wgt * fy
+                        fx, fy = _obstacle_repulsion(xi, yi, ex, ey, j, pos, vel, e_des, V0, sigma, dt_e,
+                                                     cut2, cos_phi, out_weight, world_size)
+                        ax += fx
+                        ay += fy
                     j = cell_next[j]
         out[i, 0] += ax
         out[i, 1] += ay
