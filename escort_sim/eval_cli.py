@@ -42,6 +42,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="config override, e.g. --set obstacles.fluctuation_std=2.0 (repeatable)")
     p.add_argument("--formation-radius", type=float, default=StaticFormationConfig().radius,
                    help="static baseline: slot circle radius in m (default %(default)s)")
+    p.add_argument("--per-escort-inference", action="store_true",
+                   help="policy: run the network on one escort at a time, as each ROS escort node does, "
+                        "so episodes are bit-identical to an escort-launch lockstep run with the same seed "
+                        "(batched inference rounds differently, and the dynamics amplify it)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.add_argument("--no-progress", action="store_true", help="never show a progress bar")
     return p
@@ -82,7 +86,8 @@ def make_controller(name: str, cfg: SimConfig, args: argparse.Namespace):
         raise
     for w in getattr(policy, "warnings", []):
         print(f"escort-eval: warning: {w}", file=sys.stderr)
-    return TorchPolicyController(policy), {"name": "policy", "path": name, "meta": {
+    chunk = 1 if args.per_escort_inference else 4096
+    return TorchPolicyController(policy, chunk_size=chunk), {"name": "policy", "path": name, "meta": {
         k: v for k, v in policy.meta.items() if k != "config"}}
 
 
