@@ -8,7 +8,7 @@ BIN   := $(VENV)/bin
 # recomputes them from the recorded poses.
 DEMO_POLICY ?= models/escorts3_obs50.pt
 DEMO_MCAP ?= runs/demo.mcap
-DEMO_CMD ?= mkdir -p runs && $(BIN)/escort-launch --escorts 3 --obstacles 50 --episodes 3 --seed 1 \
+DEMO_CMD ?= mkdir -p runs && $(BIN)/escort-launch --escorts 3 --obstacles 50 --episodes 5 --seed 1 \
 	--localhost --policy $(DEMO_POLICY) --record $(DEMO_MCAP) && $(BIN)/escort-replay info $(DEMO_MCAP)
 
 # Benchmarks (bench/): the simulator throughput benchmark (see bench/README.md for the others).

@@ -41,11 +41,7 @@ class EnvState:
     breach_steps: np.ndarray  # (B,) int32
     outcome: np.ndarray  # (B,) int8 (escort_sim.metrics.Outcome)
     episode_return: np.ndarray  # (B,) float32
-
-    @property
-    def payload_vel(self) -> np.ndarray:
-        """(B, 2) — zero once the payload has arrived."""
-        return self.payload_dir * np.float32(1.0)  # scaled by the shell (speed known there)
+    # the payload's velocity needs the config's speed: EscortEnv.payload_vel
 
 
 class EscortEnv:
