@@ -70,6 +70,9 @@ class TrainConfig:
     """The teacher's share of executed actions decays 1 -> 0 over this fraction of distill_steps."""
     finetune_log_std: float = -1.2
     """Policy log std (m/s) when PPO takes over from distillation (exp(-1.2) = 0.3 m/s)."""
+    norm_value: bool = False
+    """Train the critic on returns normalised by running statistics (RunningNorm); values are
+    denormalised before GAE. Off by default: the shipped policies were trained without it."""
     max_wall_s: float = 0.0
     """Stop after this much wall time (0 = no limit): for equal-wall-time comparisons."""
 
@@ -186,7 +189,7 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
 
     from .export import export_policy
     from .model import build_model, clip_norm
-    from .ppo import compute_gae, explained_variance, ppo_loss
+    from .ppo import RunningNorm, compute_gae, explained_variance, ppo_loss
 
     torch.set_num_threads(tc.threads)
     numba.set_num_threads(min(tc.threads, numba.config.NUMBA_NUM_THREADS))
@@ -203,6 +206,11 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
     N = B * E
     global_step, start_update, wall_offset = 0, 0, 0.0
     evals: list[dict] = []
+    ret_norm = RunningNorm() if tc.norm_value else None
+
+    def to_real(v: torch.Tensor) -> torch.Tensor:
+        """Critic output -> return units (identity unless norm_value)."""
+        return v if ret_norm is None else ret_norm.denormalize(v)
     if resume:
         state = torch.load(out / "checkpoint.pt", weights_only=False)
         model.load_state_dict(state["model"])
@@ -211,6 +219,8 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
         wall_offset = state.get("wall", 0.0)
         gen.set_state(state["gen"])
         evals = state.get("evals", [])
+        if ret_norm is not None and state.get("ret_norm") is not None:
+            ret_norm.load_state_dict(state["ret_norm"])
     # a resumed run continues the episode stream where it stopped (seed offset by the update)
     env = EscortEnv(sim, B, seed=tc.seed + 7919 * start_update)
     obs_np = env.reset()
@@ -244,7 +254,7 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
         if idx.numel():
             with torch.no_grad(), autocast():
                 a, lp, _, v = model.get_action_and_value(flat_obs[idx], generator=gen)
-            act[idx], logp[idx], val[idx] = a.float(), lp.float(), v.float()
+            act[idx], logp[idx], val[idx] = a.float(), lp.float(), to_real(v.float())
         return act, act, logp, val
 
     def values_of(flat_obs: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -252,7 +262,7 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
         idx = mask.nonzero().squeeze(-1)
         if idx.numel():
             with torch.no_grad(), autocast():
-                out_v[idx] = model.value(flat_obs[idx]).float()
+                out_v[idx] = to_real(model.value(flat_obs[idx]).float())
         return out_v
 
     def evaluate() -> dict:
@@ -327,7 +337,7 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
         if idx.numel():
             with torch.no_grad(), autocast():
                 mean, _, v = model(flat_obs[idx])
-            student[idx], val[idx] = clip_norm(mean.float(), sim.escorts.max_speed), v.float()
+            student[idx], val[idx] = clip_norm(mean.float(), sim.escorts.max_speed), to_real(v.float())
         use_teacher = (torch.rand(N, generator=gen) < beta)[:, None]
         return torch.where(use_teacher, label, student), label, torch.zeros(N), val
 
@@ -368,6 +378,11 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
         b_obs = obs_buf.reshape(T * N, H, C)
         b_act, b_logp = act_buf.reshape(-1, 2), logp_buf.reshape(-1)
         b_adv, b_ret, b_val = adv.reshape(-1), ret.reshape(-1), val_buf.reshape(-1)
+        if ret_norm is not None:  # the critic learns normalised returns
+            ret_norm.update(b_ret[idx_all])
+            v_ret, v_old = ret_norm.normalize(b_ret).float(), ret_norm.normalize(b_val).float()
+        else:
+            v_ret, v_old = b_ret, b_val
         n_samples = idx_all.numel()
         mb = min(tc.minibatch_size, max(1, n_samples))
         stats_acc: dict[str, float] = {}
@@ -381,14 +396,14 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
                     with autocast():
                         mean, _, newv = model(b_obs[mbi])
                     bc = torch.nn.functional.mse_loss(mean.float(), b_act[mbi])
-                    v_loss = 0.5 * torch.nn.functional.mse_loss(newv.float(), b_ret[mbi])
+                    v_loss = 0.5 * torch.nn.functional.mse_loss(newv.float(), v_ret[mbi])
                     loss = bc + tc.vf_coef * v_loss
                     st = {"bc_loss": float(bc.detach()), "v_loss": float(v_loss.detach()), "approx_kl": 0.0}
                 else:
                     with autocast():
                         _, newlogp, entropy, newv = model.get_action_and_value(b_obs[mbi], b_act[mbi])
-                    loss, st = ppo_loss(newlogp.float(), b_logp[mbi], b_adv[mbi], newv.float(), b_val[mbi],
-                                        b_ret[mbi], entropy.float(), clip_coef=tc.clip_coef, vf_coef=tc.vf_coef,
+                    loss, st = ppo_loss(newlogp.float(), b_logp[mbi], b_adv[mbi], newv.float(), v_old[mbi],
+                                        v_ret[mbi], entropy.float(), clip_coef=tc.clip_coef, vf_coef=tc.vf_coef,
                                         ent_coef=tc.ent_coef, clip_vloss=tc.clip_vloss)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
@@ -435,12 +450,12 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
                 # chosen on the held-out eval seed: report final numbers on yet another seed
                 export_policy(model, out / "policy_best.pt", cfg=sim, arch=tc.arch, trained=True,
                               train_steps=global_step, extra={"selected_on_eval_seed": tc.eval_seed})
-            _checkpoint(out, model, opt, global_step, update, gen, time.perf_counter() - t_start, evals)
+            _checkpoint(out, model, opt, global_step, update, gen, time.perf_counter() - t_start, evals, ret_norm)
     if bar is not None:
         bar.close()
     final = _record_eval(evaluate(), global_step, time.perf_counter() - t_start, out, writer)
     evals.append(final)
-    _checkpoint(out, model, opt, global_step, update, gen, time.perf_counter() - t_start, evals)
+    _checkpoint(out, model, opt, global_step, update, gen, time.perf_counter() - t_start, evals, ret_norm)
     export_policy(model, out / "policy.pt", cfg=sim, arch=tc.arch, trained=True, train_steps=global_step,
                   extra={"final_eval": {k: final[k] for k in ("success_rate", "success_ci95", "breach_time_mean")}})
     if writer is not None:
@@ -464,12 +479,14 @@ def _record_eval(stats: dict, step: int, wall: float, out: Path, writer) -> dict
     return row
 
 
-def _checkpoint(out: Path, model, opt, step: int, update: int, gen, wall: float, evals: list) -> None:
+def _checkpoint(out: Path, model, opt, step: int, update: int, gen, wall: float, evals: list,
+                ret_norm=None) -> None:
     import torch
 
     tmp = out / "checkpoint.pt.tmp"
     torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "global_step": step, "update": update,
-                "gen": gen.get_state(), "wall": wall, "evals": evals}, tmp)
+                "gen": gen.get_state(), "wall": wall, "evals": evals,
+                "ret_norm": None if ret_norm is None else ret_norm.state_dict()}, tmp)
     os.replace(tmp, out / "checkpoint.pt")
 
 

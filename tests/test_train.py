@@ -79,3 +79,21 @@ def test_variable_team_spec():
 def test_bad_input_exits_2(tmp_path, argv, match, capsys):
     assert train.main(["--out", str(tmp_path / "r")] + argv) == 2
     assert match in capsys.readouterr().err
+
+
+def test_value_normalisation_run_and_resume(tmp_path):
+    """train.norm_value: the critic learns normalised returns; the statistics are checkpointed
+    and restored by --resume."""
+    out = tmp_path / "run"
+    argv = ["--escorts", "2", "--obstacles", "5", "--total-steps", "1200", "--out", str(out), "--no-progress",
+            "--set", "train.num_envs=4", "--set", "train.rollout_steps=16", "--set", "train.eval_episodes=2",
+            "--set", "train.eval_every=0", "--set", "train.teacher=", "--set", "train.norm_value=true",
+            "--set", "train.bf16=false"]
+    assert train.main(argv) == 0
+    ck = torch.load(out / "checkpoint.pt", weights_only=False)
+    rn = ck["ret_norm"]
+    assert rn is not None and float(np.asarray(rn["count"])) > 0
+    assert float(np.asarray(rn["var"])) != 1.0  # updated from real returns
+    assert train.main(["--out", str(out), "--resume", "--total-steps", "2400", "--no-progress"]) == 0
+    ck2 = torch.load(out / "checkpoint.pt", weights_only=False)
+    assert float(np.asarray(ck2["ret_norm"]["count"])) > float(np.asarray(rn["count"]))
