@@ -85,6 +85,11 @@ def _read_meta(path: str, raw: Union[str, bytes]) -> dict[str, Any]:
     return meta
 
 
+TEAM_KEYS = frozenset({"escorts.count", "escorts.count_min", "escorts.max_count", "escorts.churn_prob"})
+"""How many escorts run, and in which slots, is a deployment choice: an escort's observation and
+action do not depend on it, so these keys never make a policy's config 'differ'."""
+
+
 def _compare(path: str, meta: dict[str, Any], cfg: Union[SimConfig, LidarConfig, None]) -> list[str]:
     """Raise on contract mismatches; return warnings for physics differences."""
     warns: list[str] = []
@@ -112,17 +117,22 @@ def _compare(path: str, meta: dict[str, Any], cfg: Union[SimConfig, LidarConfig,
     if bad:
         raise PolicyError(f"policy {path} does not match the configuration: " + "; ".join(bad))
     if isinstance(cfg, SimConfig) and meta["config_hash"] != config_hash(cfg):
-        diffs: list[str] = []
+        diffs: list[str] | None = None
         if isinstance(meta.get("config"), dict):
+            diffs = []
             try:
                 mine = flatten(cfg)
                 theirs_cfg = _flatten_dict(meta["config"])
                 for key in sorted(set(mine) | set(theirs_cfg)):
+                    if key in TEAM_KEYS:
+                        continue
                     if mine.get(key, "<absent>") != theirs_cfg.get(key, "<absent>"):
                         diffs.append(f"{key}: trained with {theirs_cfg.get(key, '<absent>')!r}, "
                                      f"now {mine.get(key, '<absent>')!r}")
             except Exception:  # pragma: no cover - metadata from another version
-                diffs = []
+                diffs = None
+            if diffs == []:
+                return warns  # only the team composition differs: not a physics difference
         detail = ("; ".join(diffs[:12]) + (f"; ... ({len(diffs)} keys)" if len(diffs) > 12 else "")) \
             if diffs else "details unavailable"
         warns.append(f"config differs from the training config (hash {meta['config_hash']} vs "

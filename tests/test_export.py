@@ -209,3 +209,15 @@ def test_controller_runs_active_escorts_only(exported):
     np.testing.assert_allclose(full[active], pol.act(obs[active]), atol=1e-4)  # batch-size dependent rounding
     np.testing.assert_allclose(full[0], out[0], atol=1e-4)  # batch-size dependent rounding
     assert TorchPolicyController(path, cfg=CFG)(obs, None).shape == (b, e, 2)
+
+
+def test_team_size_is_not_a_config_difference(tmp_path):
+    from escort_agent.export import export_untrained
+    from escort_agent.policy import load_policy
+    from escort_sim.config import SimConfig
+
+    trained = SimConfig().replace(**{"escorts.count": 3, "escorts.max_count": 3})
+    export_untrained(tmp_path / "p.pt", trained)
+    assert load_policy(tmp_path / "p.pt", SimConfig().replace(**{"escorts.count": 5})).warnings == []
+    warns = load_policy(tmp_path / "p.pt", SimConfig().replace(**{"obstacles.fluctuation_std": 2.0})).warnings
+    assert len(warns) == 1 and "obstacles.fluctuation_std" in warns[0] and "max_count" not in warns[0]
