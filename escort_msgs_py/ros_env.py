@@ -82,3 +82,19 @@ def destroy_node_and_shutdown(node) -> None:
         rclpy.try_shutdown()
     except Exception:  # noqa: BLE001
         pass
+
+
+def non_ros_args(prog: str, args) -> "tuple[list[str], list[str]] | None":
+    """An entry point's ``(argv, arguments after --ros-args are removed)``; ``argv`` is
+    ``sys.argv`` or ``[prog, *args]``. Prints a one-line error and returns None for malformed
+    ``--ros-args`` (the caller exits with code 2)."""
+    import sys
+
+    from rclpy.utilities import remove_ros_args
+
+    argv = list(sys.argv if args is None else [prog, *args])
+    try:
+        return argv, remove_ros_args(argv)[1:]
+    except Exception as exc:  # noqa: BLE001 - malformed --ros-args, unreadable params file
+        print(f"{prog}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return None

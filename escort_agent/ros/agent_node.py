@@ -40,7 +40,7 @@ import torch
 from rclpy.node import Node
 
 from escort_msgs_py import convert, qos, topics
-from escort_msgs_py.ros_env import destroy_node_and_shutdown
+from escort_msgs_py.ros_env import destroy_node_and_shutdown, non_ros_args
 
 from escort_sim.observation import ObservationHistory
 from escort_sim.ros.params import (AGENT_NODE_PARAMS, SIM_NODE_PARAMS, ParamError, build_config,
@@ -251,14 +251,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(args: Sequence[str] | None = None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
-    from rclpy.utilities import remove_ros_args
 
-    argv = list(sys.argv if args is None else ["escort-agent", *args])
-    try:
-        rest = remove_ros_args(argv)[1:]
-    except Exception as exc:  # malformed --ros-args, unreadable params file
-        print(f"escort-agent: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+    parsed = non_ros_args("escort-agent", args)
+    if parsed is None:
         return 2
+    argv, rest = parsed
     ns = build_parser().parse_args(rest)
     if ns.id < 0:
         print("escort-agent: error: --id must be >= 0", file=sys.stderr)

@@ -59,7 +59,7 @@ from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
 from escort_msgs_py import convert, events, qos, topics
-from escort_msgs_py.ros_env import destroy_node_and_shutdown
+from escort_msgs_py.ros_env import destroy_node_and_shutdown, non_ros_args
 from escort_sim.env import EscortEnv
 from escort_sim.metrics import EpisodeRecord, summarize, summary_table
 from escort_sim.ros.params import (ParamError, SimSettings, declare_sim_parameters, ensure_dds_profile,
@@ -759,14 +759,11 @@ def print_summary(node: EscortSimNode, out=None) -> None:
 def main(args: Sequence[str] | None = None) -> int:
     from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
-    from rclpy.utilities import remove_ros_args
 
-    argv = list(sys.argv if args is None else ["escort-sim", *args])
-    try:
-        rest = remove_ros_args(argv)[1:]
-    except Exception as exc:  # malformed --ros-args, unreadable params file
-        print(f"escort-sim: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+    parsed = non_ros_args("escort-sim", args)
+    if parsed is None:
         return 2
+    argv, rest = parsed
     if rest:
         if rest[0] in ("-h", "--help"):
             print(__doc__)
