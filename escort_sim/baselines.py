@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from .geometry import min_image
+from .geometry import clip_speed, min_image
 
 
 @dataclass(frozen=True)
@@ -98,10 +98,7 @@ def _static_one(b, payload_pos, payload_vel, escort_pos, active, radius, gain, m
         dphi = _wrap_angle(slots[(i + best_m) % K] - ang[i])
         vx = vx_p + gain * (radius - rho) * erx + gain * radius * dphi * (-ery)
         vy = vy_p + gain * (radius - rho) * ery + gain * radius * dphi * erx
-        sp = math.sqrt(vx * vx + vy * vy)
-        if sp > max_speed:
-            vx *= max_speed / sp
-            vy *= max_speed / sp
+        vx, vy = clip_speed(vx, vy, max_speed)
         out[b, k, 0] = vx
         out[b, k, 1] = vy
 
@@ -299,10 +296,7 @@ def _interceptor_one(b, payload_pos, payload_vel, payload_r, escort_pos, active,
         if not active[b, k]:
             continue
         vx, vy = out[b, k, 0], out[b, k, 1]
-        sp = math.sqrt(vx * vx + vy * vy)
-        if sp > max_speed:
-            vx *= max_speed / sp
-            vy *= max_speed / sp
+        vx, vy = clip_speed(vx, vy, max_speed)
         ex, ey = escort_pos[b, k, 0], escort_pos[b, k, 1]
         for j in range(N + 1):
             if j < N:
@@ -329,10 +323,7 @@ def _interceptor_one(b, payload_pos, payload_vel, payload_r, escort_pos, active,
             push = max_speed * (lim - d) / max(lim - contact, 1e-3)
             vx += push * nx
             vy += push * ny
-        sp = math.sqrt(vx * vx + vy * vy)
-        if sp > max_speed:
-            vx *= max_speed / sp
-            vy *= max_speed / sp
+        vx, vy = clip_speed(vx, vy, max_speed)
         out[b, k, 0] = vx
         out[b, k, 1] = vy
 

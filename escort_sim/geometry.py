@@ -5,6 +5,8 @@ The plain-Python behaviour is the same function body (run with NUMBA_DISABLE_JIT
 
 from __future__ import annotations
 
+import math
+
 import numba as nb
 import numpy as np
 
@@ -32,6 +34,16 @@ def min_image(d, size):
     elif d < -half:
         d += size
     return d
+
+
+@nb.njit(cache=True, inline="always")
+def clip_speed(vx, vy, vmax):
+    """(vx, vy) with its norm clipped to vmax, direction kept (compute in float64 so squaring a
+    huge float32 component cannot overflow)."""
+    sp = math.sqrt(vx * vx + vy * vy)
+    if sp > vmax:
+        return vx * (vmax / sp), vy * (vmax / sp)
+    return vx, vy
 
 
 def wrap_positions(xy: np.ndarray, size: float) -> np.ndarray:

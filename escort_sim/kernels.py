@@ -24,7 +24,7 @@ import numba as nb
 import numpy as np
 
 from .config import SimConfig
-from .geometry import min_image, wrap_coord
+from .geometry import clip_speed, min_image, wrap_coord
 from .lidar import scan_into
 from .rng import _GOLDEN, _M2, _mix, normal, uniform
 from .social_force import grid_dims, obstacle_accel_into
@@ -364,12 +364,9 @@ def physics_period(b, actions, S, P, acc, src_pos, src_vel, src_valid, cell_head
     vmax_e = P.escort_max_speed
     for k in range(E):
         if active[b, k]:
-            vx = np.float64(actions[b, k, 0])  # float64: squaring 1e30 must not overflow
+            vx = np.float64(actions[b, k, 0])  # float64: see clip_speed
             vy = np.float64(actions[b, k, 1])
-            sp = math.sqrt(vx * vx + vy * vy)
-            if sp > vmax_e:
-                vx *= vmax_e / sp
-                vy *= vmax_e / sp
+            vx, vy = clip_speed(vx, vy, vmax_e)
             escort_vel[b, k, 0] = vx
             escort_vel[b, k, 1] = vy
         else:
@@ -401,10 +398,7 @@ def physics_period(b, actions, S, P, acc, src_pos, src_vel, src_valid, cell_head
             if P.fluct_std > 0.0:  # Euler-Maruyama: std of the velocity kick is sigma sqrt(h)
                 wx += P.fluct_std * sqrt_h * normal(rng, b)
                 wy += P.fluct_std * sqrt_h * normal(rng, b)
-            sp = math.sqrt(wx * wx + wy * wy)
-            if sp > P.obstacle_max_speed:
-                wx *= P.obstacle_max_speed / sp
-                wy *= P.obstacle_max_speed / sp
+            wx, wy = clip_speed(wx, wy, P.obstacle_max_speed)
             obstacle_vel[b, j, 0] = wx
             obstacle_vel[b, j, 1] = wy
             obstacle_pos[b, j, 0] = wrap_coord(obstacle_pos[b, j, 0] + h * wx, P.world)
