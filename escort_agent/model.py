@@ -24,7 +24,9 @@ Two architectures share one interface (:class:`ActorCriticBase`):
     critic 256(+extra)->64->1). The trunk is shared by actor and critic unless
     ``separate_critic=True``. ~0.65 M MACs per sample for actor and critic together, ~29x fewer
     than the paper pair (``count_macs``). ``critic_extra_dim > 0`` makes a centralised critic
-    that also receives privileged state features; the actor stays LiDAR-only.
+    that also receives privileged state features (:mod:`escort_sim.privileged`), first through
+    their own MLP (``extra_dim -> extra_hidden -> extra_hidden``, ReLU) and then concatenated
+    with the LiDAR features; the actor stays LiDAR-only.
 
 Action parameterisation (the CleanRL continuous-action recipe, with a bounded mean):
     ``mean = max_speed * tanh(raw_mean)`` per component (m/s), ``std = exp(log_std)`` with a
@@ -96,8 +98,11 @@ class ActorCriticBase(nn.Module):
     def __init__(self, *, actor_encoder: nn.Module, actor_head: nn.Module,
                  critic_encoder: Optional[nn.Module], critic_head: nn.Module,
                  max_speed: float, log_std_init: float, critic_extra_dim: int,
-                 history: int, n_beams: int, kwargs: dict[str, Any]) -> None:
+                 history: int, n_beams: int, kwargs: dict[str, Any],
+                 extra_encoder: Optional[nn.Module] = None) -> None:
         super().__init__()
+        self.extra_encoder = extra_encoder
+        """Optional MLP over the privileged features before they join the critic head."""
         self.actor_encoder = actor_encoder
         self.actor_head = actor_head
         self.critic_encoder = critic_encoder
@@ -128,13 +133,23 @@ class ActorCriticBase(nn.Module):
             if extra.shape != (feat.shape[0], self.critic_extra_dim):
                 raise ValueError(f"extra must have shape ({feat.shape[0]}, {self.critic_extra_dim}), "
                                  f"got {tuple(extra.shape)}")
+            extra = extra.to(feat.dtype)
+            if self.extra_encoder is not None:
+                extra = self.extra_encoder(extra)
             return torch.cat([feat, extra.to(feat.dtype)], dim=-1)
         if extra is not None:
             raise ValueError("extra features given but the model has critic_extra_dim=0")
         return feat
 
     def _mean(self, feat: Tensor) -> Tensor:
-        return self.max_speed * torch.tanh(self.actor_head(feat))
+        # the small heads run in fp32 even under bf16 autocast: PPO's probability ratios need
+        # log-probs that do not depend on bf16 rounding of the action mean
+        with torch.autocast("cpu", enabled=False):
+            return self.max_speed * torch.tanh(self.actor_head(feat.float()))
+
+    def _value(self, critic_in: Tensor) -> Tensor:
+        with torch.autocast("cpu", enabled=False):
+            return self.critic_head(critic_in.float()).squeeze(-1)
 
     def clamped_log_std(self) -> Tensor:
         return torch.clamp(self.log_std, LOG_STD_MIN, LOG_STD_MAX)
@@ -149,14 +164,14 @@ class ActorCriticBase(nn.Module):
         """``obs (B,H,C)`` (+ ``extra (B, critic_extra_dim)``) ``-> (B,)``."""
         self._check_obs(obs)
         enc = self.actor_encoder if self.critic_encoder is None else self.critic_encoder
-        return self.critic_head(self._critic_in(enc(obs), extra)).squeeze(-1)
+        return self._value(self._critic_in(enc(obs), extra))
 
     def forward(self, obs: Tensor, extra: Optional[Tensor] = None) -> tuple[Tensor, Tensor, Tensor]:
         """Actor and critic in one pass (the shared trunk runs once): ``(mean, log_std, value)``."""
         self._check_obs(obs)
         fa = self.actor_encoder(obs)
         fc = fa if self.critic_encoder is None else self.critic_encoder(obs)
-        value = self.critic_head(self._critic_in(fc, extra)).squeeze(-1)
+        value = self._value(self._critic_in(fc, extra))
         return self._mean(fa), self.clamped_log_std(), value
 
     def act_deterministic(self, obs: Tensor) -> Tensor:
@@ -300,11 +315,17 @@ class CompactActorCritic(ActorCriticBase):
                  log_std_init: float = 0.0, critic_extra_dim: int = 0, separate_critic: bool = False,
                  pool: int = 4, channels: tuple[int, ...] = (32, 32, 64),
                  kernels: tuple[int, ...] = (5, 5, 3), strides: tuple[int, ...] = (2, 2, 2),
-                 hidden: int = 256, head_hidden: int = 64) -> None:
+                 hidden: int = 256, head_hidden: int = 64, extra_hidden: int = 128) -> None:
         kwargs = dict(n_beams=n_beams, history=history, max_speed=max_speed, log_std_init=log_std_init,
                       critic_extra_dim=critic_extra_dim, separate_critic=separate_critic, pool=pool,
                       channels=list(channels), kernels=list(kernels), strides=list(strides),
-                      hidden=hidden, head_hidden=head_hidden)
+                      hidden=hidden, head_hidden=head_hidden, extra_hidden=extra_hidden)
+        extra_enc: Optional[nn.Module] = None
+        extra_out = critic_extra_dim
+        if critic_extra_dim > 0 and extra_hidden > 0:
+            extra_enc = nn.Sequential(layer_init(nn.Linear(critic_extra_dim, extra_hidden)), nn.ReLU(),
+                                      layer_init(nn.Linear(extra_hidden, extra_hidden)), nn.ReLU())
+            extra_out = extra_hidden
 
         def enc() -> CompactEncoder:
             return CompactEncoder(history, n_beams, pool, tuple(channels), tuple(kernels),
@@ -314,9 +335,9 @@ class CompactActorCritic(ActorCriticBase):
             actor_encoder=enc(),
             actor_head=_mlp_head(hidden, head_hidden, 2, std=0.01),
             critic_encoder=enc() if separate_critic else None,
-            critic_head=_mlp_head(hidden + critic_extra_dim, head_hidden, 1, std=1.0),
+            critic_head=_mlp_head(hidden + extra_out, head_hidden, 1, std=1.0),
             max_speed=max_speed, log_std_init=log_std_init, critic_extra_dim=critic_extra_dim,
-            history=history, n_beams=n_beams, kwargs=kwargs)
+            history=history, n_beams=n_beams, kwargs=kwargs, extra_encoder=extra_enc)
 
 
 # =========================================================================== factory and costs
@@ -412,3 +433,42 @@ def measure_cost(model: ActorCriticBase, batch: int = 1024, *, bf16: bool = Fals
         return res
     finally:
         torch.set_num_threads(old_threads)
+
+
+# =========================================================================== warm starts
+
+def load_weights_from(model: ActorCriticBase, state: dict[str, Tensor]) -> dict[str, list[str]]:
+    """Copy a checkpoint's weights into ``model`` where they fit; returns what happened.
+
+    Made for fine-tuning a distilled policy with a different critic: every tensor whose name and
+    shape match is copied (the whole actor, ``log_std``); a ``critic_encoder`` missing from
+    ``state`` (the checkpoint shared its trunk) starts as a copy of the checkpoint's actor
+    encoder; a critic head whose first layer is wider here (privileged features appended) gets
+    the checkpoint's columns and zeros for the new ones, so its initial value is the old critic's.
+    The rest keeps its fresh initialisation. Keys: ``copied``, ``from_actor``, ``widened``, ``fresh``.
+    """
+    own = model.state_dict()
+    report: dict[str, list[str]] = {"copied": [], "from_actor": [], "widened": [], "fresh": []}
+    new: dict[str, Tensor] = {}
+    for name, tensor in own.items():
+        src = state.get(name)
+        if src is None and name.startswith("critic_encoder."):
+            alt = "actor_encoder." + name[len("critic_encoder."):]
+            if alt in state and state[alt].shape == tensor.shape:
+                new[name] = state[alt].clone()
+                report["from_actor"].append(name)
+                continue
+        if src is not None and src.shape == tensor.shape:
+            new[name] = src.clone()
+            report["copied"].append(name)
+        elif (src is not None and name.startswith("critic_head.") and name.endswith("weight")
+              and src.dim() == 2 and tensor.dim() == 2 and src.shape[0] == tensor.shape[0]
+              and src.shape[1] < tensor.shape[1]):
+            w = torch.zeros_like(tensor)
+            w[:, : src.shape[1]] = src
+            new[name] = w
+            report["widened"].append(name)
+        else:
+            report["fresh"].append(name)
+    model.load_state_dict({**own, **new})
+    return report

@@ -14,9 +14,9 @@ receives the team reward. Row ``n`` at step ``t`` is the transition ``(o_t, a_t,
     mid-episode. Bootstrapped from ``next_values[t]``, which the caller sets to ``V(final obs)``.
 ``next_values[t, n]``
     ``V(o_{t+1})`` of the *same* episode: ``values[t+1]`` inside an episode, the value of the
-    rollout's last observation at ``t = T-1``, ``V(info["final_obs"])`` at an env truncation, and
-    for an escort that left (whose final observation the env does not return) the best available
-    estimate -- :func:`next_values_from` defaults to ``values[t]``. Ignored where ``dones``.
+    rollout's last observation at ``t = T-1``, ``V(info["final_obs"])`` at an env truncation; for
+    an escort that left it is ``V(info["final_obs"])`` as well (the env returns the leaver's last observation; without
+    one, :func:`next_values_from` falls back to ``values[t]``). Ignored where ``dones``.
 
 Episode boundaries are explicit: the GAE recursion is cut after every step with
 ``dones | truncs`` and before every invalid step, so an advantage never leaks from one episode
@@ -172,10 +172,11 @@ def ppo_loss(new_logp: Tensor, old_logp: Tensor, adv: Tensor, new_values: Tensor
              old_values: Tensor, returns: Tensor, entropy: Tensor, *, clip_coef: float = 0.2,
              vf_coef: float = 0.5, ent_coef: float = 0.0, clip_vloss: bool = True,
              vf_clip_coef: Optional[float] = None, mask: Optional[Tensor] = None,
-             norm_adv: bool = True) -> tuple[Tensor, dict[str, float]]:
+             norm_adv: bool = True, pg_coef: float = 1.0) -> tuple[Tensor, dict[str, float]]:
     """CleanRL's PPO objective over a minibatch of samples (all ``(M,)``; ``entropy`` may be a scalar).
 
-    ``loss = pg_loss - ent_coef * entropy + vf_coef * v_loss`` with
+    ``loss = pg_coef * (pg_loss - ent_coef * entropy) + vf_coef * v_loss`` (``pg_coef = 0``: a
+    critic-only update, e.g. the critic warm-up before fine-tuning) with
     ``pg_loss = mean(max(-A r, -A clip(r, 1-c, 1+c)))``, ``r = exp(new_logp - old_logp)``,
     ``v_loss = 0.5 * mean(max((v - R)^2, (v_old + clip(v - v_old, -c_v, c_v) - R)^2))`` when
     ``clip_vloss`` (``c_v = vf_clip_coef or clip_coef``), else ``0.5 * mean((v - R)^2)``.
@@ -204,7 +205,7 @@ def ppo_loss(new_logp: Tensor, old_logp: Tensor, adv: Tensor, new_values: Tensor
         v_loss = 0.5 * masked_mean(v_unclipped, mask)
 
     ent = entropy.mean() if (entropy.dim() == 0 or mask is None) else masked_mean(entropy, mask)
-    loss = pg_loss - ent_coef * ent + vf_coef * v_loss
+    loss = pg_coef * (pg_loss - ent_coef * ent) + vf_coef * v_loss
 
     with torch.no_grad():
         approx_kl = masked_mean((ratio - 1.0) - logratio, mask)
@@ -216,6 +217,15 @@ def ppo_loss(new_logp: Tensor, old_logp: Tensor, adv: Tensor, new_values: Tensor
              "approx_kl": float(approx_kl), "old_approx_kl": float(old_approx_kl),
              "clipfrac": float(clipfrac), "n": n}
     return loss, stats
+
+
+def gaussian_kl(mean: Tensor, log_std: Tensor, ref_mean: Tensor, ref_log_std: Tensor) -> Tensor:
+    """``KL(N(mean, std) || N(ref_mean, ref_std))`` of diagonal Gaussians, summed over the last
+    axis: ``sum(log(ref_std / std) + (std^2 + (mean - ref_mean)^2) / (2 ref_std^2) - 1/2)``.
+    ``mean``, ``ref_mean``: ``(M, D)``; ``log_std``, ``ref_log_std``: ``(D,)`` or ``(M, D)``. -> ``(M,)``."""
+    var, ref_var = torch.exp(2.0 * log_std), torch.exp(2.0 * ref_log_std)
+    kl = ref_log_std - log_std + (var + (mean - ref_mean) ** 2) / (2.0 * ref_var) - 0.5
+    return kl.sum(-1)
 
 
 def explained_variance(y_pred: ArrayLike, y_true: ArrayLike, mask: Optional[ArrayLike] = None) -> float:

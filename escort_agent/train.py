@@ -16,84 +16,24 @@ Outputs in ``--out``: ``config.json`` (resolved sim + train config), TensorBoard
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
-import math
 import os
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
 from escort_sim.config import ConfigError, SimConfig, from_dict, parse_set_args, to_dict, with_overrides
 
+from .train_config import PHASES, TrainConfig
+
+__all__ = ["TrainConfig", "train_ppo", "main"]
+
 EXIT_BAD_INPUT = 2
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    total_steps: int = 2_000_000
-    """Environment steps x active escorts (samples) to train for."""
-    arch: str = "compact"
-    num_envs: int = 64
-    rollout_steps: int = 64
-    epochs: int = 4
-    minibatch_size: int = 2048
-    lr: float = 3e-4
-    anneal_lr: bool = True
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_coef: float = 0.2
-    clip_vloss: bool = True
-    ent_coef: float = 0.0
-    vf_coef: float = 0.5
-    max_grad_norm: float = 0.5
-    target_kl: float = 0.05
-    """Stop an update's epochs early once approx KL exceeds this (0 = never)."""
-    log_std_init: float = 0.0
-    bf16: bool = True
-    """bf16 autocast for the network (AMX on this CPU); the optimizer state stays fp32."""
-    seed: int = 1000
-    eval_every: int = 200_000
-    """Samples between held-out evaluations (0 = only at the end)."""
-    eval_episodes: int = 100
-    eval_seed: int = 1
-    """Held-out episodes use this base seed; training episodes use ``seed`` (disjoint streams)."""
-    threads: int = 2
-    teacher: str = "interceptor"
-    """Privileged controller distilled into the policy before PPO ('' = PPO from scratch)."""
-    distill_steps: int = 1_500_000
-    """Samples of DAgger distillation (counted in total_steps)."""
-    distill_beta_frac: float = 0.5
-    """The teacher's share of executed actions decays 1 -> 0 over this fraction of distill_steps."""
-    finetune_log_std: float = -1.2
-    """Policy log std (m/s) when PPO takes over from distillation (exp(-1.2) = 0.3 m/s)."""
-    norm_value: bool = False
-    """Train the critic on returns normalised by running statistics (RunningNorm); values are
-    denormalised before GAE. Off by default: the shipped policies were trained without it."""
-    max_wall_s: float = 0.0
-    """Stop after this much wall time (0 = no limit): for equal-wall-time comparisons."""
-
-    def __post_init__(self) -> None:
-        checks = [
-            (self.total_steps >= 1, "total_steps", "an integer >= 1"),
-            (self.arch in ("compact", "paper"), "arch", "'compact' or 'paper'"),
-            (self.num_envs >= 1, "num_envs", ">= 1"), (self.rollout_steps >= 1, "rollout_steps", ">= 1"),
-            (self.epochs >= 1, "epochs", ">= 1"), (self.minibatch_size >= 1, "minibatch_size", ">= 1"),
-            (self.lr > 0, "lr", "> 0"), (0 < self.gamma <= 1, "gamma", "in (0, 1]"),
-            (0 <= self.gae_lambda <= 1, "gae_lambda", "in [0, 1]"), (self.clip_coef > 0, "clip_coef", "> 0"),
-            (self.max_grad_norm > 0, "max_grad_norm", "> 0"), (self.eval_episodes >= 1, "eval_episodes", ">= 1"),
-            (self.seed != self.eval_seed, "eval_seed", "different from seed (held-out episodes)"),
-            (self.threads >= 1, "threads", ">= 1"),
-            (self.teacher in ("", "interceptor", "static"), "teacher", "'', 'interceptor' or 'static'"),
-            (self.distill_steps >= 0, "distill_steps", ">= 0"),
-            (0 < self.distill_beta_frac <= 1, "distill_beta_frac", "in (0, 1]"),
-        ]
-        for ok, key, expected in checks:
-            if not ok:
-                raise ConfigError(f"train.{key}={getattr(self, key)!r} is invalid: expected {expected}")
 
 
 def team_overrides(spec: str) -> dict[str, object]:
@@ -124,6 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--arch", choices=("compact", "paper"), default=None)
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    p.add_argument("--init", default=None, metavar="CKPT",
+                   help="fine-tune: start from this checkpoint's weights (train.init), fresh optimizer")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a sim key (obstacles.count=30) or a train key (train.lr=1e-4)")
     p.add_argument("--no-progress", action="store_true")
@@ -144,6 +86,8 @@ def resolve(args: argparse.Namespace) -> tuple[SimConfig, TrainConfig]:
         tflags["arch"] = args.arch
     if args.seed is not None:
         tflags["seed"] = args.seed
+    if args.init is not None:
+        tflags["init"] = args.init
     train = with_overrides(TrainConfig(), tflags)
     return sim, train
 
@@ -167,6 +111,8 @@ def main(argv: list[str] | None = None) -> int:
             train = with_overrides(train, {k[len("train."):]: v for k, v in sets.items()})
         else:
             sim, train = resolve(args)
+            if train.init:
+                check_init(sim, train)
     except (ConfigError, ValueError, OSError, KeyError) as exc:
         print(f"escort-train: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -179,18 +125,21 @@ def main(argv: list[str] | None = None) -> int:
 
 def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = False,
               progress: bool = True) -> dict:
-    """Train; returns a summary dict (final held-out evaluation included)."""
+    """Train; returns a summary dict (final held-out evaluation included). Read top to bottom:
+    setup, then per update: phase and schedules -> collect a rollout -> GAE -> one update ->
+    logs, held-out evaluation, checkpoint."""
     import numba
     import torch
 
     from escort_sim.env import EscortEnv
-    from escort_sim.evaluation import run_episodes
-    from escort_sim.metrics import summarize
+    from escort_sim.privileged import feature_dim, global_state
 
     from .export import export_policy
-    from .model import build_model, clip_norm
-    from .ppo import RunningNorm, compute_gae, explained_variance, ppo_loss
+    from .ppo import RunningNorm, explained_variance
+    from .rollout import Collector, RolloutBuffer, advantages, flat
+    from .updates import PPOCoefs, distill_update, ppo_update
 
+    # ---------------------------------------------------------------- setup
     torch.set_num_threads(tc.threads)
     numba.set_num_threads(min(tc.threads, numba.config.NUMBA_NUM_THREADS))
     out.mkdir(parents=True, exist_ok=True)
@@ -198,270 +147,369 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
     torch.manual_seed(tc.seed)
     gen = torch.Generator().manual_seed(tc.seed)
 
-    model = build_model(tc.arch, cfg=sim, log_std_init=tc.log_std_init)
-    opt = torch.optim.Adam(model.parameters(), lr=tc.lr, eps=1e-5)
-    B, E = tc.num_envs, sim.escorts.max_count
-    H, C = sim.lidar.history, 3 * sim.lidar.n_beams
-    T = tc.rollout_steps
-    N = B * E
-    global_step, start_update, wall_offset = 0, 0, 0.0
-    evals: list[dict] = []
+    extra_dim = feature_dim(sim) if tc.central_critic else 0
+    model = build_for(sim, tc)
+    actor_params, critic_params = split_params(model)
+    opt = torch.optim.Adam([{"params": actor_params}, {"params": critic_params}], lr=tc.lr, eps=1e-5)
     ret_norm = RunningNorm() if tc.norm_value else None
-
-    def to_real(v: torch.Tensor) -> torch.Tensor:
-        """Critic output -> return units (identity unless norm_value)."""
-        return v if ret_norm is None else ret_norm.denormalize(v)
+    run = RunState()
+    ref: Optional[Reference] = None
     if resume:
         state = torch.load(out / "checkpoint.pt", weights_only=False)
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["opt"])
-        global_step, start_update = state["global_step"], state["update"]
-        wall_offset = state.get("wall", 0.0)
+        run = RunState(state["global_step"], state["update"], state.get("wall", 0.0), state.get("evals", []),
+                       state.get("init_report"))
         gen.set_state(state["gen"])
-        evals = state.get("evals", [])
         if ret_norm is not None and state.get("ret_norm") is not None:
             ret_norm.load_state_dict(state["ret_norm"])
-    # a resumed run continues the episode stream where it stopped (seed offset by the update)
-    env = EscortEnv(sim, B, seed=tc.seed + 7919 * start_update)
-    obs_np = env.reset()
+        if state.get("ref") is not None:
+            ref = Reference.from_state(model, state["ref"])
+    elif tc.init:
+        run.init_report = warm_start(model, tc.init)
 
-    writer = None
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-
-        writer = SummaryWriter(str(out / "tb"))
-    except Exception as exc:  # pragma: no cover - tensorboard missing
-        print(f"escort-train: TensorBoard logging disabled ({exc})", file=sys.stderr)
-
-    obs_buf = torch.zeros((T, N, H, C))
-    act_buf = torch.zeros((T, N, 2))
-    logp_buf = torch.zeros((T, N))
-    val_buf = torch.zeros((T, N))
-    nextval_buf = torch.zeros((T, N))
-    rew_buf = torch.zeros((T, N))
-    valid_buf = torch.zeros((T, N), dtype=torch.bool)
-    done_buf = torch.zeros((T, N), dtype=torch.bool)
-    trunc_buf = torch.zeros((T, N), dtype=torch.bool)
+    def to_real(v: torch.Tensor) -> torch.Tensor:
+        """Critic output -> return units (identity unless norm_value)."""
+        return v if ret_norm is None else ret_norm.denormalize(v)
 
     def autocast():
         return torch.autocast("cpu", dtype=torch.bfloat16, enabled=tc.bf16)
 
-    def policy_step(flat_obs: torch.Tensor, mask: torch.Tensor):
-        idx = mask.nonzero().squeeze(-1)
-        act = torch.zeros((N, 2))
-        logp = torch.zeros(N)
-        val = torch.zeros(N)
-        if idx.numel():
-            with torch.no_grad(), autocast():
-                a, lp, _, v = model.get_action_and_value(flat_obs[idx], generator=gen)
-            act[idx], logp[idx], val[idx] = a.float(), lp.float(), to_real(v.float())
-        return act, act, logp, val
+    def value_fn(obs: torch.Tensor, extra: Optional[torch.Tensor]) -> torch.Tensor:
+        with torch.no_grad(), autocast():
+            return to_real(model.value(obs, extra).float())
 
-    def values_of(flat_obs: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        out_v = torch.zeros(N)
-        idx = mask.nonzero().squeeze(-1)
-        if idx.numel():
-            with torch.no_grad(), autocast():
-                out_v[idx] = to_real(model.value(flat_obs[idx]).float())
-        return out_v
-
-    def evaluate() -> dict:
-        from .policy import TorchPolicyController
-
-        class _Eager:  # the current weights behind the Controller protocol
-            obs_shape = (H, C)
-
-            def act(self, o: np.ndarray) -> np.ndarray:
-                with torch.no_grad(), autocast():
-                    return model.act_deterministic(torch.from_numpy(o)).float().numpy()
-
-        ctrl = TorchPolicyController(_Eager())
-        eval_cfg = with_overrides(sim, {"escorts.count_min": 0, "escorts.churn_prob": 0.0}) \
-            if sim.escorts.count_min > 0 else sim
-        recs = run_episodes(eval_cfg, ctrl, tc.eval_episodes, tc.eval_seed, num_envs=min(100, tc.eval_episodes),
-                            progress=False)
-        return summarize(recs)
-
-
-    def rollout(choose):
-        """Collect T steps into the buffers; ``choose(obs (N,H,C), mask (N,))`` returns
-        (executed actions (N,2), stored actions (N,2), logp (N,), value (N,)). Returns GAE."""
-        nonlocal obs_np, global_step, recent
-        obs_t = torch.from_numpy(obs_np.reshape(N, H, C))
-        mask_t = torch.from_numpy(env.active.reshape(N).copy())
-        for t in range(T):
-            obs_buf[t].copy_(obs_t)
-            valid_buf[t] = mask_t
-            execd, stored, logp, val = choose(obs_buf[t], mask_t)
-            act_buf[t], logp_buf[t], val_buf[t] = stored, logp, val
-            obs_np, rew, term, trunc, info = env.step(execd.numpy().reshape(B, E, 2))
-            rew_buf[t] = torch.from_numpy(np.repeat(rew, E))
-            done_env = torch.from_numpy(np.repeat(term, E))
-            trunc_env = torch.from_numpy(np.repeat(trunc, E))
-            left = torch.from_numpy(info["left"].reshape(N).copy())
-            done_buf[t] = mask_t & done_env
-            trunc_buf[t] = mask_t & (trunc_env | left)
-            # rows that end without termination (time limit, escort left) bootstrap from V(final obs)
-            boot = trunc_buf[t]
-            nv = torch.zeros(N)
-            if boot.any():
-                final = torch.from_numpy(info["final_obs"].reshape(N, H, C))
-                nv = torch.where(boot, values_of(final, boot), nv)
-            nextval_buf[t] = nv
-            if t > 0:
-                cont_prev = valid_buf[t - 1] & ~done_buf[t - 1] & ~trunc_buf[t - 1]
-                nextval_buf[t - 1] = torch.where(cont_prev, val_buf[t], nextval_buf[t - 1])
-            global_step += int(mask_t.sum())
-            recent.extend(info["episodes"])
-            obs_t = torch.from_numpy(obs_np.reshape(N, H, C))
-            mask_t = torch.from_numpy(env.active.reshape(N).copy())
-        last_v = values_of(obs_t, mask_t)
-        cont_last = valid_buf[T - 1] & ~done_buf[T - 1] & ~trunc_buf[T - 1]
-        nextval_buf[T - 1] = torch.where(cont_last, last_v, nextval_buf[T - 1])
-        return compute_gae(rew_buf, val_buf, nextval_buf, done_buf, trunc_buf, tc.gamma, tc.gae_lambda,
-                           valid=valid_buf)
-
-    teacher = None
-    if tc.teacher:
-        from escort_sim.baselines import Interceptor, StaticFormation
-
-        teacher = Interceptor() if tc.teacher == "interceptor" else StaticFormation()
-
-    def teacher_step(flat_obs: torch.Tensor, mask: torch.Tensor, beta: float):
-        """DAgger: execute the teacher's action with probability beta, else the student's mean;
-        the stored label is always the teacher's action at the visited state."""
-        label = torch.from_numpy(teacher(obs_np, env).reshape(N, 2))
-        idx = mask.nonzero().squeeze(-1)
-        student = torch.zeros((N, 2))
-        val = torch.zeros(N)
-        if idx.numel():
-            with torch.no_grad(), autocast():
-                mean, _, v = model(flat_obs[idx])
-            student[idx], val[idx] = clip_norm(mean.float(), sim.escorts.max_speed), to_real(v.float())
-        use_teacher = (torch.rand(N, generator=gen) < beta)[:, None]
-        return torch.where(use_teacher, label, student), label, torch.zeros(N), val
-
-    samples_per_update_est = max(1, T * B * max(1, sim.escorts.count))
-    num_updates = max(1, math.ceil(tc.total_steps / samples_per_update_est))
+    # a resumed run continues the episode stream where it stopped (seed offset by the update)
+    env = EscortEnv(sim, tc.num_envs, seed=tc.seed + 7919 * run.update)
+    collector = Collector(env, features=global_state if tc.central_critic else None)
+    T, N = tc.rollout_steps, collector.N
+    buf = RolloutBuffer.allocate(T, N, env.obs_shape, extra_dim)
+    teacher = make_teacher(tc.teacher)
+    writer = _tensorboard(out)
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=tc.total_steps, initial=min(global_step, tc.total_steps), unit="smp",
+        bar = tqdm(total=tc.total_steps, initial=min(run.global_step, tc.total_steps), unit="smp",
                    desc="escort-train", file=sys.stderr, dynamic_ncols=True)
     recent: list = []
-    next_eval = (global_step // tc.eval_every + 1) * tc.eval_every if tc.eval_every else None
-    t_start = time.perf_counter() - wall_offset
-    update = start_update
+    next_eval = (run.global_step // tc.eval_every + 1) * tc.eval_every if tc.eval_every else None
+    t_start = time.perf_counter() - run.wall
     last_stats: dict = {}
-    was_distilling = teacher is not None and global_step < tc.distill_steps
-    while global_step < tc.total_steps:
+
+    # ---------------------------------------------------------------- updates
+    while run.global_step < tc.total_steps:
         if tc.max_wall_s and time.perf_counter() - t_start >= tc.max_wall_s:
             break
-        distilling = teacher is not None and global_step < tc.distill_steps
-        if was_distilling and not distilling:
-            with torch.no_grad():  # PPO takes over: start exploring narrowly around the clone
-                model.log_std.fill_(tc.finetune_log_std)
-        was_distilling = distilling
-        if tc.anneal_lr:
-            frac = max(0.0, 1.0 - global_step / tc.total_steps)
-            opt.param_groups[0]["lr"] = tc.lr * max(frac, 0.05)
-        t_roll = time.perf_counter()
-        if distilling:
-            beta = max(0.0, 1.0 - global_step / (tc.distill_beta_frac * tc.distill_steps))
-            adv, ret = rollout(lambda o, m: teacher_step(o, m, beta))
+        step = run.global_step
+        phase = tc.phase(step)
+        if phase != "distill" and ref is None:
+            # reward learning starts here: export the clone, narrow the exploration, keep a
+            # frozen copy of the actor as the reference of the KL penalty
+            if teacher is not None and tc.distill_end > 0:
+                export_policy(model, out / "policy_distilled.pt", cfg=sim, arch=tc.arch, trained=True,
+                              train_steps=step, extra={"phase": "distilled"})
+                _checkpoint(out / "checkpoint_distilled.pt", model, opt, run, gen, ret_norm, None,
+                            time.perf_counter() - t_start)
+            if teacher is not None or tc.init:
+                with torch.no_grad():
+                    model.log_std.fill_(tc.finetune_log_std)
+            ref = Reference.snapshot(model)
+        f_actor, f_critic = tc.lr_factors(step)
+        opt.param_groups[0]["lr"], opt.param_groups[1]["lr"] = tc.lr * f_actor, tc.lr * f_critic
+
+        # collect
+        t0 = time.perf_counter()
+        if phase == "distill":
+            behaviour = DaggerBehaviour(model, teacher, collector, tc.dagger_beta(step), gen, autocast, to_real)
         else:
-            adv, ret = rollout(policy_step)
-        t_learn = time.perf_counter()
-        # ---------------------------------------------------------------- update
-        idx_all = valid_buf.reshape(-1).nonzero().squeeze(-1)
-        b_obs = obs_buf.reshape(T * N, H, C)
-        b_act, b_logp = act_buf.reshape(-1, 2), logp_buf.reshape(-1)
-        b_adv, b_ret, b_val = adv.reshape(-1), ret.reshape(-1), val_buf.reshape(-1)
-        if ret_norm is not None:  # the critic learns normalised returns
-            ret_norm.update(b_ret[idx_all])
-            v_ret, v_old = ret_norm.normalize(b_ret).float(), ret_norm.normalize(b_val).float()
+            behaviour = SampleBehaviour(model, gen, autocast, to_real)
+        samples, episodes, last_v = collector.collect(buf, behaviour, value_fn)
+        run.global_step += samples
+        recent = (recent + episodes)[-200:]
+        gae = advantages(buf, last_v, tc.gamma, tc.gae_lambda)
+        t1 = time.perf_counter()
+
+        # update
+        batch = make_batch(buf, gae, ret_norm, ref if tc.ref_kl(step) > 0 else None, autocast, flat)
+        if phase == "distill":
+            last_stats = distill_update(model, opt, batch, vf_coef=tc.vf_coef, epochs=tc.epochs,
+                                        minibatch_size=tc.minibatch_size, gen=gen, bf16=tc.bf16,
+                                        max_grad_norm=tc.max_grad_norm)
         else:
-            v_ret, v_old = b_ret, b_val
-        n_samples = idx_all.numel()
-        mb = min(tc.minibatch_size, max(1, n_samples))
-        stats_acc: dict[str, float] = {}
-        n_mb = 0
-        stop = False
-        for _epoch in range(tc.epochs):
-            perm = idx_all[torch.randperm(n_samples, generator=gen)]
-            for s in range(0, n_samples, mb):
-                mbi = perm[s:s + mb]
-                if distilling:  # behaviour cloning of the teacher's labels + value regression
-                    with autocast():
-                        mean, _, newv = model(b_obs[mbi])
-                    bc = torch.nn.functional.mse_loss(mean.float(), b_act[mbi])
-                    v_loss = 0.5 * torch.nn.functional.mse_loss(newv.float(), v_ret[mbi])
-                    loss = bc + tc.vf_coef * v_loss
-                    st = {"bc_loss": float(bc.detach()), "v_loss": float(v_loss.detach()), "approx_kl": 0.0}
-                else:
-                    with autocast():
-                        _, newlogp, entropy, newv = model.get_action_and_value(b_obs[mbi], b_act[mbi])
-                    loss, st = ppo_loss(newlogp.float(), b_logp[mbi], b_adv[mbi], newv.float(), v_old[mbi],
-                                        v_ret[mbi], entropy.float(), clip_coef=tc.clip_coef, vf_coef=tc.vf_coef,
-                                        ent_coef=tc.ent_coef, clip_vloss=tc.clip_vloss)
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(model.parameters(), tc.max_grad_norm)
-                opt.step()
-                for k, v in st.items():
-                    stats_acc[k] = stats_acc.get(k, 0.0) + float(v)
-                n_mb += 1
-                if not distilling and tc.target_kl and st["approx_kl"] > tc.target_kl:
-                    stop = True
-                    break
-            if stop:
-                break
-        update += 1
-        t_end = time.perf_counter()
-        last_stats = {k: v / max(1, n_mb) for k, v in stats_acc.items()}
-        last_stats["explained_variance"] = explained_variance(b_val[idx_all], b_ret[idx_all])
-        last_stats["distilling"] = float(distilling)
-        sps = n_samples / max(1e-9, t_end - t_roll)
-        window = recent[-200:]
-        succ = float(np.mean([r.success for r in window])) if window else float("nan")
+            coefs = PPOCoefs(clip=tc.clip_coef, vf=tc.vf_coef, ent=tc.ent_coef,
+                             pg=0.0 if phase == "critic_warmup" else 1.0, ref_kl=tc.ref_kl(step),
+                             clip_vloss=tc.clip_vloss, target_kl=tc.target_kl, max_grad_norm=tc.max_grad_norm)
+            last_stats = ppo_update(model, opt, batch, coefs, epochs=tc.epochs, minibatch_size=tc.minibatch_size,
+                                    gen=gen, bf16=tc.bf16, ref_log_std=None if ref is None else ref.log_std)
+        run.update += 1
+        t2 = time.perf_counter()
+
+        # logs
+        valid = buf.valid.reshape(-1)
+        last_stats["explained_variance"] = explained_variance(buf.values.reshape(-1)[valid],
+                                                              gae.returns.reshape(-1)[valid])
+        last_stats["phase"] = float(PHASES.index(phase))
+        sps = samples / max(1e-9, t2 - t0)
+        succ = float(np.mean([r.success for r in recent])) if recent else float("nan")
         if writer is not None:
-            for k, v in last_stats.items():
-                writer.add_scalar(f"loss/{k}", v, global_step)
-            writer.add_scalar("perf/sps", sps, global_step)
-            writer.add_scalar("perf/rollout_s", t_learn - t_roll, global_step)
-            writer.add_scalar("perf/learn_s", t_end - t_learn, global_step)
-            writer.add_scalar("policy/log_std", float(model.clamped_log_std().detach().mean()), global_step)
-            if window:
-                writer.add_scalar("train/success", succ, global_step)
-                writer.add_scalar("train/return", float(np.mean([r.return_ for r in window])), global_step)
-                writer.add_scalar("train/breach_time", float(np.mean([r.breach_time for r in window])), global_step)
-                writer.add_scalar("train/length", float(np.mean([r.length for r in window])), global_step)
-        recent = window
+            _log_update(writer, run.global_step, last_stats, recent, model, opt,
+                        {"sps": sps, "collect_s": t1 - t0, "update_s": t2 - t1,
+                         "env_s": collector.timing["env_s"], "policy_s": collector.timing["policy_s"]})
         if bar is not None:
-            bar.update(min(global_step, tc.total_steps) - bar.n)
-            bar.set_postfix(sps=f"{sps:.0f}", success=f"{succ:.2f}", ev=f"{last_stats['explained_variance']:.2f}")
-        if next_eval is not None and global_step >= next_eval:
+            bar.update(min(run.global_step, tc.total_steps) - bar.n)
+            bar.set_postfix(phase=phase, sps=f"{sps:.0f}", success=f"{succ:.2f}",
+                            ev=f"{last_stats['explained_variance']:.2f}")
+        if next_eval is not None and run.global_step >= next_eval:
             next_eval += tc.eval_every
-            evals.append(_record_eval(evaluate(), global_step, time.perf_counter() - t_start, out, writer))
+            run.evals.append(_record_eval(evaluate(model, sim, tc, autocast), run.global_step,
+                                          time.perf_counter() - t_start, out, writer))
             export_policy(model, out / "policy_latest.pt", cfg=sim, arch=tc.arch, trained=True,
-                          train_steps=global_step)
-            if evals[-1]["success_rate"] >= max(e["success_rate"] for e in evals):
+                          train_steps=run.global_step)
+            if run.evals[-1]["success_rate"] >= max(e["success_rate"] for e in run.evals):
                 # chosen on the held-out eval seed: report final numbers on yet another seed
                 export_policy(model, out / "policy_best.pt", cfg=sim, arch=tc.arch, trained=True,
-                              train_steps=global_step, extra={"selected_on_eval_seed": tc.eval_seed})
-            _checkpoint(out, model, opt, global_step, update, gen, time.perf_counter() - t_start, evals, ret_norm)
+                              train_steps=run.global_step, extra={"selected_on_eval_seed": tc.eval_seed})
+            _checkpoint(out / "checkpoint.pt", model, opt, run, gen, ret_norm, ref, time.perf_counter() - t_start)
+
+    # ---------------------------------------------------------------- the end
     if bar is not None:
         bar.close()
-    final = _record_eval(evaluate(), global_step, time.perf_counter() - t_start, out, writer)
-    evals.append(final)
-    _checkpoint(out, model, opt, global_step, update, gen, time.perf_counter() - t_start, evals, ret_norm)
-    export_policy(model, out / "policy.pt", cfg=sim, arch=tc.arch, trained=True, train_steps=global_step,
+    final = _record_eval(evaluate(model, sim, tc, autocast), run.global_step, time.perf_counter() - t_start,
+                         out, writer)
+    run.evals.append(final)
+    _checkpoint(out / "checkpoint.pt", model, opt, run, gen, ret_norm, ref, time.perf_counter() - t_start)
+    export_policy(model, out / "policy.pt", cfg=sim, arch=tc.arch, trained=True, train_steps=run.global_step,
                   extra={"final_eval": {k: final[k] for k in ("success_rate", "success_ci95", "breach_time_mean")}})
     if writer is not None:
         writer.close()
-    return {"out": str(out), "samples": global_step, "updates": update, "wall_s": round(time.perf_counter() - t_start, 1),
-            "final_eval": final, "last_stats": last_stats}
+    return {"out": str(out), "samples": run.global_step, "updates": run.update,
+            "wall_s": round(time.perf_counter() - t_start, 1), "final_eval": final, "last_stats": last_stats}
+
+
+# --------------------------------------------------------------------------- pieces of the loop
+
+@dataclasses.dataclass
+class RunState:
+    """Counters that a checkpoint carries across ``--resume``."""
+
+    global_step: int = 0
+    update: int = 0
+    wall: float = 0.0
+    evals: list = dataclasses.field(default_factory=list)
+    init_report: Optional[dict] = None
+
+
+def split_params(model) -> tuple[list, list]:
+    """``(actor, critic)`` parameters: the actor's trunk (shared or not), head and ``log_std``;
+    the critic's own trunk (if separate), privileged-feature encoder and head."""
+    critic_prefixes = ("critic_encoder.", "critic_head.", "extra_encoder.")
+    actor, critic = [], []
+    for name, p in model.named_parameters():
+        (critic if name.startswith(critic_prefixes) else actor).append(p)
+    return actor, critic
+
+
+def build_for(sim: SimConfig, tc: TrainConfig):
+    """The network that ``tc`` trains on ``sim`` (critic options included)."""
+    from escort_sim.privileged import feature_dim
+
+    from .model import build_model
+
+    return build_model(tc.arch, cfg=sim, log_std_init=tc.log_std_init,
+                       critic_extra_dim=feature_dim(sim) if tc.central_critic else 0,
+                       **({"separate_critic": True} if tc.separate_critic else {}))
+
+
+def check_init(sim: SimConfig, tc: TrainConfig) -> None:
+    """Fail fast (ConfigError) if ``train.init`` is missing or does not fit the network."""
+    if not Path(tc.init).is_file():
+        raise ConfigError(f"train.init={tc.init!r} is invalid: expected an existing checkpoint file")
+    try:
+        warm_start(build_for(sim, tc), tc.init)
+    except ConfigError:
+        raise
+    except Exception as exc:  # not a torch checkpoint, truncated, ...
+        raise ConfigError(f"train.init={tc.init!r} is not a readable checkpoint ({exc})") from None
+
+
+def warm_start(model, path: str) -> dict:
+    """Copy a checkpoint's weights into ``model`` (``train.init``); every actor tensor must fit."""
+    import torch
+
+    from .model import load_weights_from
+
+    state = torch.load(path, weights_only=False, map_location="cpu")
+    if not isinstance(state, dict):
+        raise ConfigError(f"train.init={path!r} is not a checkpoint (expected a dict of tensors)")
+    report = load_weights_from(model, state["model"] if "model" in state else state)
+    missing = [k for k in report["fresh"] if k.startswith(("actor_", "log_std"))]
+    if missing:
+        raise ConfigError(f"train.init={path!r} does not fit this network: actor tensors {missing[:4]} "
+                          f"differ (expected a checkpoint of the same arch and observation size)")
+    report["path"] = str(path)
+    report["source_samples"] = int(state.get("global_step", 0))
+    return report
+
+
+class Reference:
+    """A frozen copy of the actor (mean network + log std): the KL penalty's target."""
+
+    def __init__(self, actor, log_std) -> None:
+        self.actor, self.log_std = actor, log_std
+
+    @classmethod
+    def snapshot(cls, model) -> "Reference":
+        actor = copy.deepcopy(model.actor_module()).eval()
+        for p in actor.parameters():
+            p.requires_grad_(False)
+        return cls(actor, model.clamped_log_std().detach().clone())
+
+    @classmethod
+    def from_state(cls, model, state: dict) -> "Reference":
+        ref = cls.snapshot(model)
+        ref.actor.load_state_dict(state["actor"])
+        ref.log_std = state["log_std"].clone()
+        return ref
+
+    def state_dict(self) -> dict:
+        return {"actor": self.actor.state_dict(), "log_std": self.log_std}
+
+    def means(self, obs, autocast, chunk: int = 8192):
+        import torch
+
+        outs = []
+        with torch.no_grad(), autocast():
+            for s in range(0, obs.shape[0], chunk):
+                outs.append(self.actor(obs[s:s + chunk]).float())
+        return torch.cat(outs) if outs else torch.zeros((0, 2))
+
+
+class SampleBehaviour:
+    """PPO's behaviour: ``a ~ N(mean, std)`` (unclipped; the env clips the norm), fp32 log-prob."""
+
+    def __init__(self, model, gen, autocast, to_real) -> None:
+        self.model, self.gen, self.autocast, self.to_real = model, gen, autocast, to_real
+
+    def __call__(self, obs, idx, extra):
+        import torch
+
+        from .model import gaussian_log_prob
+        from .rollout import Decision
+
+        N = obs.shape[0]
+        act, logp, val = torch.zeros((N, 2)), torch.zeros(N), torch.zeros(N)
+        if idx.numel():
+            with torch.no_grad():
+                with self.autocast():
+                    mean, log_std, v = self.model(obs[idx], None if extra is None else extra[idx])
+                mean = mean.float()
+                a = mean + torch.exp(log_std) * torch.randn(mean.shape, generator=self.gen)
+                act[idx], logp[idx] = a, gaussian_log_prob(a, mean, log_std)
+                val[idx] = self.to_real(v.float())
+        return Decision(executed=act, stored=act, logp=logp, value=val)
+
+
+class DaggerBehaviour:
+    """DAgger: execute the teacher's action with probability ``beta``, else the student's mean;
+    the stored label is always the teacher's action at the visited state."""
+
+    def __init__(self, model, teacher, collector, beta: float, gen, autocast, to_real) -> None:
+        self.model, self.teacher, self.collector = model, teacher, collector
+        self.beta, self.gen, self.autocast, self.to_real = beta, gen, autocast, to_real
+
+    def __call__(self, obs, idx, extra):
+        import torch
+
+        from .model import clip_norm
+        from .rollout import Decision
+
+        N = obs.shape[0]
+        label = torch.from_numpy(self.teacher(self.collector.obs_np, self.collector.env).reshape(N, 2))
+        student, val = torch.zeros((N, 2)), torch.zeros(N)
+        if idx.numel():
+            with torch.no_grad():
+                with self.autocast():
+                    mean, _, v = self.model(obs[idx], None if extra is None else extra[idx])
+                student[idx] = clip_norm(mean.float(), self.model.max_speed)
+                val[idx] = self.to_real(v.float())
+        use_teacher = (torch.rand(N, generator=self.gen) < self.beta)[:, None]
+        return Decision(executed=torch.where(use_teacher, label, student), stored=label,
+                        logp=torch.zeros(N), value=val)
+
+
+def make_teacher(name: str):
+    if not name:
+        return None
+    from escort_sim.baselines import Interceptor, StaticFormation
+
+    return Interceptor() if name == "interceptor" else StaticFormation()
+
+
+def make_batch(buf, gae, ret_norm, ref: Optional[Reference], autocast, flat):
+    """The valid samples of ``buf`` as an :class:`~escort_agent.updates.Batch` (value targets
+    normalised when the critic learns normalised returns; reference means when ``ref``)."""
+    from .updates import Batch
+
+    f = flat(buf)
+    idx = f["valid"].nonzero().squeeze(-1)
+    ret, val = gae.returns.reshape(-1)[idx], f["values"][idx]
+    if ret_norm is not None:
+        ret_norm.update(ret)
+        ret, val = ret_norm.normalize(ret).float(), ret_norm.normalize(val).float()
+    obs = f["obs"][idx]
+    return Batch(obs=obs, actions=f["actions"][idx], logp=f["logp"][idx],
+                 advantages=gae.advantages.reshape(-1)[idx], value_targets=ret, old_values=val,
+                 extra=None if f["extra"] is None else f["extra"][idx],
+                 ref_mean=None if ref is None else ref.means(obs, autocast))
+
+
+def evaluate(model, sim: SimConfig, tc: TrainConfig, autocast) -> dict:
+    """Held-out episodes (``eval_seed``) with the current deterministic actor."""
+    import torch
+
+    from escort_sim.evaluation import run_episodes
+    from escort_sim.metrics import summarize
+
+    from .policy import TorchPolicyController
+
+    class _Eager:  # the current weights behind the Controller protocol
+        obs_shape = model.obs_shape
+
+        def act(self, o: np.ndarray) -> np.ndarray:
+            with torch.no_grad(), autocast():
+                return model.act_deterministic(torch.from_numpy(o)).float().numpy()
+
+    eval_cfg = with_overrides(sim, {"escorts.count_min": 0, "escorts.churn_prob": 0.0}) \
+        if sim.escorts.count_min > 0 else sim
+    recs = run_episodes(eval_cfg, TorchPolicyController(_Eager()), tc.eval_episodes, tc.eval_seed,
+                        num_envs=min(100, tc.eval_episodes), progress=False)
+    return summarize(recs)
+
+
+def _tensorboard(out: Path):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+
+        return SummaryWriter(str(out / "tb"))
+    except Exception as exc:  # pragma: no cover - tensorboard missing
+        print(f"escort-train: TensorBoard logging disabled ({exc})", file=sys.stderr)
+        return None
+
+
+def _log_update(writer, step: int, stats: dict, recent: list, model, opt, perf: dict) -> None:
+    for k, v in stats.items():
+        writer.add_scalar(f"loss/{k}", v, step)
+    for k, v in perf.items():
+        writer.add_scalar(f"perf/{k}", v, step)
+    writer.add_scalar("policy/log_std", float(model.clamped_log_std().detach().mean()), step)
+    writer.add_scalar("policy/lr_actor", opt.param_groups[0]["lr"], step)
+    writer.add_scalar("policy/lr_critic", opt.param_groups[1]["lr"], step)
+    if recent:
+        writer.add_scalar("train/success", float(np.mean([r.success for r in recent])), step)
+        writer.add_scalar("train/return", float(np.mean([r.return_ for r in recent])), step)
+        writer.add_scalar("train/breach_time", float(np.mean([r.breach_time for r in recent])), step)
+        writer.add_scalar("train/length", float(np.mean([r.length for r in recent])), step)
 
 
 def _record_eval(stats: dict, step: int, wall: float, out: Path, writer) -> dict:
@@ -479,15 +527,17 @@ def _record_eval(stats: dict, step: int, wall: float, out: Path, writer) -> dict
     return row
 
 
-def _checkpoint(out: Path, model, opt, step: int, update: int, gen, wall: float, evals: list,
-                ret_norm=None) -> None:
+def _checkpoint(path: Path, model, opt, run: RunState, gen, ret_norm, ref: Optional[Reference],
+                wall: float) -> None:
     import torch
 
-    tmp = out / "checkpoint.pt.tmp"
-    torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "global_step": step, "update": update,
-                "gen": gen.get_state(), "wall": wall, "evals": evals,
-                "ret_norm": None if ret_norm is None else ret_norm.state_dict()}, tmp)
-    os.replace(tmp, out / "checkpoint.pt")
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "global_step": run.global_step,
+                "update": run.update, "gen": gen.get_state(), "wall": wall, "evals": run.evals,
+                "init_report": run.init_report,
+                "ret_norm": None if ret_norm is None else ret_norm.state_dict(),
+                "ref": None if ref is None else ref.state_dict()}, tmp)
+    os.replace(tmp, path)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -24,11 +24,12 @@ def _success(cfg, policy_path, episodes=60, seed=99):
 def test_ppo_from_scratch_clearly_improves_one_escort(tmp_path):
     """1 escort, no obstacles: an untrained policy stands still and the payload often runs
     into it; PPO must learn to keep clear (budget: well under 2 minutes)."""
-    torch.set_num_threads(2)
+    torch.set_num_threads(1)  # tiny batches: one thread, and no OpenMP spinning on a busy machine
     sim = SimConfig().replace(**{"escorts.count": 1, "escorts.max_count": 1, "obstacles.count": 0,
                                  "episode.max_steps": 400})
     tc = train.TrainConfig(total_steps=40_000, num_envs=32, rollout_steps=64, epochs=4, minibatch_size=1024,
-                           lr=1e-3, teacher="", eval_every=0, eval_episodes=20, seed=5, eval_seed=6)
+                           lr=1e-3, teacher="", eval_every=0, eval_episodes=20, seed=5, eval_seed=6,
+                           threads=1)
     from escort_agent.export import export_untrained
 
     export_untrained(tmp_path / "untrained.pt", sim)
@@ -44,7 +45,8 @@ def test_short_run_writes_everything_and_resumes(tmp_path):
     out = tmp_path / "run"
     argv = ["--escorts", "2", "--obstacles", "5", "--total-steps", "1500", "--out", str(out), "--no-progress",
             "--set", "train.num_envs=4", "--set", "train.rollout_steps=16", "--set", "train.eval_episodes=2",
-            "--set", "train.eval_every=0", "--set", "train.distill_steps=500", "--set", "train.bf16=false"]
+            "--set", "train.eval_every=0", "--set", "train.distill_steps=500", "--set", "train.bf16=false",
+            "--set", "train.threads=1"]
     assert train.main(argv) == 0
     for name in ("config.json", "checkpoint.pt", "policy.pt", "evals.jsonl"):
         assert (out / name).is_file(), name
@@ -88,7 +90,7 @@ def test_value_normalisation_run_and_resume(tmp_path):
     argv = ["--escorts", "2", "--obstacles", "5", "--total-steps", "1200", "--out", str(out), "--no-progress",
             "--set", "train.num_envs=4", "--set", "train.rollout_steps=16", "--set", "train.eval_episodes=2",
             "--set", "train.eval_every=0", "--set", "train.teacher=", "--set", "train.norm_value=true",
-            "--set", "train.bf16=false"]
+            "--set", "train.bf16=false", "--set", "train.threads=1"]
     assert train.main(argv) == 0
     ck = torch.load(out / "checkpoint.pt", weights_only=False)
     rn = ck["ret_norm"]

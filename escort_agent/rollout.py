@@ -1,0 +1,166 @@
+"""Rollout collection for shared-parameter PPO: a named buffer and one collect function.
+
+Every escort *slot* is one row: with ``B`` envs and ``E`` slots a rollout of ``T`` steps fills
+``(T, N)`` tensors, ``N = B * E`` (layout and flag semantics: :mod:`escort_agent.ppo`). Who
+chooses the actions is a :class:`Behaviour` -- the stochastic policy (PPO) or DAgger's teacher /
+student mix -- so PPO and distillation share this one loop.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, fields
+from typing import Callable, Optional, Protocol
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from escort_sim.metrics import EpisodeRecord
+
+from .ppo import compute_gae, episode_flags, next_values_from
+
+
+@dataclass
+class RolloutBuffer:
+    """One rollout, ``(T, N, ...)`` tensors (float32 unless noted)."""
+
+    obs: Tensor          # (T, N, H, C) observation at t
+    actions: Tensor      # (T, N, 2) stored action: the sample (PPO) or the teacher's label (DAgger)
+    logp: Tensor         # (T, N) log-prob of the stored sample (PPO only)
+    values: Tensor       # (T, N) V(o_t) in return units
+    final_values: Tensor  # (T, N) V(final obs) where the row was truncated (time limit, escort left)
+    rewards: Tensor      # (T, N) team reward
+    valid: Tensor        # (T, N) bool
+    dones: Tensor        # (T, N) bool, terminated (no bootstrap)
+    truncs: Tensor       # (T, N) bool, truncated or left (bootstrap from final_values)
+    extra: Optional[Tensor] = None  # (T, N, F) privileged critic features (centralised critic)
+
+    @classmethod
+    def allocate(cls, T: int, N: int, obs_shape: tuple[int, int], extra_dim: int = 0) -> "RolloutBuffer":
+        z = torch.zeros
+        return cls(obs=z((T, N) + tuple(obs_shape)), actions=z((T, N, 2)), logp=z((T, N)),
+                   values=z((T, N)), final_values=z((T, N)), rewards=z((T, N)),
+                   valid=z((T, N), dtype=torch.bool), dones=z((T, N), dtype=torch.bool),
+                   truncs=z((T, N), dtype=torch.bool),
+                   extra=z((T, N, extra_dim)) if extra_dim else None)
+
+    @property
+    def steps(self) -> int:
+        return self.obs.shape[0]
+
+
+@dataclass(frozen=True)
+class Decision:
+    """A behaviour's output for all ``N`` rows (inactive rows: zeros)."""
+
+    executed: Tensor  # (N, 2) what the env runs
+    stored: Tensor    # (N, 2) what the buffer keeps
+    logp: Tensor      # (N,)
+    value: Tensor     # (N,) return units
+
+
+class Behaviour(Protocol):
+    def __call__(self, obs: Tensor, idx: Tensor, extra: Optional[Tensor]) -> Decision:
+        """``obs (N, H, C)``, ``idx`` the active rows, ``extra (N, F)`` or None."""
+
+
+ValueFn = Callable[[Tensor, Optional[Tensor]], Tensor]
+"""``(obs (M, H, C), extra (M, F) | None) -> V (M,)`` in return units."""
+FeatureFn = Callable[[object], np.ndarray]
+"""``env -> (B, E, F)`` privileged features (``escort_sim.privileged.global_state``)."""
+
+
+@dataclass(frozen=True)
+class Advantages:
+    advantages: Tensor  # (T, N)
+    returns: Tensor     # (T, N) advantages + values
+
+
+class Collector:
+    """Owns the env's current observation between rollouts; ``collect`` fills a buffer.
+
+    ``features`` (optional) computes the privileged critic input from the env before each step;
+    at a truncation the final row's features are those of the step before (the env has already
+    reset or cleared the slot), a close stand-in for the final state.
+    """
+
+    def __init__(self, env, features: Optional[FeatureFn] = None) -> None:
+        self.env = env
+        self.features = features
+        self.obs_np = env.reset()
+        B, E = env.num_envs, env.max_escorts
+        self.B, self.E, self.N = B, E, B * E
+        self.obs_shape = tuple(env.obs_shape)
+        self.timing = {"env_s": 0.0, "policy_s": 0.0}
+        """Seconds spent in ``env.step`` and in the behaviour during the last ``collect``."""
+
+    def _extra(self) -> Optional[Tensor]:
+        if self.features is None:
+            return None
+        return torch.from_numpy(self.features(self.env).reshape(self.N, -1))
+
+    def collect(self, buf: RolloutBuffer, behaviour: Behaviour, value_fn: ValueFn
+                ) -> tuple[int, list[EpisodeRecord], Tensor]:
+        """Run ``buf.steps`` env steps. Returns ``(samples, finished episodes, V(last obs) (N,))``."""
+        env, N = self.env, self.N
+        episodes: list[EpisodeRecord] = []
+        samples = 0
+        obs_t = torch.from_numpy(self.obs_np.reshape((N,) + self.obs_shape))
+        extra_t = self._extra()
+        t_env = t_pol = 0.0
+        for t in range(buf.steps):
+            active = env.active.copy()
+            buf.obs[t].copy_(obs_t)
+            if buf.extra is not None:
+                buf.extra[t].copy_(extra_t)
+            idx = torch.from_numpy(active.reshape(N)).nonzero().squeeze(-1)
+            c0 = time.perf_counter()
+            d = behaviour(buf.obs[t], idx, None if buf.extra is None else buf.extra[t])
+            buf.actions[t], buf.logp[t], buf.values[t] = d.stored, d.logp, d.value
+            c1 = time.perf_counter()
+            self.obs_np, rew, term, trunc, info = env.step(d.executed.numpy().reshape(self.B, self.E, 2))
+            c2 = time.perf_counter()
+            t_pol += c1 - c0
+            t_env += c2 - c1
+            # an escort that left mid-episode (active -> inactive, env not done) is a truncation
+            valid, dones, truncs = episode_flags(active, env.active, term, trunc, info["done"])
+            buf.valid[t] = torch.from_numpy(valid.reshape(N))
+            buf.dones[t] = torch.from_numpy(dones.reshape(N))
+            buf.truncs[t] = torch.from_numpy(truncs.reshape(N))
+            buf.rewards[t] = torch.from_numpy(np.repeat(rew, self.E).astype(np.float32))
+            buf.final_values[t].zero_()
+            boot = buf.truncs[t]
+            if bool(boot.any()):
+                bidx = boot.nonzero().squeeze(-1)
+                final = torch.from_numpy(info["final_obs"].reshape((N,) + self.obs_shape))[bidx]
+                fextra = None if buf.extra is None else buf.extra[t][bidx]
+                buf.final_values[t, bidx] = value_fn(final, fextra)
+            samples += int(valid.sum())
+            episodes.extend(info["episodes"])
+            obs_t = torch.from_numpy(self.obs_np.reshape((N,) + self.obs_shape))
+            extra_t = self._extra()
+        self.timing = {"env_s": t_env, "policy_s": t_pol}
+        last_idx = torch.from_numpy(env.active.reshape(N).copy()).nonzero().squeeze(-1)
+        last_v = torch.zeros(N)
+        if last_idx.numel():
+            last_v[last_idx] = value_fn(obs_t[last_idx], None if extra_t is None else extra_t[last_idx])
+        return samples, episodes, last_v
+
+
+def advantages(buf: RolloutBuffer, last_values: Tensor, gamma: float, lam: float) -> Advantages:
+    """GAE over the buffer: ``next_values`` from the next row, ``V(last obs)`` at the end,
+    ``V(final obs)`` where truncated (:func:`escort_agent.ppo.next_values_from`)."""
+    nv = next_values_from(buf.values, last_values, boot_mask=buf.truncs, boot_values=buf.final_values)
+    adv, ret = compute_gae(buf.rewards, buf.values, nv, buf.dones, buf.truncs, gamma, lam, valid=buf.valid)
+    return Advantages(adv, ret)
+
+
+def flat(buf: RolloutBuffer) -> dict[str, Optional[Tensor]]:
+    """The buffer's tensors with ``(T, N)`` merged into one sample axis."""
+    T, N = buf.obs.shape[:2]
+    out: dict[str, Optional[Tensor]] = {}
+    for f in fields(buf):
+        v = getattr(buf, f.name)
+        out[f.name] = None if v is None else v.reshape((T * N,) + tuple(v.shape[2:]))
+    return out
