@@ -134,7 +134,6 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
     from escort_sim.env import EscortEnv
     from escort_sim.privileged import feature_dim, global_state
 
-    from .export import export_policy
     from .ppo import RunningNorm, explained_variance
     from .rollout import Collector, RolloutBuffer, advantages, flat
     from .updates import PPOCoefs, distill_update, ppo_update
@@ -196,6 +195,8 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
     next_eval = (run.global_step // tc.eval_every + 1) * tc.eval_every if tc.eval_every else None
     t_start = time.perf_counter() - run.wall
     last_stats: dict = {}
+    timing = {"env_s": 0.0, "policy_s": 0.0, "buffer_gae_s": 0.0, "update_s": 0.0}
+    """Wall seconds of this process by part of the loop (the profile bench/train_speed.py prints)."""
 
     # ---------------------------------------------------------------- updates
     while run.global_step < tc.total_steps:
@@ -207,8 +208,7 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
             # reward learning starts here: export the clone, narrow the exploration, keep a
             # frozen copy of the actor as the reference of the KL penalty
             if teacher is not None and tc.distill_end > 0:
-                export_policy(model, out / "policy_distilled.pt", cfg=sim, arch=tc.arch, trained=True,
-                              train_steps=step, extra={"phase": "distilled"})
+                _export(model, out / "policy_distilled.pt", sim, tc, step, ret_norm, {"phase": "distilled"})
                 _checkpoint(out / "checkpoint_distilled.pt", model, opt, run, gen, ret_norm, None,
                             time.perf_counter() - t_start)
             if teacher is not None or tc.init:
@@ -244,6 +244,10 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
                                     gen=gen, bf16=tc.bf16, ref_log_std=None if ref is None else ref.log_std)
         run.update += 1
         t2 = time.perf_counter()
+        for k in ("env_s", "policy_s"):
+            timing[k] += collector.timing[k]
+        timing["buffer_gae_s"] += (t1 - t0) - collector.timing["env_s"] - collector.timing["policy_s"]
+        timing["update_s"] += t2 - t1
 
         # logs
         valid = buf.valid.reshape(-1)
@@ -264,12 +268,11 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
             next_eval += tc.eval_every
             run.evals.append(_record_eval(evaluate(model, sim, tc, autocast), run.global_step,
                                           time.perf_counter() - t_start, out, writer))
-            export_policy(model, out / "policy_latest.pt", cfg=sim, arch=tc.arch, trained=True,
-                          train_steps=run.global_step)
+            _export(model, out / "policy_latest.pt", sim, tc, run.global_step, ret_norm)
             if run.evals[-1]["success_rate"] >= max(e["success_rate"] for e in run.evals):
                 # chosen on the held-out eval seed: report final numbers on yet another seed
-                export_policy(model, out / "policy_best.pt", cfg=sim, arch=tc.arch, trained=True,
-                              train_steps=run.global_step, extra={"selected_on_eval_seed": tc.eval_seed})
+                _export(model, out / "policy_best.pt", sim, tc, run.global_step, ret_norm,
+                        {"selected_on_eval_seed": tc.eval_seed})
             _checkpoint(out / "checkpoint.pt", model, opt, run, gen, ret_norm, ref, time.perf_counter() - t_start)
 
     # ---------------------------------------------------------------- the end
@@ -279,12 +282,13 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
                          out, writer)
     run.evals.append(final)
     _checkpoint(out / "checkpoint.pt", model, opt, run, gen, ret_norm, ref, time.perf_counter() - t_start)
-    export_policy(model, out / "policy.pt", cfg=sim, arch=tc.arch, trained=True, train_steps=run.global_step,
-                  extra={"final_eval": {k: final[k] for k in ("success_rate", "success_ci95", "breach_time_mean")}})
+    _export(model, out / "policy.pt", sim, tc, run.global_step, ret_norm,
+            {"final_eval": {k: final[k] for k in ("success_rate", "success_ci95", "breach_time_mean")}})
     if writer is not None:
         writer.close()
     return {"out": str(out), "samples": run.global_step, "updates": run.update,
-            "wall_s": round(time.perf_counter() - t_start, 1), "final_eval": final, "last_stats": last_stats}
+            "wall_s": round(time.perf_counter() - t_start, 1), "final_eval": final, "last_stats": last_stats,
+            "timing": {k: round(v, 3) for k, v in timing.items()}}
 
 
 # --------------------------------------------------------------------------- pieces of the loop
@@ -485,6 +489,16 @@ def evaluate(model, sim: SimConfig, tc: TrainConfig, autocast) -> dict:
     recs = run_episodes(eval_cfg, TorchPolicyController(_Eager()), tc.eval_episodes, tc.eval_seed,
                         num_envs=min(100, tc.eval_episodes), progress=False)
     return summarize(recs)
+
+
+def _export(model, path: Path, sim: SimConfig, tc: TrainConfig, step: int, ret_norm, extra=None) -> None:
+    """The TorchScript actor at ``path`` and the critic beside it (``*.critic.pt``, for value maps)."""
+    from .critic import critic_path, save_critic
+    from .export import export_policy
+
+    export_policy(model, path, cfg=sim, arch=tc.arch, trained=True, train_steps=step, extra=extra)
+    save_critic(model, critic_path(path), ret_norm=ret_norm,
+                meta={"train_steps": step, "sim": to_dict(sim), "train": dataclasses.asdict(tc), **(extra or {})})
 
 
 def _tensorboard(out: Path):

@@ -184,6 +184,10 @@ def test_distill_then_finetune_with_every_lever(tmp_path):
 
     pol = load_policy(f / "policy.pt", SMALL)
     assert pol.act(np.zeros((1,) + pol.obs_shape, np.float32)).shape == (1, 2)
+    from escort_agent.critic import load_critic
+
+    crit = load_critic(f / "policy.critic.pt")
+    assert crit.extra_dim == privileged.feature_dim(SMALL) and crit.meta["train_steps"] == ck2["global_step"]
 
 
 def test_critic_warmup_run_keeps_the_actor_bit_identical(tmp_path):
@@ -260,3 +264,27 @@ def test_collector_flags_under_churn_and_gae_cut():
     assert torch.isfinite(gae.advantages).all()
     assert (gae.advantages[~buf.valid] == 0).all()
     assert episodes  # 30-step time limit within 40 steps
+
+
+def test_critic_saved_beside_the_policy_round_trips(tmp_path):
+    from escort_agent.critic import critic_path, load_critic, save_critic
+    from escort_agent.ppo import RunningNorm
+
+    torch.manual_seed(0)
+    model = build_model("compact", cfg=SMALL, separate_critic=True, critic_extra_dim=privileged.feature_dim(SMALL))
+    norm = RunningNorm()
+    norm.update(np.array([1.0, 3.0, 5.0]))
+    path = critic_path(tmp_path / "policy.pt")
+    assert path.endswith("policy.critic.pt")
+    save_critic(model, path, ret_norm=norm, meta={"k": 1})
+    c = load_critic(path)
+    obs = np.random.default_rng(0).random((5,) + model.obs_shape, dtype=np.float32)
+    ex = np.random.default_rng(1).random((5, model.critic_extra_dim), dtype=np.float32)
+    with torch.no_grad():
+        want = norm.denormalize(model.value(torch.from_numpy(obs), torch.from_numpy(ex))).numpy()
+    np.testing.assert_allclose(c.value(obs, ex), want, rtol=1e-6)
+    with pytest.raises(ValueError, match="centralised critic"):
+        c.value(obs)
+    (tmp_path / "bad.pt").write_text("x")
+    with pytest.raises(ValueError, match="not a readable critic file"):
+        load_critic(tmp_path / "bad.pt")
