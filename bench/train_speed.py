@@ -4,7 +4,9 @@
     .venv/bin/python bench/train_speed.py ttq runs/e3_o50 [--static-episodes 200]
 
 ``speed`` runs escort-train's loop (3 escorts, 50 obstacles) for a fixed wall time per variant,
-side by side in one process: compact fp32 / compact bf16 / paper bf16, PPO phase and DAgger phase.
+side by side in one process: compact fp32 / compact bf16 / paper bf16, PPO phase and DAgger phase,
+and prints where the time went: env step (numba), policy inference during the rollout, buffer
+bookkeeping + GAE, and the update (the shares of ``train_ppo``'s ``timing``).
 ``ttq`` reads a run's held-out evaluations (``evals.jsonl``) and reports the wall time at which the
 policy first beat the static 3-escort formation at 50 obstacles: its success CI's lower bound above
 the static formation's CI upper bound (both Wilson 95%, evaluated on the same held-out seed).
@@ -40,8 +42,13 @@ def speed(seconds: float, threads: int) -> list[dict]:
         with tempfile.TemporaryDirectory() as d:
             res = train_ppo(SIM, tc, Path(d), progress=False)
         sps = res["samples"] / res["wall_s"]
-        rows.append({"variant": name, "samples": res["samples"], "wall_s": res["wall_s"], "samples_per_s": round(sps)})
-        print(f"{name:24s} {sps:8.0f} samples/s  ({res['samples']} samples in {res['wall_s']:.0f} s)", flush=True)
+        tm = res["timing"]
+        total = sum(tm.values()) or 1.0
+        shares = {k[:-2]: round(100 * v / total, 1) for k, v in tm.items()}
+        rows.append({"variant": name, "samples": res["samples"], "wall_s": res["wall_s"], "samples_per_s": round(sps),
+                     "share_pct": shares})
+        print(f"{name:24s} {sps:8.0f} samples/s  ({res['samples']} samples in {res['wall_s']:.0f} s)  "
+              + "  ".join(f"{k} {v:.0f}%" for k, v in shares.items()), flush=True)
     return rows
 
 
