@@ -5,8 +5,9 @@
 FROM python:3.11-slim
 
 # make: the demo command lives in the Makefile (DEMO_CMD), the one place it is defined.
+# cmake + g++: setup.sh builds tf2_msgs (no wheel exists) from ros_ws/interfaces/.
 RUN apt-get update \
- && apt-get install -y --no-install-recommends make \
+ && apt-get install -y --no-install-recommends make cmake g++ \
  && rm -rf /var/lib/apt/lists/*
 
 # CPU-only torch: the plain PyPI torch wheel for Linux pulls several GB of CUDA libraries.
@@ -29,7 +30,9 @@ RUN python -m venv "$VENV" \
  && "$VENV/bin/pip" install -r requirements.txt
 
 # The repository (docker/Dockerfile.dockerignore keeps .venv, .git, runs/ ... out), then the
-# same install path as on a workstation; pip finds the requirements already satisfied.
+# same install path as on a workstation; pip finds the requirements already satisfied. setup.sh
+# also builds tf2_msgs and fills numba's cache (escort_sim/__pycache__) at build time; a host
+# with another CPU model recompiles once at the first run (escort-teams says so on stderr).
 COPY . .
 RUN ./setup.sh
 

@@ -3,10 +3,11 @@
 #   docker compose -f docker/compose.yaml up --build sim escort          # sim + escort id 0
 #   ESCORT_ID=1 docker compose -f docker/compose.yaml run -d --name escort1 escort   # one more
 #
-# Each escort agent needs its own id (ESCORT_ID, 0 .. escorts.max_count-1). Compose gives every
-# replica of `--scale escort=3` the same environment, so scaling with --scale alone would start
-# three agents with the same id; start extra agents with distinct ESCORT_ID values as above
-# (see docker/README.md).
+# Each escort agent needs its own id (ESCORT_ID, 0 .. escorts.max_count-1) and runs the policy
+# ESCORT_POLICY (default: the shipped 3-escort policy, /app/models/escorts3_obs50.pt in the
+# image). Compose gives every replica of `--scale escort=3` the same environment, so scaling
+# with --scale alone would start three agents with the same id; start extra agents with
+# distinct ESCORT_ID values as above (see docker/README.md).
 name: escort-teams
 
 x-ros-env: &ros-env
@@ -35,9 +36,10 @@ services:
     environment:
       <<: *ros-env
       ESCORT_ID: ${ESCORT_ID:-0}
-    # The id reaches the agent both as the ESCORT_ID variable and as --id (escort-agent's CLI is
-    # in progress: keep this line in step with it).
-    command: ["sh", "-c", "exec escort-agent --id \"$${ESCORT_ID}\""]
+      ESCORT_POLICY: ${ESCORT_POLICY:-/app/models/escorts3_obs50.pt}
+    # tests/test_compose.py runs this command with stand-ins for the entry points and checks the
+    # arguments with escort-agent's own parser, and that the policy file exists and loads.
+    command: ["sh", "-c", "exec escort-agent --id \"$${ESCORT_ID}\" --policy \"$${ESCORT_POLICY}\""]
 
 networks:
   ros:
