@@ -39,6 +39,9 @@ CORE_FORBIDDEN = ROS_RUNTIME + ROS_MESSAGE_PACKAGES + ("mcap", "torch", "escort_
 # escort_sim core: allowed only inside a function body (a lazy import), never at import time.
 CORE_FORBIDDEN_AT_MODULE_LEVEL = ("escort_agent",)
 MSGS_FORBIDDEN = ("torch", "numba")
+# escort_rl (Gymnasium / PettingZoo adapters over EscortEnv): no torch, no ROS, no mcap.
+RL_FORBIDDEN = ROS_RUNTIME + ROS_MESSAGE_PACKAGES + ("mcap", "torch", "escort_sim.ros", "escort_agent",
+                                                     "escort_msgs_py")
 
 
 @dataclass(frozen=True)
@@ -127,6 +130,10 @@ def _msgs_files() -> list[Path]:
     return sorted(p for p in (REPO / "escort_msgs_py").rglob("*.py") if "__pycache__" not in p.parts)
 
 
+def _rl_files() -> list[Path]:
+    return sorted(p for p in (REPO / "escort_rl").rglob("*.py") if "__pycache__" not in p.parts)
+
+
 def _ids(paths):
     return [str(p.relative_to(REPO)) for p in paths]
 
@@ -204,6 +211,20 @@ def test_escort_sim_core_imports_no_ros_mcap_or_torch(path: Path):
 def test_escort_msgs_py_imports_no_torch_or_numba(path: Path):
     found = violations(path.read_text(encoding="utf-8"), MSGS_FORBIDDEN, package=_package_of(path))
     assert not found, f"{path.relative_to(REPO)} breaks the layering:\n  " + "\n  ".join(found)
+
+
+@pytest.mark.parametrize("path", _rl_files(), ids=_ids(_rl_files()))
+def test_escort_rl_imports_no_torch_or_ros(path: Path):
+    found = violations(path.read_text(encoding="utf-8"), RL_FORBIDDEN, package=_package_of(path))
+    assert not found, f"{path.relative_to(REPO)} breaks the layering:\n  " + "\n  ".join(found)
+
+
+def test_core_imports_no_rl_library():
+    """escort_sim (core and ros/) never needs gymnasium or pettingzoo: those stay in escort_rl."""
+    for p in sorted((REPO / "escort_sim").rglob("*.py")):
+        found = violations(p.read_text(encoding="utf-8"), ("gymnasium", "pettingzoo", "escort_rl"),
+                           package=_package_of(p))
+        assert not found, f"{p.relative_to(REPO)}: {found}"
 
 
 def test_importing_core_loads_no_ros_or_torch():
