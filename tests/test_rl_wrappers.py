@@ -246,3 +246,17 @@ def test_import_escort_sim_needs_no_rl_library():
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     assert "lazy ok" in res.stdout
+
+
+def test_readme_snippet_runs():
+    """The README's five lines for RL users run as written."""
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme.split("## For RL users", 1)[1]
+    code = section.split("```python\n", 1)[1].split("```", 1)[0]
+    assert len(code.strip().splitlines()) == 5
+    ns: dict = {}
+    exec(compile(code, "README.md", "exec"), ns)  # noqa: S102 - our own documentation
+    assert ns["obs"].shape == (192, 3, 1536) and ns["rew"].shape == (192,)
+    assert ns["par"].possible_agents[:3] == ["escort_0", "escort_1", "escort_2"]
