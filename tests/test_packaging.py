@@ -26,7 +26,8 @@ EXPECTED_SCRIPTS = {
     "escort-agent": "escort_agent.ros.agent_node:main",
     "escort-train": "escort_agent.train:main",
 }
-EXPECTED_PACKAGES = ["escort_sim", "escort_sim.ros", "escort_agent", "escort_agent.ros", "escort_msgs_py"]
+EXPECTED_PACKAGES = ["escort_sim", "escort_sim.ros", "escort_agent", "escort_agent.ros", "escort_msgs_py",
+                     "escort_rl"]
 ENTRY_POINT_RE = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*$")
 
 
