@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip("rclpy")
+pytest.importorskip("tf2_msgs.msg", reason="tf2_msgs is built by ./setup.sh (scripts/build_interfaces.sh)")
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "foxglove"))
