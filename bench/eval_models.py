@@ -18,7 +18,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "models"
-EVAL = [sys.executable, "-m", "escort_sim.eval_cli"]
+EVAL = [sys.executable, "-m", "escort_agent.eval_cli"]
 
 # name, controller, escorts, obstacles, extra --set
 ROWS = [

@@ -34,7 +34,7 @@ def run_launch(escorts: int, mode: str, steps: int, policy: str, domain: int, ob
                rate: float | None, timeout: float) -> dict:
     with tempfile.TemporaryDirectory(prefix="escort-bench-") as tmp:
         summary = os.path.join(tmp, "summary.json")
-        argv = [sys.executable, "-m", "escort_sim.ros.launcher", "--escorts", str(escorts), "--obstacles",
+        argv = [sys.executable, "-m", "escort_agent.ros.launcher", "--escorts", str(escorts), "--obstacles",
                 str(obstacles), "--mode", mode, "--episodes", "0", "--policy", policy, "--domain-id", str(domain),
                 "--localhost", "--sim-arg", f"steps:={steps}", "--sim-arg", f"summary_file:={summary}"]
         if rate is not None:

@@ -1,4 +1,9 @@
-"""``escort-eval``: evaluate a controller (static, none, or an exported policy) over E episodes.
+"""``escort-eval``: evaluate a controller (static, none, interceptor, or an exported policy) over E episodes.
+
+This module is the torch-free core of the command: arguments, config resolution, the baselines,
+the run and the report. The console script is :func:`escort_agent.eval_cli.main`, which passes
+:func:`main` a ``load_policy`` callback for ``--controller PATH`` (the torch code lives in
+``escort_agent``; see docs/architecture.md for who may import whom).
 
 Examples::
 
@@ -15,13 +20,24 @@ import argparse
 import json
 import sys
 import time
+from typing import Callable
 
 from .baselines import Interceptor, NoEscorts, StaticFormation, StaticFormationConfig
 from .config import ConfigError, SimConfig, load_yaml, parse_set_args, to_dict, with_overrides
-from .evaluation import run_episodes
+from .evaluation import Controller, run_episodes
 from .metrics import summarize, summary_table
 
 EXIT_BAD_INPUT = 2
+
+BASELINES = ("static", "none", "interceptor")
+
+
+class ControllerError(Exception):
+    """A ``--controller`` value cannot be used (exit code 2; the message says why)."""
+
+
+PolicyLoader = Callable[[str, SimConfig, argparse.Namespace], "tuple[Controller, dict]"]
+"""``(path, cfg, args) -> (controller, description)``; raises :class:`ControllerError`."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -69,8 +85,10 @@ def resolve_config(args: argparse.Namespace) -> SimConfig:
     return with_overrides(cfg, flags)
 
 
-def make_controller(name: str, cfg: SimConfig, args: argparse.Namespace):
-    """Returns (controller, description dict)."""
+def make_controller(name: str, cfg: SimConfig, args: argparse.Namespace,
+                    load_policy: PolicyLoader | None = None):
+    """Returns (controller, description dict). ``name`` is a baseline or a policy path, which
+    needs ``load_policy`` (see the module docstring)."""
     if name == "static":
         return StaticFormation(StaticFormationConfig(radius=args.formation_radius)), {"name": "static",
                                                                                       "radius": args.formation_radius}
@@ -78,20 +96,14 @@ def make_controller(name: str, cfg: SimConfig, args: argparse.Namespace):
         return NoEscorts(), {"name": "none"}
     if name == "interceptor":
         return Interceptor(), {"name": "interceptor", "privileged": True}
-    from escort_agent.policy import PolicyError, TorchPolicyController, load_policy  # torch only when needed
-
-    try:
-        policy = load_policy(name, cfg)
-    except PolicyError:
-        raise
-    for w in getattr(policy, "warnings", []):
-        print(f"escort-eval: warning: {w}", file=sys.stderr)
-    chunk = 1 if args.per_escort_inference else 4096
-    return TorchPolicyController(policy, chunk_size=chunk), {"name": "policy", "path": name, "meta": {
-        k: v for k, v in policy.meta.items() if k != "config"}}
+    if load_policy is None:
+        raise ControllerError(f"--controller {name!r} is not a baseline ({', '.join(BASELINES)}); "
+                              f"policy files are evaluated by the escort-eval command "
+                              f"(escort_agent.eval_cli)")
+    return load_policy(name, cfg, args)
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *, load_policy: PolicyLoader | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -102,17 +114,12 @@ def main(argv: list[str] | None = None) -> int:
         if not 0 <= args.seed < 2**63:
             raise ConfigError(f"--seed={args.seed} is invalid: expected an integer in [0, 2**63)")
         cfg = resolve_config(args)
-        if args.controller not in ("static", "none", "interceptor") and cfg.escorts.count == 0:
+        if args.controller not in BASELINES and cfg.escorts.count == 0:
             raise ConfigError("a policy needs at least one escort: --escorts must be >= 1")
-        controller, desc = make_controller(args.controller, cfg, args)
-    except (ConfigError, ValueError) as exc:
+        controller, desc = make_controller(args.controller, cfg, args, load_policy)
+    except (ConfigError, ControllerError, ValueError) as exc:
         print(f"escort-eval: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except Exception as exc:  # PolicyError and friends: a clear message, no traceback
-        if type(exc).__name__ == "PolicyError":
-            print(f"escort-eval: error: {exc}", file=sys.stderr)
-            return EXIT_BAD_INPUT
-        raise
     t0 = time.perf_counter()
     records = run_episodes(cfg, controller, args.episodes, args.seed, num_envs=args.num_envs,
                            progress=False if args.no_progress else None, desc=f"escort-eval {args.controller}")

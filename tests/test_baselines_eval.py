@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from escort_agent import eval_cli as eval_entry
 from escort_sim import eval_cli
 from escort_sim.baselines import (Interceptor, NoEscorts, StaticFormation, StaticFormationConfig,
                                   static_formation_kernel, static_formation_reference)
@@ -99,8 +100,15 @@ def test_eval_cli_none_and_table(capsys):
     (["--controller", "/nonexistent/policy.pt"], "policy.pt"),
 ])
 def test_eval_cli_bad_input_exits_2(argv, match, capsys):
-    assert eval_cli.main(argv + ["--no-progress"]) == 2
+    assert eval_entry.main(argv + ["--no-progress"]) == 2
     assert match in capsys.readouterr().err
+
+
+def test_eval_core_without_a_policy_loader_refuses_a_path(capsys):
+    """The torch-free core (escort_sim.eval_cli) knows only the baselines; a policy path needs the
+    console script's loader (escort_agent.eval_cli)."""
+    assert eval_cli.main(["--controller", "models/escorts3_obs50.pt", "--no-progress"]) == 2
+    assert "not a baseline" in capsys.readouterr().err
 
 
 def test_eval_cli_argparse_errors_exit_2():

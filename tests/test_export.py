@@ -221,3 +221,23 @@ def test_team_size_is_not_a_config_difference(tmp_path):
     assert load_policy(tmp_path / "p.pt", SimConfig().replace(**{"escorts.count": 5})).warnings == []
     warns = load_policy(tmp_path / "p.pt", SimConfig().replace(**{"obstacles.fluctuation_std": 2.0})).warnings
     assert len(warns) == 1 and "obstacles.fluctuation_std" in warns[0] and "max_count" not in warns[0]
+
+
+def test_escort_eval_runs_a_policy_file_and_rejects_a_bad_one(tmp_path, capsys):
+    """``escort-eval --controller PATH`` (escort_agent.eval_cli, the console script): the policy
+    is loaded where the torch code lives; a corrupt file is a clear message and exit code 2."""
+    from escort_agent import eval_cli
+
+    path = tmp_path / "p.pt"
+    export_untrained(path, SimConfig())
+    argv = ["--controller", str(path), "--escorts", "2", "--obstacles", "5", "--episodes", "2",
+            "--json", "--no-progress", "--set", "episode.max_steps=20"]
+    assert eval_cli.main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["controller"]["name"] == "policy" and out["controller"]["path"] == str(path)
+    assert out["episodes"] == 2 and out["controller"]["meta"]["trained"] is False
+    bad = tmp_path / "corrupt.pt"
+    bad.write_bytes(b"not a torchscript archive")
+    assert eval_cli.main(["--controller", str(bad), "--episodes", "1", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "corrupt.pt" in err and "Traceback" not in err

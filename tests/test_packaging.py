@@ -18,9 +18,9 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 
 EXPECTED_SCRIPTS = {
-    "escort-eval": "escort_sim.eval_cli:main",
+    "escort-eval": "escort_agent.eval_cli:main",
     "escort-sim": "escort_sim.ros.sim_node:main",
-    "escort-launch": "escort_sim.ros.launcher:main",
+    "escort-launch": "escort_agent.ros.launcher:main",
     "escort-replay": "escort_sim.ros.replay_cli:main",
     "escort-record": "escort_sim.ros.record_node:main",
     "escort-agent": "escort_agent.ros.agent_node:main",

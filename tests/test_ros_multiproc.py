@@ -263,7 +263,7 @@ def _launch_pids(lines: list[tuple[float, str]]) -> dict[str, int]:
 @pytest.mark.timeout(90)
 def test_launcher_runs_episodes_and_prints_summary(ros_subprocess_env, ros_domain_id, zero_policy):
     env = ros_subprocess_env
-    la = Proc("launch", [sys.executable, "-m", "escort_sim.ros.launcher", "--escorts", "2", "--obstacles", "5",
+    la = Proc("launch", [sys.executable, "-m", "escort_agent.ros.launcher", "--escorts", "2", "--obstacles", "5",
                          "--episodes", "2", "--policy", zero_policy, "--domain-id", str(ros_domain_id),
                          "--localhost", "--set", "episode.max_steps=30"], env)
     try:
@@ -286,7 +286,7 @@ def test_launcher_runs_episodes_and_prints_summary(ros_subprocess_env, ros_domai
 @pytest.mark.timeout(90)
 def test_launcher_ctrl_c_stops_everything(ros_subprocess_env, ros_domain_id, zero_policy):
     env = ros_subprocess_env
-    la = Proc("launch", [sys.executable, "-m", "escort_sim.ros.launcher", "--escorts", "2", "--episodes", "0",
+    la = Proc("launch", [sys.executable, "-m", "escort_agent.ros.launcher", "--escorts", "2", "--episodes", "0",
                          "--policy", zero_policy, "--domain-id", str(ros_domain_id), "--localhost",
                          "--grace", "5"] + sum((["--set", f"{k}={v}"] for k, v in QUIET.items()), []), env)
     try:
@@ -309,7 +309,7 @@ def test_launcher_ctrl_c_stops_everything(ros_subprocess_env, ros_domain_id, zer
 @pytest.mark.timeout(90)
 def test_launcher_fails_when_a_child_fails(ros_subprocess_env, ros_domain_id, zero_policy):
     env = ros_subprocess_env
-    la = Proc("launch", [sys.executable, "-m", "escort_sim.ros.launcher", "--escorts", "1", "--episodes", "1",
+    la = Proc("launch", [sys.executable, "-m", "escort_agent.ros.launcher", "--escorts", "1", "--episodes", "1",
                          "--policy", zero_policy, "--domain-id", str(ros_domain_id), "--localhost",
                          "--sim-arg", "obstacles.count:=-3"], env)
     try:

@@ -211,7 +211,7 @@ def test_exact_stamp_sync():
 
 
 def test_launcher_builds_children(tmp_path):
-    from escort_sim.ros import launcher
+    from escort_agent.ros import launcher
 
     args = launcher.build_parser().parse_args(
         ["--escorts", "2", "--obstacles", "30", "--episodes", "3", "--seed", "5", "--record", "run.mcap",
@@ -231,21 +231,33 @@ def test_launcher_builds_children(tmp_path):
 
 
 def test_launcher_reads_params_file_config():
-    from escort_sim.ros import launcher
+    from escort_agent.ros import launcher
 
     cfg = launcher._config_from_params_file(PARAMS_YAML)
     assert cfg == SimConfig()
 
 
-def test_launcher_summary_markers_match_sim():
-    pytest.importorskip("rclpy")
-    from escort_sim.ros import launcher, sim_node
+def test_supervisor_prefixes_lines_and_prints_the_summary_last():
+    """A child printing the simulator's summary markers (escort_sim.ros.summary, the one
+    definition print_summary writes) gets its other lines prefixed and the summary printed last."""
+    import io
 
-    assert launcher.SUMMARY_BEGIN == sim_node.SUMMARY_BEGIN and launcher.SUMMARY_END == sim_node.SUMMARY_END
+    from escort_agent.ros.supervisor import Child, Launcher
+    from escort_sim.ros.summary import SUMMARY_BEGIN, SUMMARY_END
+
+    code = (f"print('hello'); print({SUMMARY_BEGIN!r}); print('the table'); print({SUMMARY_END!r}); "
+            f"print('bye')")
+    out = io.StringIO()
+    rc = Launcher([Child("sim", [sys.executable, "-c", code])], dict(os.environ), out=out).run()
+    text = out.getvalue()
+    assert rc == 0
+    assert "[sim] hello" in text and "[sim] bye" in text
+    assert "the table" in text and "[sim] the table" not in text
+    assert text.rstrip().endswith("the table")
 
 
 def test_launcher_rejects_bad_options(capsys):
-    from escort_sim.ros import launcher
+    from escort_agent.ros import launcher
 
     assert launcher.main(["--set", "obstacles.cnt=3"]) == 2
     assert "did you mean obstacles.count" in capsys.readouterr().err

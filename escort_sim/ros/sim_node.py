@@ -62,6 +62,7 @@ from escort_msgs_py import convert, events, qos, topics
 from escort_msgs_py.ros_env import destroy_node_and_shutdown, non_ros_args
 from escort_sim.env import EscortEnv
 from escort_sim.metrics import EpisodeRecord, summarize, summary_table
+from escort_sim.ros.summary import SUMMARY_BEGIN, SUMMARY_END
 from escort_sim.ros.params import (ParamError, SimSettings, declare_sim_parameters, ensure_dds_profile,
                                    make_executor)
 
@@ -74,8 +75,6 @@ MAX_RESENDS = 3
 MAX_EVENTS_PER_REASON = 20
 """command_rejected events per (escort, reason) before they are thinned to every 100th."""
 
-SUMMARY_BEGIN = "=== escort-sim summary ==="
-SUMMARY_END = "=== end of summary ==="
 
 
 def _single_numba_thread() -> None:

@@ -31,7 +31,7 @@ setup(
         "console_scripts": [
             "escort_sim = escort_sim.ros.sim_node:main",
             "escort_agent = escort_agent.ros.agent_node:main",
-            "escort_launch = escort_sim.ros.launcher:main",
+            "escort_launch = escort_agent.ros.launcher:main",
         ],
     },
 )

@@ -1,0 +1,171 @@
+"""Process supervision for ``escort-launch``: start children in their own process groups, prefix
+their output lines, stop them with SIGINT -> SIGTERM -> SIGKILL, and collect exit statuses.
+
+Each child runs in a new process group with ``PR_SET_PDEATHSIG`` (SIGTERM when the launcher
+dies, Linux), so even a SIGKILLed launcher leaves no orphans. Lines between the simulator's
+summary markers (:data:`escort_sim.ros.summary.SUMMARY_BEGIN` / ``SUMMARY_END``) are kept apart
+and printed last, unprefixed. Nothing here knows about ROS.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import IO, Sequence
+
+from escort_sim.ros.summary import SUMMARY_BEGIN, SUMMARY_END
+
+_PR_SET_PDEATHSIG = 1
+
+
+def _child_preexec() -> None:  # pragma: no cover - runs in the child
+    """New process group, and SIGTERM if the launcher dies (Linux)."""
+    os.setpgrp()
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    except Exception:
+        pass
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    proc: subprocess.Popen | None = None
+    reader: threading.Thread | None = None
+    signalled: bool = False  # we asked it to stop
+    summary: list[str] = field(default_factory=list)
+    started: float = 0.0
+
+
+class Launcher:
+    def __init__(self, children: list[Child], env: dict[str, str], *, grace: float = 5.0,
+                 out: IO[str] | None = None) -> None:
+        self.children = children
+        self.env = env
+        self.grace = grace
+        self.out = out or sys.stdout
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self.failed: list[tuple[str, int]] = []
+
+    # ---------------------------------------------------------------- output
+    def log(self, name: str, line: str) -> None:
+        with self._lock:
+            self.out.write(f"[{name}] {line}\n")
+            self.out.flush()
+
+    def _pump(self, child: Child) -> None:
+        in_summary = False
+        assert child.proc is not None and child.proc.stdout is not None
+        for raw in child.proc.stdout:
+            line = raw.rstrip("\n")
+            if line.strip() == SUMMARY_BEGIN:
+                in_summary = True
+                continue
+            if line.strip() == SUMMARY_END:
+                in_summary = False
+                continue
+            if in_summary:
+                child.summary.append(line)
+            else:
+                self.log(child.name, line)
+
+    # ---------------------------------------------------------------- lifecycle
+    def start(self) -> None:
+        for child in self.children:
+            child.proc = subprocess.Popen(
+                child.argv, env=self.env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT, text=True, bufsize=1, preexec_fn=_child_preexec)
+            child.started = time.monotonic()
+            self.log("launch", f"started {child.name} (pid {child.proc.pid})")
+            child.reader = threading.Thread(target=self._pump, args=(child,), daemon=True)
+            child.reader.start()
+
+    def request_stop(self, *_a) -> None:
+        self._stop.set()
+
+    def _signal(self, child: Child, sig: int) -> None:
+        if child.proc is None or child.proc.poll() is not None:
+            return
+        child.signalled = True
+        try:
+            os.killpg(child.proc.pid, sig)
+        except ProcessLookupError:
+            pass
+
+    def stop_all(self, children: Sequence[Child] | None = None) -> None:
+        """SIGINT, then SIGTERM, then SIGKILL (each after ``grace``); waits for every child."""
+        children = list(children if children is not None else self.children)
+        for sig, wait in ((signal.SIGINT, self.grace), (signal.SIGTERM, self.grace / 2),
+                          (signal.SIGKILL, 5.0)):
+            alive = [c for c in children if c.proc is not None and c.proc.poll() is None]
+            if not alive:
+                break
+            if sig != signal.SIGINT:
+                for c in alive:
+                    self.log("launch", f"{c.name} still running; sending {signal.Signals(sig).name}")
+            for c in alive:
+                self._signal(c, sig)
+            deadline = time.monotonic() + wait
+            while time.monotonic() < deadline and any(c.proc.poll() is None for c in alive):
+                time.sleep(0.02)
+        for c in children:
+            if c.proc is not None:
+                try:
+                    c.proc.wait(timeout=5.0)
+                except subprocess.TimeoutExpired:  # pragma: no cover
+                    pass
+                # Also reap anything left in the child's group (grandchildren).
+                try:
+                    os.killpg(c.proc.pid, signal.SIGKILL)
+                except (ProcessLookupError, PermissionError):
+                    pass
+            if c.reader is not None:
+                c.reader.join(timeout=2.0)
+
+    def _record_exit(self, child: Child) -> None:
+        rc = child.proc.returncode
+        ok = rc == 0 or (child.signalled and rc in (-signal.SIGINT, -signal.SIGTERM, 130, 143))
+        if not ok:
+            self.failed.append((child.name, rc))
+
+    def run(self, sim_name: str = "sim") -> int:
+        """Run until the simulator finishes, a child fails, or a stop is requested."""
+        self.start()
+        sim = next(c for c in self.children if c.name == sim_name)
+        reported: set[str] = set()
+        while not self._stop.is_set():
+            if sim.proc.poll() is not None:
+                break
+            failed = [c for c in self.children
+                      if c.name not in reported and c.proc.poll() is not None and c.proc.returncode != 0]
+            if failed:
+                for c in failed:
+                    reported.add(c.name)
+                    self.log("launch", f"{c.name} exited with status {c.proc.returncode}; stopping the launch")
+                break
+            self._stop.wait(0.05)
+        if self._stop.is_set():
+            self.log("launch", "stopping (signal received)")
+        self.stop_all()
+        for c in self.children:
+            self._record_exit(c)
+        for name, rc in self.failed:
+            self.log("launch", f"{name} failed (exit status {rc})")
+        if sim.summary:
+            with self._lock:
+                self.out.write("\n".join(sim.summary) + "\n")
+                self.out.flush()
+        if not self.failed:
+            return 0
+        codes = [rc for _, rc in self.failed]
+        return 2 if 2 in codes else 1
