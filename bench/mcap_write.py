@@ -29,7 +29,6 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 
 
 def env_scans(steps: int, escorts: int, obstacles: int):

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import os
 import sys
+from typing import MutableMapping
 
 DEFAULT_RMW_IMPLEMENTATION = "rmw_fastrtps_cpp"
 
@@ -45,56 +46,26 @@ def _same_path(a: str, b: str) -> bool:
         return a == b
 
 
-def ensure_ros_environment() -> dict[str, str]:
-    """Set ``AMENT_PREFIX_PATH`` and ``RMW_IMPLEMENTATION`` for this process; idempotent.
+def ensure_ros_environment(env: MutableMapping[str, str] | None = None) -> dict[str, str]:
+    """Set ``AMENT_PREFIX_PATH`` and ``RMW_IMPLEMENTATION`` in ``env`` (default: this process's
+    ``os.environ``; a launcher passes its children's environment); idempotent.
 
     ``AMENT_PREFIX_PATH`` gets ``sys.prefix`` (appended, existing entries keep precedence, when
     it already lists other prefixes but not this one).  ``RMW_IMPLEMENTATION`` is set to
     ``rmw_fastrtps_cpp`` only when unset or empty.  Call before ``rclpy.init()`` (importing
     ``escort_msgs_py`` does).  Returns the variables it changed (empty when nothing changed).
     """
+    env = os.environ if env is None else env
     changed: dict[str, str] = {}
     prefix = sys.prefix
-    current = os.environ.get("AMENT_PREFIX_PATH", "")
+    current = env.get("AMENT_PREFIX_PATH", "")
     parts = [p for p in current.split(os.pathsep) if p]
     if not any(_same_path(p, prefix) for p in parts):
         parts.append(prefix)
         value = os.pathsep.join(parts)
-        os.environ["AMENT_PREFIX_PATH"] = value
+        env["AMENT_PREFIX_PATH"] = value
         changed["AMENT_PREFIX_PATH"] = value
-    if not os.environ.get("RMW_IMPLEMENTATION"):
-        os.environ["RMW_IMPLEMENTATION"] = DEFAULT_RMW_IMPLEMENTATION
+    if not env.get("RMW_IMPLEMENTATION"):
+        env["RMW_IMPLEMENTATION"] = DEFAULT_RMW_IMPLEMENTATION
         changed["RMW_IMPLEMENTATION"] = DEFAULT_RMW_IMPLEMENTATION
     return changed
-
-
-def destroy_node_and_shutdown(node) -> None:
-    """End of a ROS entry point: destroy ``node`` (if any) and shut rclpy down, never raising
-    (both may already be gone after Ctrl-C or an external shutdown)."""
-    import rclpy
-
-    if node is not None:
-        try:
-            node.destroy_node()
-        except Exception:  # noqa: BLE001 - best effort at exit
-            pass
-    try:
-        rclpy.try_shutdown()
-    except Exception:  # noqa: BLE001
-        pass
-
-
-def non_ros_args(prog: str, args) -> "tuple[list[str], list[str]] | None":
-    """An entry point's ``(argv, arguments after --ros-args are removed)``; ``argv`` is
-    ``sys.argv`` or ``[prog, *args]``. Prints a one-line error and returns None for malformed
-    ``--ros-args`` (the caller exits with code 2)."""
-    import sys
-
-    from rclpy.utilities import remove_ros_args
-
-    argv = list(sys.argv if args is None else [prog, *args])
-    try:
-        return argv, remove_ros_args(argv)[1:]
-    except Exception as exc:  # noqa: BLE001 - malformed --ros-args, unreadable params file
-        print(f"{prog}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
-        return None

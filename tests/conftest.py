@@ -13,8 +13,9 @@ import sys
 
 import pytest
 
-os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
-os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+from escort_msgs_py.ros_env import ensure_ros_environment  # noqa: E402 (imports no rclpy)
+
+ensure_ros_environment()
 
 # Domain ids 1..200 (the ROS 2 safe range is 0..232 on Linux; 0 is the default, avoid it so a
 # test never talks to a stray node). Start from the pid so parallel pytest processes on one

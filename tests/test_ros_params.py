@@ -267,7 +267,7 @@ def test_launcher_rejects_bad_options(capsys):
 
 
 def test_dds_profile(tmp_path):
-    from escort_sim.ros.params import FASTDDS_PROFILE_XML, ensure_dds_profile
+    from escort_sim.ros.runtime import FASTDDS_PROFILE_XML, ensure_dds_profile
 
     ET.fromstring(FASTDDS_PROFILE_XML.split("?>", 1)[1])
     env = {"RMW_IMPLEMENTATION": "rmw_fastrtps_cpp"}

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
 import tempfile
 from typing import Any, Callable, Sequence
@@ -35,18 +34,16 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 import escort_msgs_py  # noqa: F401  (sets AMENT_PREFIX_PATH / RMW_IMPLEMENTATION)
-import rclpy
 import torch
 from rclpy.node import Node
 
 from escort_msgs_py import convert, qos, topics
-from escort_msgs_py.ros_env import destroy_node_and_shutdown, non_ros_args
 
 from escort_sim.observation import ObservationHistory
-from escort_sim.ros.params import (AGENT_NODE_PARAMS, SIM_NODE_PARAMS, ParamError, build_config,
-                                   check_unknown_overrides, declare_config_parameters,
-                                   declare_node_parameters, all_agent_param_names, ensure_dds_profile,
-                                   make_executor)
+from escort_sim.ros import runtime
+from escort_sim.ros.params import (AGENT_NODE_PARAMS, SIM_NODE_PARAMS, ParamError, all_agent_param_names,
+                                   build_config, check_unknown_overrides, declare_config_parameters,
+                                   declare_node_parameters)
 
 NS = 1_000_000_000
 AGENT_LIVELINESS_LEASE_S = 0.5
@@ -249,54 +246,26 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-
-    parsed = non_ros_args("escort-agent", args)
-    if parsed is None:
-        return 2
-    argv, rest = parsed
+    split = runtime.split_ros_args("escort-agent", args)
+    if split is None:
+        return runtime.EXIT_BAD_INPUT
+    ros_argv, rest = split
     ns = build_parser().parse_args(rest)
     if ns.id < 0:
         print("escort-agent: error: --id must be >= 0", file=sys.stderr)
-        return 2
-    import torch
-
+        return runtime.EXIT_BAD_INPUT
     torch.set_num_threads(1)
-    ensure_dds_profile()
-    try:
-        rclpy.init(args=argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-    except Exception as exc:  # malformed --ros-args / params file
-        print(f"escort-agent: error: {exc}", file=sys.stderr)
-        return 2
-    stop = {"sig": None}
+    from escort_agent.policy import PolicyError
 
-    def on_signal(sig, _frame):
-        stop["sig"] = sig
+    return runtime.run("escort-agent", ros_argv, lambda session: _run_agent(session, ns),
+                       bad_input=(PolicyError, ParamError))
 
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    node = None
-    rc = 0
-    try:
-        from escort_agent.policy import PolicyError
 
-        try:
-            node = EscortAgentNode(ns.id, ns.policy, stamped=False if ns.plain_twist else None)
-        except (PolicyError, ParamError) as exc:
-            print(f"escort-agent: error: {exc}", file=sys.stderr)
-            return 2
-        ex = make_executor()
-        ex.add_node(node)
-        while stop["sig"] is None and rclpy.ok():
-            ex.spin_once(timeout_sec=0.1)
-        node.get_logger().info(f"stopping ({node.triples} scan triples answered)")
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-        destroy_node_and_shutdown(node)
-    return rc
+def _run_agent(session: runtime.RosSession, ns: argparse.Namespace) -> int:
+    node = session.add(EscortAgentNode(ns.id, ns.policy, stamped=False if ns.plain_twist else None))
+    session.spin(node, period=0.1)
+    node.get_logger().info(f"stopping ({node.triples} scan triples answered)")
+    return runtime.EXIT_OK
 
 
 if __name__ == "__main__":

@@ -184,13 +184,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         except PolicyError as exc:
             print(f"escort-launch: error: {exc}", file=sys.stderr)
             return 2
-    env = dict(os.environ)
-    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
-    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
-    env["PYTHONUNBUFFERED"] = "1"
-    from escort_sim.ros.params import ensure_dds_profile
+    from escort_sim.ros.runtime import prepare_environment
 
-    ensure_dds_profile(env)
+    env = prepare_environment(dict(os.environ))  # the children's: ROS variables, DDS profile
+    env["PYTHONUNBUFFERED"] = "1"
     if args.domain_id is not None:
         if not 0 <= args.domain_id <= 232:
             print("escort-launch: error: --domain-id must be in 0..232", file=sys.stderr)

@@ -43,19 +43,6 @@ class RecordingError(Exception):
     """A file is not a usable escort recording (the message says why and what to do)."""
 
 
-# --------------------------------------------------------------------------- environment
-
-def ensure_ros_env() -> None:
-    """Make the PyPI ROS wheels importable without a sourced install."""
-    try:
-        from escort_msgs_py.ros_env import ensure_ros_environment  # type: ignore
-    except Exception:  # the contract package may not provide it (yet)
-        os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
-        os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
-        return
-    ensure_ros_environment()
-
-
 # --------------------------------------------------------------------------- types
 
 def type_name_of(msg_class: type) -> str:

@@ -12,20 +12,21 @@ has a publisher, with a QoS request adapted to the publishers' offers (rosbag2's
 only if every publisher is, transient-local only if every publisher is) and the offers are stored
 in the channel's ``offered_qos_profiles``. Messages are stored as received (raw CDR, no
 re-serialization); the log time is the receive time on the node's clock (system time, or sim
-time with ``--use-sim-time``). Stops after ``--duration`` seconds, on Ctrl-C or SIGTERM.
-Exit codes: 0 ok, 2 bad arguments / unwritable output.
+time with ``--use-sim-time``). Stops after ``--duration`` seconds, on Ctrl-C or SIGTERM. It starts
+like every ROS entry point (:mod:`escort_sim.ros.runtime`): ``--ros-args`` (remapping, log
+levels, ``-p use_sim_time:=true``) and the DDS discovery profile apply.
+Exit codes: 0 ok, 2 bad arguments / unwritable output / malformed ``--ros-args``.
 """
 
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
-import threading
 import time
 from typing import Any, Sequence
 
-from escort_sim.ros.mcap_io import RecordingError, ensure_ros_env, message_class
+from escort_sim.ros import runtime
+from escort_sim.ros.mcap_io import RecordingError, message_class
 
 DEFAULT_DEPTH = 100
 
@@ -52,8 +53,9 @@ def _make_node_class():
                      log: Any = None) -> None:
             from rclpy.parameter import Parameter
 
-            super().__init__("escort_record", context=context,
-                             parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
+            # only when asked: a False override would mask `--ros-args -p use_sim_time:=true`
+            over = [Parameter("use_sim_time", value=True)] if use_sim_time else None
+            super().__init__("escort_record", context=context, parameter_overrides=over)
             self.recorder = recorder
             self.wanted = list(topics or [])
             self.all_topics = all_topics
@@ -135,24 +137,26 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ensure_ros_env()
-    parser = build_parser()
+    split = runtime.split_ros_args("escort-record", argv)
+    if split is None:
+        return runtime.EXIT_BAD_INPUT
+    ros_argv, rest = split
     try:
-        a = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
+        a = build_parser().parse_args(rest)
     except SystemExit as exc:
         return int(exc.code or 0)
     if a.duration is not None and not a.duration > 0:
         print("escort-record: error: --duration must be > 0", file=sys.stderr)
-        return 2
+        return runtime.EXIT_BAD_INPUT
     if not a.flush_period > 0:
         print("escort-record: error: --flush-period must be > 0", file=sys.stderr)
-        return 2
+        return runtime.EXIT_BAD_INPUT
     if a.topics:
         bad = [t for t in a.topics if not t.startswith("/")]
         if bad:
             print(f"escort-record: error: topics must be absolute names: {', '.join(bad)}",
                   file=sys.stderr)
-            return 2
+            return runtime.EXIT_BAD_INPUT
     out = a.output or time.strftime("escort_%Y%m%d_%H%M%S.mcap")
     from escort_sim.ros.recorder import McapRecorder, RecorderError
 
@@ -162,40 +166,27 @@ def main(argv: Sequence[str] | None = None) -> int:
             flush_period_ns=int(a.flush_period * 1e9), compression=a.compression)
     except RecorderError as exc:
         print(f"escort-record: error: {exc}", file=sys.stderr)
-        return 2
-    import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-
-    stop = threading.Event()
-    rclpy.init(args=None)
-    prev_term = signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    node = None
+        return runtime.EXIT_BAD_INPUT
     try:
-        node = make_record_node(recorder, topics=a.topics, all_topics=a.all,
-                                use_sim_time=a.use_sim_time,
-                                log=lambda s: print(f"escort-record: {s}", file=sys.stderr))
-        ex = SingleThreadedExecutor()
-        ex.add_node(node)
-        deadline = None if a.duration is None else time.monotonic() + a.duration
-        print(f"escort-record: writing {out}; Ctrl-C stops", file=sys.stderr)
-        while not stop.is_set() and rclpy.ok():
-            if deadline is not None and time.monotonic() >= deadline:
-                break
-            ex.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        rc = runtime.run("escort-record", ros_argv, lambda session: _record(session, recorder, a, out))
     finally:
-        signal.signal(signal.SIGTERM, prev_term)
         recorder.close()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
     counts = recorder.counts
     print(f"escort-record: wrote {sum(counts.values())} messages on {len(counts)} topics to {out}",
           file=sys.stderr)
     for t, n in sorted(counts.items()):
         print(f"  {t}: {n}", file=sys.stderr)
-    return 0
+    return rc
+
+
+def _record(session: runtime.RosSession, recorder: Any, a: argparse.Namespace, out: str) -> int:
+    node = session.add(make_record_node(recorder, topics=a.topics, all_topics=a.all,
+                                        use_sim_time=a.use_sim_time,
+                                        log=lambda s: print(f"escort-record: {s}", file=sys.stderr)))
+    deadline = None if a.duration is None else time.monotonic() + a.duration
+    print(f"escort-record: writing {out}; Ctrl-C stops", file=sys.stderr)
+    session.spin(node, until=lambda: deadline is not None and time.monotonic() >= deadline, period=0.1)
+    return runtime.EXIT_OK
 
 
 if __name__ == "__main__":

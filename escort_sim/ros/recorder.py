@@ -24,9 +24,9 @@ import subprocess
 import threading
 from typing import Any, Mapping
 
-from escort_sim.ros.mcap_io import (COMMAND_LOG_TOPIC, META_VERSIONS,
-                                    MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING, ensure_ros_env,
-                                    qos_to_yaml, schema_text, type_hash, type_name_of)
+from escort_msgs_py.ros_env import ensure_ros_environment
+from escort_sim.ros.mcap_io import (COMMAND_LOG_TOPIC, META_VERSIONS, MESSAGE_ENCODING, PROFILE,
+                                    SCHEMA_ENCODING, qos_to_yaml, schema_text, type_hash, type_name_of)
 
 __all__ = ["McapRecorder", "COMMAND_LOG_TOPIC", "config_metadata", "versions_metadata",
            "RecorderError"]
@@ -101,7 +101,7 @@ class McapRecorder:
     def __init__(self, path: str, *, metadata: Mapping[str, Mapping[str, Any]] | None = None,
                  flush_period_ns: int = 1_000_000_000, compression: str = "zstd",
                  chunk_size: int = 1 << 20) -> None:
-        ensure_ros_env()
+        ensure_ros_environment()
         from mcap.writer import CompressionType, Writer
         from rclpy.serialization import serialize_message
 

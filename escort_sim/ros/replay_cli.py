@@ -25,7 +25,7 @@ from typing import Any, Callable, Sequence
 
 from escort_sim.ros.mcap_io import (COMMAND_LOG_TOPIC, META_CONFIG, Episode, Frame, Recording,
                                     RecordingError, ScanResult, Timeline, cfg_value,
-                                    ensure_ros_env, load_timeline, message_class, open_recording,
+                                    load_timeline, message_class, open_recording,
                                     playback_qos, scan_records, split_episodes, stamp_ns,
                                     torus_delta)
 
@@ -768,27 +768,27 @@ def _cmd_play(a: argparse.Namespace) -> int:
         if missing:
             raise UsageError(f"topic(s) not in the recording: {', '.join(missing)}; it has "
                              f"{', '.join(sorted(rec.topics))}")
-    ensure_ros_env()
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
+    from escort_sim.ros import runtime
 
-    rclpy.init(args=None)
-    node = rclpy.create_node("escort_replay")
     progress = {"published": 0}
-    try:
+
+    def body(session: runtime.RosSession) -> int:
+        import rclpy
+
+        node = session.add(rclpy.create_node("escort_replay"))
         span = (rec.end_ns - rec.start_ns) / 1e9 / a.rate
         print(f"escort-replay: playing {rec.message_count} messages ({span:.1f} s at rate "
               f"{a.rate}){' in a loop' if a.loop else ''}; Ctrl-C stops", file=sys.stderr)
         play(rec, node, rate=a.rate, loop=a.loop, topics=a.topics, clock=not a.no_clock,
-             delay_s=max(0.0, a.delay), progress=progress,
+             delay_s=max(0.0, a.delay), progress=progress, stop=session.stop,
              log=lambda s: print(f"escort-replay: {s}", file=sys.stderr))
-    except (KeyboardInterrupt, ExternalShutdownException):
-        print("escort-replay: interrupted", file=sys.stderr)
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+        if session.stop.is_set():
+            print("escort-replay: interrupted", file=sys.stderr)
+        return EXIT_OK
+
+    rc = runtime.run("escort-replay", a.ros_argv, body)
     print(f"escort-replay: published {progress['published']} messages", file=sys.stderr)
-    return EXIT_OK
+    return rc
 
 
 def _cmd_render(a: argparse.Namespace) -> int:
@@ -844,10 +844,15 @@ def _cmd_recover(a: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+    from escort_sim.ros.runtime import split_ros_args
+
+    split = split_ros_args("escort-replay", argv)
+    if split is None:
+        return EXIT_BAD_INPUT
+    ros_argv, rest = split
     try:
-        a = build_parser().parse_args(argv)
-        ensure_ros_env()
+        a = build_parser().parse_args(rest)
+        a.ros_argv = ros_argv
         return {"info": _cmd_info, "play": _cmd_play, "render": _cmd_render,
                 "recover": _cmd_recover}[a.cmd](a)
     except SystemExit as exc:  # --help

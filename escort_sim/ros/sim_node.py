@@ -39,7 +39,6 @@ Exit codes: 0 after the requested episodes or on SIGINT/SIGTERM, 2 for bad param
 from __future__ import annotations
 
 import math
-import signal
 import sys
 import time
 from collections import deque
@@ -59,12 +58,11 @@ from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
 from escort_msgs_py import convert, events, qos, topics
-from escort_msgs_py.ros_env import destroy_node_and_shutdown, non_ros_args
 from escort_sim.env import EscortEnv
 from escort_sim.metrics import EpisodeRecord, summarize, summary_table
 from escort_sim.ros.summary import SUMMARY_BEGIN, SUMMARY_END
-from escort_sim.ros.params import (ParamError, SimSettings, declare_sim_parameters, ensure_dds_profile,
-                                   make_executor)
+from escort_sim.ros import runtime
+from escort_sim.ros.params import SIM_NODE_PARAMS, ParamError, SimSettings, declare_sim_parameters
 
 NS = 1_000_000_000
 TICK_S = 0.005
@@ -755,64 +753,38 @@ def print_summary(node: EscortSimNode, out=None) -> None:
     out.flush()
 
 
-def main(args: Sequence[str] | None = None) -> int:
-    from rclpy.executors import ExternalShutdownException
-    from rclpy.signals import SignalHandlerOptions
+USAGE = "usage: escort-sim [--ros-args -p name:=value ... --params-file FILE]"
 
-    parsed = non_ros_args("escort-sim", args)
-    if parsed is None:
-        return 2
-    argv, rest = parsed
+
+def main(args: Sequence[str] | None = None) -> int:
+    split = runtime.split_ros_args("escort-sim", args)
+    if split is None:
+        return runtime.EXIT_BAD_INPUT
+    ros_argv, rest = split
     if rest:
         if rest[0] in ("-h", "--help"):
             print(__doc__)
-            print("Parameters: every config leaf (e.g. -p obstacles.count:=30) and "
-                  + ", ".join(__import__("escort_sim.ros.params", fromlist=["x"]).SIM_NODE_PARAMS))
-            print("usage: escort-sim [--ros-args -p name:=value ... --params-file FILE]")
-            return 0
+            print("Parameters: every config leaf (e.g. -p obstacles.count:=30) and " + ", ".join(SIM_NODE_PARAMS))
+            print(USAGE)
+            return runtime.EXIT_OK
         print(f"escort-sim: error: unexpected arguments {rest}; parameters go after --ros-args "
               f"(e.g. escort-sim --ros-args -p obstacles.count:=30)", file=sys.stderr)
-        return 2
-    ensure_dds_profile()
-    try:
-        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:
-        print(f"escort-sim: error: {exc}", file=sys.stderr)
-        return 2
-    stop = {"sig": None}
+        return runtime.EXIT_BAD_INPUT
+    return runtime.run("escort-sim", ros_argv, _run_sim, bad_input=(ParamError,))
 
-    def on_signal(sig, _frame):
-        stop["sig"] = sig
 
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    node = None
+def _run_sim(session: runtime.RosSession) -> int:
+    node = session.add(EscortSimNode())
     try:
-        try:
-            node = EscortSimNode()
-        except ParamError as exc:
-            print(f"escort-sim: error: {exc}", file=sys.stderr)
-            return 2
-        ex = make_executor()
-        ex.add_node(node)
-        while stop["sig"] is None and not node.finished and rclpy.ok():
-            ex.spin_once(timeout_sec=0.05)
-        if stop["sig"] is not None:
-            node.get_logger().info(f"stopping on {signal.Signals(stop['sig']).name}")
+        session.spin(node, until=lambda: node.finished)
+        if session.signal is not None:
+            node.get_logger().info(f"stopping on {session.signal_name}")
             node._finish("signal")
+    finally:
         node.close()
         print_summary(node)
         write_summary_file(node)
-        return 0
-    except (KeyboardInterrupt, ExternalShutdownException):
-        if node is not None:
-            node.close()
-            print_summary(node)
-            write_summary_file(node)
-        return 0
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-        destroy_node_and_shutdown(node)
+    return runtime.EXIT_OK
 
 
 if __name__ == "__main__":

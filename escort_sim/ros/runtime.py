@@ -1,0 +1,227 @@
+"""How every ROS entry point starts and stops (``escort-sim``, ``escort-agent``, ``escort-record``,
+``escort-replay play``): one helper, so they all behave alike.
+
+    def main(args=None) -> int:
+        split = runtime.split_ros_args("escort-x", args)      # (rclpy argv, the other arguments)
+        if split is None:
+            return runtime.EXIT_BAD_INPUT                      # malformed --ros-args
+        ros_argv, rest = split
+        ns = parse(rest)                                      # own options, checked before ROS starts
+        return runtime.run("escort-x", ros_argv, lambda session: body(session, ns),
+                           bad_input=(ParamError,))
+
+:func:`run` prepares the process environment (:func:`prepare_environment`: ``AMENT_PREFIX_PATH``,
+``RMW_IMPLEMENTATION`` and the Fast DDS discovery profile), calls ``rclpy.init`` with the
+``--ros-args`` (remappings, ``-p``, ``--params-file``, log levels: every entry point honours
+them), turns SIGINT and SIGTERM into :attr:`RosSession.stop` (rclpy's own handlers are off, so
+a node can finish its work -- close a recording, print a summary -- before shutting down),
+and at the end destroys the session's nodes and shuts rclpy down, whatever happened. Exit
+codes: the body's return value; :data:`EXIT_BAD_INPUT` (2) for malformed ``--ros-args``, a
+failing ``rclpy.init`` or an exception in ``bad_input`` (printed as one ``prog: error: ...`` line).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+import sys
+import tempfile
+import threading
+from typing import Any, Callable, MutableMapping, Sequence
+
+from escort_msgs_py.ros_env import ensure_ros_environment
+
+EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT = 0, 1, 2
+
+SPIN_PERIOD_S = 0.05
+"""Longest wait of one executor turn: how fast a stop request or ``until`` is noticed."""
+
+# --------------------------------------------------------------------------- DDS discovery
+
+FASTDDS_PROFILE_XML = """<?xml version="1.0" encoding="UTF-8" ?>
+<!-- escort nodes: faster participant discovery (escort_sim/ros/runtime.py, docs/ros.md).
+     Fast DDS's defaults announce a participant 5 times at 0.1 s and then every 3 s; on this
+     kind of machine a node's first endpoints were then seen by the others 2.8-2.9 s after
+     creation. Announcing every 0.5 s (10 initial announcements) brings that to 0.002-0.1 s. -->
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <participant profile_name="escort_participant" is_default_profile="true">
+    <rtps>
+      <builtin>
+        <discovery_config>
+          <leaseDuration><sec>20</sec></leaseDuration>
+          <leaseAnnouncement><sec>0</sec><nanosec>500000000</nanosec></leaseAnnouncement>
+          <initialAnnouncements>
+            <count>10</count>
+            <period><sec>0</sec><nanosec>100000000</nanosec></period>
+          </initialAnnouncements>
+        </discovery_config>
+      </builtin>
+    </rtps>
+  </participant>
+</profiles>
+"""
+
+_PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
+
+def ensure_dds_profile(env: MutableMapping[str, str] | None = None) -> str | None:
+    """Point Fast DDS at :data:`FASTDDS_PROFILE_XML` unless the user chose a profile file.
+
+    Sets ``FASTRTPS_DEFAULT_PROFILES_FILE`` (Fast DDS 2.x, ROS 2 Jazzy) and
+    ``FASTDDS_DEFAULT_PROFILES_FILE`` in ``env`` (default ``os.environ``; call before
+    ``rclpy.init``). ``ESCORT_DDS_PROFILE=0`` disables this. Returns the file used, or None."""
+    env = os.environ if env is None else env
+    if env.get("ESCORT_DDS_PROFILE", "1") == "0" or any(env.get(v) for v in _PROFILE_VARS):
+        return None
+    if env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") not in ("rmw_fastrtps_cpp", "rmw_fastrtps_dynamic_cpp"):
+        return None
+    digest = hashlib.sha256(FASTDDS_PROFILE_XML.encode()).hexdigest()[:12]
+    path = os.path.join(tempfile.gettempdir(), f"escort_fastdds_{digest}.xml")
+    if not os.path.isfile(path):
+        fd, tmp = tempfile.mkstemp(prefix=".escort_fastdds_", suffix=".xml", dir=os.path.dirname(path))
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(FASTDDS_PROFILE_XML)
+        os.replace(tmp, path)
+    for v in _PROFILE_VARS:
+        env[v] = path
+    return path
+
+
+def prepare_environment(env: MutableMapping[str, str] | None = None) -> MutableMapping[str, str]:
+    """Everything a process needs before ``rclpy.init``: the ROS variables
+    (:func:`escort_msgs_py.ros_env.ensure_ros_environment`) and the DDS profile, in ``env``
+    (default ``os.environ``; ``escort-launch`` passes its children's environment). Returns ``env``."""
+    env = os.environ if env is None else env
+    ensure_ros_environment(env)
+    ensure_dds_profile(env)
+    return env
+
+
+def make_executor(context=None):
+    """The executor the entry points spin: rclpy's C++ ``EventsExecutor`` (rclpy >= 7.1,
+    experimental) when available -- measured 1.6x the steps/s of ``SingleThreadedExecutor``
+    and half its latency with four nodes on two busy cores -- else ``SingleThreadedExecutor``.
+    ``ESCORT_EXECUTOR=single`` forces the latter."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    if os.environ.get("ESCORT_EXECUTOR", "events") != "single":
+        try:
+            from rclpy.experimental import EventsExecutor
+
+            return EventsExecutor(context=context)
+        except Exception:  # pragma: no cover - older rclpy
+            pass
+    return SingleThreadedExecutor(context=context)
+
+
+# --------------------------------------------------------------------------- arguments
+
+def split_ros_args(prog: str, args: Sequence[str] | None) -> tuple[list[str], list[str]] | None:
+    """``(argv for rclpy.init, the arguments outside --ros-args ... --)``; ``argv`` is
+    ``sys.argv`` or ``[prog, *args]``. Prints a one-line error and returns None for malformed
+    ``--ros-args`` (the caller exits with :data:`EXIT_BAD_INPUT`)."""
+    ensure_ros_environment()
+    from rclpy.utilities import remove_ros_args
+
+    argv = list(sys.argv if args is None else [prog, *args])
+    try:
+        return argv, remove_ros_args(argv)[1:]
+    except Exception as exc:  # noqa: BLE001 - malformed --ros-args, unreadable params file
+        print(f"{prog}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return None
+
+
+# --------------------------------------------------------------------------- the session
+
+class RosSession:
+    """What an entry point's body gets from :func:`run`: the stop request and a bounded spin."""
+
+    def __init__(self, prog: str) -> None:
+        self.prog = prog
+        self.stop = threading.Event()
+        """Set by SIGINT/SIGTERM (or :meth:`request_stop`): the body should wind down."""
+        self.signal: int | None = None
+        self.nodes: list[Any] = []
+
+    def request_stop(self, sig: int | None = None, _frame: Any = None) -> None:
+        if sig is not None and self.signal is None:
+            self.signal = sig
+        self.stop.set()
+
+    @property
+    def signal_name(self) -> str | None:
+        return None if self.signal is None else signal.Signals(self.signal).name
+
+    def add(self, node: Any) -> Any:
+        """Register ``node`` to be destroyed at the end of the session; returns it."""
+        self.nodes.append(node)
+        return node
+
+    def spin(self, *nodes: Any, until: Callable[[], bool] = lambda: False,
+             period: float = SPIN_PERIOD_S) -> str:
+        """Spin ``nodes`` (registered with :meth:`add` too) with :func:`make_executor` until a
+        stop is requested, ``until()`` turns true or the context shuts down. Returns why:
+        ``"signal"``, ``"done"``, ``"interrupted"`` (KeyboardInterrupt / external shutdown) or
+        ``"shutdown"``."""
+        import rclpy
+        from rclpy.executors import ExternalShutdownException
+
+        ex = make_executor()
+        for node in nodes:
+            if node not in self.nodes:
+                self.add(node)
+            ex.add_node(node)
+        try:
+            while not self.stop.is_set() and not until() and rclpy.ok():
+                ex.spin_once(timeout_sec=period)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            self.stop.set()
+            return "interrupted"
+        if self.stop.is_set():
+            return "signal"
+        return "done" if until() else "shutdown"
+
+
+def destroy_nodes_and_shutdown(nodes: Sequence[Any]) -> None:
+    """End of a ROS entry point: destroy ``nodes`` and shut rclpy down, never raising (both may
+    already be gone after Ctrl-C or an external shutdown)."""
+    import rclpy
+
+    for node in reversed(list(nodes)):
+        try:
+            node.destroy_node()
+        except Exception:  # noqa: BLE001 - best effort at exit
+            pass
+    try:
+        rclpy.try_shutdown()
+    except Exception:  # noqa: BLE001
+        pass
+
+
+def run(prog: str, ros_argv: Sequence[str], body: Callable[[RosSession], int], *,
+        bad_input: tuple[type[BaseException], ...] = ()) -> int:
+    """Run ``body(session)`` inside an initialised rclpy context (see the module docstring)."""
+    prepare_environment()
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
+
+    try:
+        rclpy.init(args=list(ros_argv), signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # noqa: BLE001 - malformed --ros-args / params file
+        print(f"{prog}: error: {str(exc).splitlines()[0] if str(exc) else exc!r}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    session = RosSession(prog)
+    old = {s: signal.signal(s, session.request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return body(session)
+    except bad_input as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return EXIT_OK
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        destroy_nodes_and_shutdown(session.nodes)
