@@ -49,7 +49,8 @@ def test_lockstep_recording_is_lossless(ros_context, tmp_path, capsys):
     from rclpy.parameter import Parameter
 
     from escort_msgs_py import topics as T
-    from escort_sim.ros.mcap_io import COMMAND_LOG_TOPIC, open_recording
+    from escort_sim.ros.mcap_layout import COMMAND_LOG_TOPIC
+    from escort_sim.ros.mcap_reader import open_recording
     from escort_sim.ros.replay_cli import main
     from escort_sim.ros.sim_node import EscortSimNode
 

@@ -29,7 +29,8 @@ def _reader(path):
 def test_round_trip_decoded_fields_equal(synth):  # noqa: F811
     from rclpy.serialization import deserialize_message
 
-    from escort_sim.ros.mcap_io import COMMAND_LOG_TOPIC, message_class
+    from escort_sim.ros.mcap_layout import COMMAND_LOG_TOPIC
+    from escort_sim.ros.mcap_types import message_class
 
     fh, reader = _reader(synth.path)
     with fh:
@@ -57,7 +58,7 @@ def test_round_trip_decoded_fields_equal(synth):  # noqa: F811
 def test_layout_is_rosbag2s(synth):  # noqa: F811
     from escort_msgs_py import topics as T
 
-    from escort_sim.ros.mcap_io import DELIMITER
+    from escort_sim.ros.mcap_layout import DELIMITER
 
     fh, reader = _reader(synth.path)
     with fh:
@@ -96,7 +97,7 @@ def test_offered_qos_profiles_parse_back(synth):  # noqa: F811
     import yaml
     from escort_msgs_py import qos, topics as T
 
-    from escort_sim.ros.mcap_io import playback_qos, qos_from_yaml
+    from escort_sim.ros.mcap_qos import playback_qos, qos_from_yaml
 
     fh, reader = _reader(synth.path)
     with fh:
@@ -127,7 +128,7 @@ def test_readable_with_make_reader_and_decoders(synth):  # noqa: F811
     from mcap.reader import make_reader
     from rclpy.serialization import deserialize_message
 
-    from escort_sim.ros.mcap_io import message_class
+    from escort_sim.ros.mcap_types import message_class
 
     try:
         from mcap_ros2.decoder import DecoderFactory  # type: ignore
@@ -188,7 +189,8 @@ def test_recorder_api_errors_and_idempotent_close(tmp_path):
         McapRecorder(str(tmp_path / "b.mcap"), metadata={}, compression="bz2")
     with pytest.raises(RecorderError, match="does not exist"):
         McapRecorder(str(tmp_path / "no" / "c.mcap"), metadata={})
-    from escort_sim.ros.mcap_io import COMMAND_LOG_TOPIC, open_recording
+    from escort_sim.ros.mcap_layout import COMMAND_LOG_TOPIC
+    from escort_sim.ros.mcap_reader import open_recording
 
     r = open_recording(path, require_escort=False)
     cmds = [(json.loads(m.data), lt) for _t, m, lt, _p in r.iter_decoded([COMMAND_LOG_TOPIC])]
@@ -222,7 +224,7 @@ def test_maybe_flush_closes_a_chunk_per_period(tmp_path):
 @pytest.mark.parametrize("compression", ["lz4", "none"])
 def test_other_compressions_round_trip(tmp_path, compression):
     s = build_recording(str(tmp_path / f"{compression}.mcap"), compression=compression)
-    from escort_sim.ros.mcap_io import open_recording
+    from escort_sim.ros.mcap_reader import open_recording
 
     rec = open_recording(s.path)
     assert rec.message_count == len(s.messages)
@@ -258,8 +260,10 @@ _KILL_SCRIPT = textwrap.dedent("""
 
 
 def test_sigkill_during_recording_then_recover(tmp_path):
-    from escort_sim.ros.mcap_io import RecordingError, open_recording
-    from escort_sim.ros.replay_cli import main, recover
+    from escort_sim.ros.mcap_layout import RecordingError
+    from escort_sim.ros.mcap_reader import open_recording
+    from escort_sim.ros.mcap_scan import recover
+    from escort_sim.ros.replay_cli import main
 
     path = str(tmp_path / "killed.mcap")
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

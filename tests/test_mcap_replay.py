@@ -202,8 +202,8 @@ def _chunks(path):
 
 
 def test_recover_keeps_exactly_the_complete_chunks(synth, tmp_path):  # noqa: F811
-    from escort_sim.ros.mcap_io import open_recording
-    from escort_sim.ros.replay_cli import recover
+    from escort_sim.ros.mcap_reader import open_recording
+    from escort_sim.ros.mcap_scan import recover
 
     full = open(synth.path, "rb").read()
     chunks = _chunks(synth.path)
@@ -280,8 +280,8 @@ def test_play_publishes_to_an_in_process_subscriber(synth, ros_context):  # noqa
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import String
 
-    from escort_sim.ros.mcap_io import open_recording
-    from escort_sim.ros.replay_cli import play
+    from escort_sim.ros.mcap_reader import open_recording
+    from escort_sim.ros.replay_play import play
 
     rec = open_recording(synth.path)
     sub_node = rclpy.create_node("sub", context=ros_context)
@@ -334,7 +334,8 @@ def test_escort_record_node_records_the_graph(tmp_path, ros_context, capsys):
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import String
 
-    from escort_sim.ros.mcap_io import open_recording, qos_from_yaml
+    from escort_sim.ros.mcap_qos import qos_from_yaml
+    from escort_sim.ros.mcap_reader import open_recording
     from escort_sim.ros.record_node import make_record_node
     from escort_sim.ros.recorder import McapRecorder
 

@@ -453,7 +453,8 @@ def test_events_are_valid_json(harness, policy):
 
 def test_record_parameter_writes_every_step(harness, policy, tmp_path):
     """record:=PATH: every published triple, the commands and the events end up in the MCAP."""
-    from escort_sim.ros.mcap_io import COMMAND_LOG_TOPIC, open_recording
+    from escort_sim.ros.mcap_layout import COMMAND_LOG_TOPIC
+    from escort_sim.ros.mcap_reader import open_recording
 
     path = tmp_path / "run.mcap"
     sim = make_sim(harness, episodes=1, wait_for_escorts=2, record=str(path), **{"episode.max_steps": 15})

@@ -26,7 +26,8 @@ import time
 from typing import Any, Sequence
 
 from escort_sim.ros import runtime
-from escort_sim.ros.mcap_io import RecordingError, message_class
+from escort_sim.ros.mcap_layout import RecordingError
+from escort_sim.ros.mcap_types import message_class
 
 DEFAULT_DEPTH = 100
 

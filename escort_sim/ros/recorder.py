@@ -25,8 +25,9 @@ import threading
 from typing import Any, Mapping
 
 from escort_msgs_py.ros_env import ensure_ros_environment
-from escort_sim.ros.mcap_io import (COMMAND_LOG_TOPIC, META_VERSIONS, MESSAGE_ENCODING, PROFILE,
-                                    SCHEMA_ENCODING, qos_to_yaml, schema_text, type_hash, type_name_of)
+from escort_sim.ros.mcap_layout import COMMAND_LOG_TOPIC, META_VERSIONS, MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING
+from escort_sim.ros.mcap_qos import qos_to_yaml
+from escort_sim.ros.mcap_types import schema_text, type_hash, type_name_of
 
 __all__ = ["McapRecorder", "COMMAND_LOG_TOPIC", "config_metadata", "versions_metadata",
            "RecorderError"]

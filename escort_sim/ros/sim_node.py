@@ -48,7 +48,6 @@ from typing import Any, Sequence
 import numpy as np
 
 import escort_msgs_py  # noqa: F401  (sets AMENT_PREFIX_PATH / RMW_IMPLEMENTATION)
-import rclpy
 from geometry_msgs.msg import PoseArray, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -59,6 +58,7 @@ from visualization_msgs.msg import MarkerArray
 
 from escort_msgs_py import convert, events, qos, topics
 from escort_sim.env import EscortEnv
+from escort_sim.geometry import min_image_delta
 from escort_sim.metrics import EpisodeRecord, summarize, summary_table
 from escort_sim.ros.summary import SUMMARY_BEGIN, SUMMARY_END
 from escort_sim.ros import runtime
@@ -205,10 +205,7 @@ class EscortSimNode(Node):
 
         from escort_sim.ros.recorder import McapRecorder, RecorderError, config_metadata
 
-        try:
-            from escort_sim.ros.mcap_io import META_CONFIG
-        except Exception:  # pragma: no cover
-            META_CONFIG = "escort_config"
+        from escort_sim.ros.mcap_layout import META_CONFIG
         meta = {META_CONFIG: config_metadata(self.cfg),
                 "escort_run": {"seed": str(self.settings.seed), "mode": self.settings.mode,
                                "episodes": str(self.settings.episodes)}}
@@ -323,9 +320,7 @@ class EscortSimNode(Node):
         link.first_unanswered = None
         link.joined_wall = time.monotonic()
         pos = self.env.state.escort_pos[0, link.k]
-        d = self.env.state.payload_pos[0] - pos
-        L = self.cfg.world.size
-        d = (d + L / 2) % L - L / 2
+        d = min_image_delta(self.env.state.payload_pos[0] - pos, self.cfg.world.size)
         self.event(events.ESCORT_JOINED, escort=link.k, x=float(pos[0]), y=float(pos[1]),
                    payload_distance=float(np.hypot(d[0], d[1])),
                    since_discovery=round(time.monotonic() - link.pending_since, 3))
