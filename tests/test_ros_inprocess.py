@@ -335,7 +335,7 @@ def test_plain_twist_owed_reply_after_timeout(harness):
     steps_before = sim.steps
     assert spin_until(harness.ex, lambda: sim.steps >= steps_before + 5, 10.0)
     link = sim.links[0]
-    assert link.rejected.get("late", 0) == 1 and link.owed == 0
+    assert link.rejected.get("late", 0) == 1 and sim.arbiter.owed(0) == 0
     kinds = [e["kind"] for e in sim.event_log]
     assert events.STEP_TIMEOUT in kinds
     to = next(e for e in sim.event_log if e["kind"] == events.STEP_TIMEOUT)

@@ -228,7 +228,7 @@ def test_join_kill_restart(ros_subprocess_env, ros_domain_id, zero_policy):
         print("timings (s):", {k: round(v, 3) for k, v in timings.items()})
         for name, value in timings.items():
             assert value <= 1.0, f"{name} took {value:.2f} s (> 1 s); all: {timings}\n{sim.output()}"
-        assert sim.stop() == 0
+        assert sim.stop() == 0, sim.output()[-4000:]
         summary = "\n".join(line for _, line in sim.lines)
         assert "=== escort-sim summary ===" in summary
         for pr in (a0, a1b):

@@ -1,0 +1,155 @@
+"""Everything the simulator publishes, recorded as it goes out (docs/ros.md, docs/recording.md).
+
+:class:`SimPublisher` owns the simulator node's publishers: the global ones (payload, obstacles,
+clock, events, markers) and, per escort, three scan publishers and an odometry publisher. With a
+recorder, each message is serialized once, published as bytes and written to the MCAP file at
+the step's sim time. It converts env state to messages (``escort_msgs_py.convert``) and nothing
+else: which escorts get a triple, and when, is decided by the node.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Iterable
+
+from geometry_msgs.msg import PoseArray
+from nav_msgs.msg import Odometry
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import LaserScan
+from std_msgs.msg import String
+from visualization_msgs.msg import MarkerArray
+
+from escort_msgs_py import convert, events, qos, topics
+
+PUB_WALL_KEEP = 32
+"""Publication wall times kept for latency measurement (the most recent stamps)."""
+
+
+@dataclass
+class EscortPublishers:
+    scan: list = field(default_factory=list)       # one LaserScan publisher per channel
+    scan_msgs: list = field(default_factory=list)  # the last triple (re-sent as is)
+    odom: Any = None
+
+
+class SimPublisher:
+    def __init__(self, node, cfg, *, markers: bool, markers_rate: float, recorder=None) -> None:
+        self.node = node
+        self.cfg = cfg
+        self.recorder = recorder
+        self.markers_period = 1.0 / markers_rate
+        self._serialize = None
+        if recorder is not None:
+            from rclpy.serialization import serialize_message
+
+            self._serialize = serialize_message
+        self.payload = self._publisher(Odometry, topics.PAYLOAD_ODOM, qos.ODOM_QOS)
+        self.obstacles = self._publisher(PoseArray, topics.OBSTACLES, qos.OBSTACLES_QOS)
+        self.clock = self._publisher(Clock, topics.CLOCK, qos.CLOCK_QOS)
+        self.events = self._publisher(String, topics.EVENTS, qos.EVENTS_QOS)
+        self.markers = self._publisher(MarkerArray, topics.MARKERS, qos.MARKERS_QOS) if markers else None
+        self.escorts: dict[int, EscortPublishers] = {}
+        self._pub_wall: dict[int, float] = {}
+        self._last_markers_wall = -1e9
+        self._markers_deleted: set[int] = set()
+
+    # ------------------------------------------------------------------ plumbing
+    def _publisher(self, msg_type, topic: str, profile):
+        pub = self.node.create_publisher(msg_type, topic, profile)
+        if self.recorder is not None:
+            self.recorder.register(pub.topic_name, msg_type, profile)
+        return pub
+
+    def publish(self, pub, msg, t_ns: int) -> None:
+        """Publish ``msg`` (and record it at ``t_ns`` when recording)."""
+        if self.recorder is None:
+            pub.publish(msg)
+            return
+        data = self._serialize(msg)
+        pub.publish(data)
+        self.recorder.write_serialized(pub.topic_name, data, t_ns)
+
+    def event(self, kind: str, *, t: float, step: int, stamp_ns: int, **fields) -> dict:
+        """Publish one event; returns it as a dict (with the wall time of publication)."""
+        msg = events.make_event_msg(kind, t=t, step=step, **fields)
+        self.publish(self.events, msg, stamp_ns)
+        ev = events.parse_event(msg.data)
+        ev["wall"] = time.monotonic()
+        return ev
+
+    # ------------------------------------------------------------------ escorts
+    def add_escort(self, k: int) -> None:
+        pubs = EscortPublishers()
+        for rel in topics.SCAN_TOPICS:
+            pubs.scan.append(self._publisher(LaserScan, topics.escort_topic(k, rel), qos.SCAN_QOS))
+            pubs.scan_msgs.append(LaserScan())
+        pubs.odom = self._publisher(Odometry, topics.escort_topic(k, topics.ODOM), qos.ODOM_QOS)
+        self.escorts[k] = pubs
+
+    def remove_escort(self, k: int) -> None:
+        pubs = self.escorts.pop(k, None)
+        if pubs is not None:
+            for p in pubs.scan + [pubs.odom]:
+                self.node.destroy_publisher(p)
+
+    def scan_publishers(self, k: int) -> list:
+        return self.escorts[k].scan
+
+    def resend(self, k: int) -> None:
+        """The escort's last triple again (same stamp; not recorded twice)."""
+        pubs = self.escorts.get(k)
+        if pubs is not None:
+            for pub, msg in zip(pubs.scan, pubs.scan_msgs):
+                pub.publish(msg)
+
+    def marker_joined(self, k: int) -> None:
+        self._markers_deleted.discard(k)
+
+    def marker_left(self, k: int) -> None:
+        self._markers_deleted.add(k)
+
+    # ------------------------------------------------------------------ a step
+    def publish_state(self, env, stamp_ns: int, escorts: Iterable[int], *, with_scans: bool,
+                      now: float) -> None:
+        """Publish env 0's state as step ``stamp_ns``: per escort in ``escorts`` its scan triple
+        (unless ``with_scans`` is False: an episode's final state) and odometry; the payload,
+        obstacles, clock and (rate limited) markers."""
+        stamp = convert.stamp_from_nanoseconds(stamp_ns)
+        state = env.state
+        self._pub_wall[stamp_ns] = now
+        if len(self._pub_wall) > 2 * PUB_WALL_KEEP:
+            for old in sorted(self._pub_wall)[:-PUB_WALL_KEEP]:
+                del self._pub_wall[old]
+        dt = self.cfg.world.dt
+        rmax = self.cfg.lidar.max_range
+        scans = env.scans[0]
+        for k in escorts:
+            pubs = self.escorts[k]
+            frame = topics.base_frame(k)
+            if with_scans:
+                for c in range(len(topics.SCAN_TOPICS)):
+                    msg = convert.fill_scan(pubs.scan_msgs[c], scans[k, c], stamp, frame, range_max=rmax,
+                                            scan_time=dt)
+                    self.publish(pubs.scan[c], msg, stamp_ns)
+            self.publish(pubs.odom, convert.make_odometry(state.escort_pos[0, k], state.escort_vel[0, k],
+                                                          stamp, topics.MAP_FRAME, frame), stamp_ns)
+        self.publish(self.payload, convert.make_odometry(state.payload_pos[0], env.payload_vel[0], stamp,
+                                                         topics.MAP_FRAME, topics.PAYLOAD_FRAME), stamp_ns)
+        self.publish(self.obstacles, convert.make_pose_array(state.obstacle_pos[0], stamp), stamp_ns)
+        self.publish(self.clock, Clock(clock=stamp), stamp_ns)
+        if self.markers is not None and now - self._last_markers_wall >= self.markers_period:
+            self._last_markers_wall = now
+            removed = sorted(self._markers_deleted)
+            self._markers_deleted.clear()
+            m = convert.markers_from_state(state, 0, stamp=stamp, obstacle_radius=self.cfg.obstacles.radius,
+                                           escort_radius=self.cfg.escorts.radius,
+                                           cordon_radius=self.cfg.reward.cordon_radius,
+                                           removed_escorts=removed, delete_all=int(state.step[0]) == 0)
+            self.publish(self.markers, m, stamp_ns)
+        if self.recorder is not None:
+            self.recorder.maybe_flush(stamp_ns)
+
+    def published_at(self, stamp_ns: int) -> float | None:
+        """Wall time at which step ``stamp_ns`` was published (recent steps only)."""
+        return self._pub_wall.get(stamp_ns)
