@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from functools import lru_cache
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -74,6 +74,40 @@ def gaps(frame: Frame, cfg: SimConfig, payload_r: float) -> dict[str, float]:
                 best = min(best, float(do.min()))
             out["escort_obstacle"] = best - cfg.escorts.radius - cfg.obstacles.radius
     return out
+
+
+class Pair(NamedTuple):
+    """The two bodies of one collision kind closest to each other (surface gap, < 0 = overlap)."""
+
+    kind: str
+    a: np.ndarray  # (2,) centre of the first body (payload, or the escort)
+    b: np.ndarray  # (2,) centre of the second (obstacle or escort), its periodic image nearest a
+    gap: float
+
+
+def closest_pair(frame: Frame, cfg: SimConfig, kind: str, payload_r: float) -> Pair | None:
+    """The closest pair of bodies of collision ``kind`` in ``frame`` (None if it has none)."""
+    size = cfg.world.size
+    esc = np.array(list(frame.escorts.values()), np.float64).reshape(-1, 2)
+    obs = np.asarray(frame.obstacles, np.float64).reshape(-1, 2)
+    if kind == Outcome.PAYLOAD_OBSTACLE.label:
+        firsts, seconds, radii = frame.payload.reshape(1, 2), obs, payload_r + cfg.obstacles.radius
+    elif kind == Outcome.PAYLOAD_ESCORT.label:
+        firsts, seconds, radii = frame.payload.reshape(1, 2), esc, payload_r + cfg.escorts.radius
+    elif kind == Outcome.ESCORT_OBSTACLE.label:
+        firsts, seconds, radii = esc, obs, cfg.escorts.radius + cfg.obstacles.radius
+    else:
+        raise ValueError(f"{kind!r} is not a collision kind ({', '.join(COLLISIONS)})")
+    if not len(firsts) or not len(seconds):
+        return None
+    best: Pair | None = None
+    for a in firsts:
+        d = _dists(a, seconds, size)
+        j = int(np.argmin(d))
+        if best is None or d[j] - radii < best.gap:
+            b = a + min_image_delta(seconds[j] - a, size)  # the image nearest to a (for drawing)
+            best = Pair(kind, a.copy(), b, float(d[j] - radii))
+    return best
 
 
 def first_collision(g: dict[str, float], tol: float) -> str | None:

@@ -5,9 +5,10 @@ array; :func:`write_animation` writes a GIF (Pillow, always available) or an MP4
 ``imageio-ffmpeg`` or an ``ffmpeg`` binary on PATH); :func:`write_png` writes a still.
 
 Drawn: the torus world ``[0, size)^2``, the payload disc, its cordon circle (dashed; periodic
-images near the edges), the goal (star), obstacles, escorts (labelled with their id) and,
-optionally, the LiDAR returns of each escort (one line per beam that hit something; colour by
-channel: escorts, payload, obstacles).
+images near the edges), the goal (star), obstacles, escorts (labelled with their id),
+optionally the LiDAR returns of each escort (one line per beam that hit something; colour by
+channel: escorts, payload, obstacles), the colliding pair of a collision (red rings) and a
+legend; the caption gives the step and the episode time.
 """
 
 from __future__ import annotations
@@ -28,6 +29,19 @@ class RenderError(Exception):
     """The requested output cannot be produced (message says why and what to use instead)."""
 
 
+@dataclasses.dataclass(frozen=True)
+class CollisionMark:
+    """The colliding pair to mark: from frame ``frame`` on, rings around the discs at ``a`` and
+    ``b`` (radii ``ra``, ``rb``), a line between them and ``label``."""
+
+    frame: int
+    a: np.ndarray   # (2,)
+    b: np.ndarray   # (2,)
+    ra: float
+    rb: float
+    label: str
+
+
 @dataclasses.dataclass
 class Scene:
     """One episode as arrays. ``T`` frames, ``E`` escort slots (ids in ``escort_ids``)."""
@@ -43,11 +57,12 @@ class Scene:
     obstacle_radius: float = 0.5
     escort_radius: float = 0.5
     goal: np.ndarray | None = None       # (2,)
-    times: np.ndarray | None = None      # (T,) seconds (for the caption)
+    times: np.ndarray | None = None      # (T,) episode time in seconds (for the caption)
     steps: np.ndarray | None = None      # (T,) step index within the episode
     rays: np.ndarray | None = None       # (T, E, 3, R) ranges in metres (inf = no return)
     max_range: float = 8.0
     title: str = ""
+    collision: CollisionMark | None = None
 
     @property
     def n_frames(self) -> int:
@@ -117,9 +132,44 @@ class _Painter:
         self.caption = ax.text(0.01, 0.99, "", transform=ax.transAxes, fontsize=8, va="top",
                                ha="left", zorder=8,
                                bbox=dict(boxstyle="round", fc="white", ec="#999999", alpha=0.8))
+        self.collision = []
+        cm = scene.collision
+        if cm is not None:
+            from matplotlib.patches import Circle
+
+            for xy, r in ((cm.a, cm.ra), (cm.b, cm.rb)):
+                ring = Circle((float(xy[0]), float(xy[1])), r + 0.35, fill=False, ec="#e6007e", lw=1.8,
+                              zorder=9, visible=False)
+                ax.add_patch(ring)
+                self.collision.append(ring)
+            (line,) = ax.plot([cm.a[0], cm.b[0]], [cm.a[1], cm.b[1]], color="#e6007e", lw=1.2,
+                              zorder=9, visible=False)
+            text = ax.text(float(cm.b[0]), float(cm.b[1]) + cm.rb + 0.8, cm.label.replace("_", "-"),
+                           color="#e6007e", fontsize=7, ha="center", zorder=9, visible=False)
+            self.collision += [line, text]
+        self._legend(ax)
         n_beams = scene.rays.shape[-1] if scene.rays is not None else 0
         ang = -math.pi + np.arange(n_beams) * (2 * math.pi / max(n_beams, 1))
         self._cos, self._sin = np.cos(ang), np.sin(ang)
+
+    def _legend(self, ax) -> None:
+        from matplotlib.lines import Line2D
+
+        def disc(face: str, edge: str, label: str, ms: float = 8) -> Line2D:
+            return Line2D([], [], ls="none", marker="o", ms=ms, mfc=face, mec=edge, label=label)
+
+        handles = [disc("#1f77b4", "#0b3c61", "payload"),
+                   Line2D([], [], ls="--", color="#1f77b4", label="cordon"),
+                   disc("#2ca02c", "#145214", "escort", 6), disc("#8c8c8c", "#555555", "obstacle", 6)]
+        if self.goal is not None:
+            handles.append(Line2D([], [], ls="none", marker="*", ms=10, color="#ff9900", mec="#7a4a00",
+                                  label="goal"))
+        if self.scene.collision is not None:
+            handles.append(disc("none", "#e6007e", "collision", 9))
+        if self.rays:
+            handles += [Line2D([], [], color=c, lw=1.2, label=f"{n} return")
+                        for c, n in zip(CHANNEL_COLOURS, ("escort", "payload", "obstacle"))]
+        ax.legend(handles=handles, loc="lower right", fontsize=6, framealpha=0.8, ncol=2)
 
     @staticmethod
     def _set(coll, centres: np.ndarray, radius: float | np.ndarray) -> None:
@@ -167,6 +217,9 @@ class _Painter:
                     cols.extend([CHANNEL_COLOURS[c]] * len(seg))
             self.ray_lines.set_segments(np.concatenate(segs) if segs else [])
             self.ray_lines.set_color(cols if cols else "none")
+        if sc.collision is not None:
+            for artist in self.collision:
+                artist.set_visible(k >= sc.collision.frame)
         parts = []
         if sc.steps is not None:
             parts.append(f"step {int(sc.steps[k])}")

@@ -9,6 +9,7 @@ import sys
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from test_mcap_synth import (EP0_STEPS, EP1_STEPS, build_recording, independent_breach_steps,
@@ -375,3 +376,87 @@ def test_escort_record_node_records_the_graph(tmp_path, ros_context, capsys):
     assert offer.durability == qos.EVENTS_QOS.durability
     xs = [m.pose.pose.position.x for _t, m, _l, _p in r.iter_decoded([T.PAYLOAD_ODOM])]
     assert xs == [float(i) for i in range(20)]
+
+
+# --------------------------------------------------------------------------- bad paths (issue 12)
+
+def test_bad_output_paths_exit_2_before_any_work(synth, tmp_path, capsys, monkeypatch):  # noqa: F811
+    """render --out into a missing directory fails before a frame is drawn; recover's OUT too."""
+    from escort_sim.ros import replay_cli
+
+    def must_not_run(*a, **k):
+        raise AssertionError("work started before the output path was checked")
+
+    (tmp_path / "d.gif").mkdir()
+    monkeypatch.setattr(replay_cli, "open_recording", must_not_run)
+    monkeypatch.setattr(replay_cli, "recover", must_not_run)
+    for argv in (["render", synth.path, "--out", "/nonexistent/x.gif"],
+                 ["render", synth.path, "--out", str(tmp_path / "d.gif")],  # a directory
+
+                 ["recover", synth.path, "/nonexistent/fixed.mcap"]):
+        assert replay_cli.main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert "error:" in err and ("does not exist" in err or "is a directory" in err), err
+
+
+def test_recover_refuses_non_ros_and_empty_salvage(synth, tmp_path, capsys):  # noqa: F811
+    from mcap.writer import Writer
+
+    from escort_sim.ros.replay_cli import main
+
+    foreign = tmp_path / "foreign.mcap"
+    with open(foreign, "wb") as fh:
+        w = Writer(fh)
+        w.start(profile="", library="test")
+        sid = w.register_schema("x", "jsonschema", b"{}")
+        cid = w.register_channel("/x", "json", sid)
+        w.add_message(cid, 1, b"{}", 1)
+        w.finish()
+    assert main(["recover", str(foreign), str(tmp_path / "out1.mcap")]) == 2
+    assert "not a ROS 2" in capsys.readouterr().err and not (tmp_path / "out1.mcap").exists()
+    # torn before the first message: only the header and metadata survive
+    head = open(synth.path, "rb").read(400)
+    torn = tmp_path / "torn.mcap"
+    torn.write_bytes(head)
+    assert main(["recover", str(torn), str(tmp_path / "out2.mcap")]) == 2
+    err = capsys.readouterr().err
+    assert "no complete message" in err and not (tmp_path / "out2.mcap").exists()
+    assert not (tmp_path / "out2.mcap.partial").exists()
+
+
+def test_render_scene_marks_the_collision_and_uses_episode_time(synth):  # noqa: F811
+    from escort_sim.ros.mcap_reader import load_timeline, open_recording, recording_config
+    from escort_sim.ros.replay_render import build_scene, episodes_for_render
+
+    rec = open_recording(synth.path)
+    cfg = recording_config(rec)
+    ep0, ep1 = episodes_for_render(load_timeline(rec), cfg)
+    s0 = build_scene(rec, ep0, cfg, rays=False)
+    assert s0.collision is None  # a goal
+    assert s0.times[0] == 0.0 and s0.times[-1] == pytest.approx(EP0_STEPS * cfg.world.dt)
+    s1 = build_scene(rec, ep1, cfg, rays=False)
+    assert s1.times[0] == 0.0  # episode time, not the recording's (episode 1 starts later)
+    cm = s1.collision
+    assert cm is not None and cm.label == "payload_obstacle" and cm.frame == s1.n_frames - 1
+    # the marked pair: the payload and the obstacle it ran into (synthetic obstacle 0)
+    assert np.allclose(cm.a, s1.payload[-1])
+    assert np.allclose(cm.b, s1.obstacles[-1][0])
+
+
+def test_rendered_frame_has_a_legend_and_the_collision_rings(synth, tmp_path):  # noqa: F811
+    from escort_sim.render import render_frame
+    from escort_sim.ros.mcap_reader import load_timeline, open_recording, recording_config
+    from escort_sim.ros.replay_render import build_scene, episodes_for_render
+
+    rec = open_recording(synth.path)
+    cfg = recording_config(rec)
+    ep1 = episodes_for_render(load_timeline(rec), cfg)[1]
+    scene = build_scene(rec, ep1, cfg, rays=False)
+    magenta = np.array([0xE6, 0x00, 0x7E])
+
+    def n_magenta(img):
+        return int((np.abs(img.astype(int) - magenta).sum(-1) < 60).sum())
+
+    first, last = render_frame(scene, 0), render_frame(scene, -1)
+    # the legend's collision entry is in every frame; the rings only once the collision happened
+    assert n_magenta(first) > 0 and n_magenta(last) > n_magenta(first) + 50

@@ -277,3 +277,39 @@ def test_dds_profile(tmp_path):
     assert ensure_dds_profile(mine) is None and mine["FASTRTPS_DEFAULT_PROFILES_FILE"] == "/my/profile.xml"
     assert ensure_dds_profile({"ESCORT_DDS_PROFILE": "0"}) is None
     assert ensure_dds_profile({"RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp"}) is None
+
+
+def test_default_policy_is_the_shipped_one_for_the_team(tmp_path):
+    from escort_agent.ros.launcher import default_policy
+
+    for name in ("escorts3_obs50.pt", "escorts3_obs20.pt", "escorts1-6_obs50.pt", "escorts2_obs50.eval.json",
+                 "notes.pt"):
+        (tmp_path / name).write_bytes(b"")
+    assert default_policy(3, 50, tmp_path).path.name == "escorts3_obs50.pt"
+    assert default_policy(3, 25, tmp_path).path.name == "escorts3_obs20.pt"  # nearest obstacle count
+    pick = default_policy(5, 50, tmp_path)
+    assert pick.path.name == "escorts1-6_obs50.pt" and "teams of 1-6" in pick.describe()
+    assert default_policy(7, 50, tmp_path) is None
+    # the repository's models/ has one for the demo's team
+    assert default_policy(3, 50).path.name == "escorts3_obs50.pt"
+
+
+def test_launcher_without_policy_uses_the_shipped_one_or_says_why(tmp_path, monkeypatch, capsys):
+    from escort_agent.ros import launcher
+
+    seen = {}
+
+    def fake_run(self, sim_name="sim"):
+        seen["argv"] = [c.argv for c in self.children]
+        return 0
+
+    monkeypatch.setattr(launcher.Launcher, "run", fake_run)
+    assert launcher.main(["--escorts", "3", "--obstacles", "50"]) == 0
+    out = capsys.readouterr().out
+    assert "no --policy given: using models/escorts3_obs50.pt" in out or "escorts3_obs50.pt (the shipped" in out
+    agents = [a for a in seen["argv"] if "escort_agent.ros.agent_node" in a]
+    assert len(agents) == 3 and all(a[a.index("--policy") + 1].endswith("models/escorts3_obs50.pt") for a in agents)
+    monkeypatch.setattr(launcher, "MODELS_DIR", tmp_path)  # nothing shipped
+    assert launcher.main(["--escorts", "3"]) == 2
+    err = capsys.readouterr().err
+    assert "no shipped policy for 3 escorts" in err and "--policy untrained" in err

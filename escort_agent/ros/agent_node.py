@@ -2,8 +2,8 @@
 
 The node lives in namespace ``/escort_<K>`` and uses relative topic names only
 (:mod:`escort_msgs_py.topics`): it subscribes to its three scans and publishes its velocity
-command; it never touches another escort's topics (``tests/test_ros_graph.py`` checks the
-live graph).
+command; it never touches another escort's topics
+(``tests/test_ros_inprocess.py::test_graph_isolation`` checks the live graph).
 
 Per scan triple (three LaserScans with the same ``header.stamp``, matched exactly by
 :class:`ExactStampSync`):
@@ -17,7 +17,8 @@ Per scan triple (three LaserScans with the same ``header.stamp``, matched exactl
    exact step matching in lockstep), or as plain ``Twist`` on ``cmd_vel`` with ``stamped:=false``.
 
 ``--policy untrained`` exports a freshly initialised network (seed 0, labelled UNTRAINED in its
-metadata and in the log) to a temporary file: a stand-in until a trained policy ships.
+metadata and in the log) to a temporary file: a plumbing check (trained policies ship in
+``models/``).
 
 Exit codes: 0 on a clean stop (SIGINT/SIGTERM), 2 for a missing, corrupt or mismatched policy
 or a bad parameter.

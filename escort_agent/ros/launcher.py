@@ -3,6 +3,10 @@
     escort-launch --escorts 3 --obstacles 50 [--mode lockstep|realtime] [--episodes N]
                   [--policy PATH|untrained] [--record run.mcap] [--seed S] [--domain-id D]
 
+Without ``--policy`` every escort runs the shipped policy for the team size from ``models/``
+(:func:`default_policy`; the log says which); with none shipped for that size it stops with a
+message instead of silently running an untrained network.
+
 Each node is a separate OS process (``python -m escort_sim.ros.sim_node`` and
 ``python -m escort_agent.ros.agent_node --id k``) in its own process group, with
 ``PR_SET_PDEATHSIG`` so that even a SIGKILLed launcher leaves no orphans. Every child's
@@ -23,9 +27,12 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import signal
 import sys
 import tempfile
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Sequence
 
 from escort_agent.ros.supervisor import Child, Launcher
@@ -48,9 +55,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     ap.add_argument("--rate", type=float, default=None, help="realtime: real-time factor")
     ap.add_argument("--episodes", type=int, default=5, help="episodes to run (0 = forever)")
-    ap.add_argument("--policy", default="untrained",
-                    help="TorchScript policy for every escort, or 'untrained' (default: an exported "
-                         "untrained network, labelled as such -- the plumbing demo)")
+    ap.add_argument("--policy", default=None,
+                    help="TorchScript policy for every escort, or 'untrained' (an exported untrained "
+                         "network: the plumbing demo). Default: the shipped policy for the team size "
+                         "in models/ (escorts{K}_obs*.pt, else a variable-team escorts{A}-{B}_obs*.pt); "
+                         "none shipped -> an error")
     ap.add_argument("--record", default="", help="record the run to this MCAP file")
     ap.add_argument("--seed", type=int, default=None)
     ap.add_argument("--domain-id", type=int, default=None,
@@ -158,6 +167,55 @@ def _export_untrained(args, tmpdir: str) -> str:
     return path
 
 
+MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
+"""The shipped policies (models/README.md)."""
+_SHIPPED_NAME = re.compile(r"^escorts(\d+)(?:-(\d+))?_obs(\d+)\.pt$")
+
+
+@dataclass(frozen=True)
+class ShippedPolicy:
+    path: Path
+    min_escorts: int
+    max_escorts: int
+    obstacles: int
+
+    def describe(self) -> str:
+        team = (f"{self.min_escorts} escorts" if self.min_escorts == self.max_escorts
+                else f"teams of {self.min_escorts}-{self.max_escorts} escorts")
+        return f"the shipped policy for {team}, trained with {self.obstacles} obstacles"
+
+
+def shipped_policies(models_dir: Path | None = None) -> list[ShippedPolicy]:
+    """The policies in ``models_dir`` (default :data:`MODELS_DIR`) named as shipped ones are."""
+    out = []
+    for f in sorted(Path(MODELS_DIR if models_dir is None else models_dir).glob("escorts*_obs*.pt")):
+        m = _SHIPPED_NAME.match(f.name)
+        if m:
+            lo = int(m.group(1))
+            out.append(ShippedPolicy(f, lo, int(m.group(2) or lo), int(m.group(3))))
+    return out
+
+
+def default_policy(escorts: int, obstacles: int, models_dir: Path | None = None) -> ShippedPolicy | None:
+    """The shipped policy for a team of ``escorts``: one trained for exactly that team size
+    (``escorts{K}_obs*.pt``), else one trained on variable teams that include it
+    (``escorts{A}-{B}_obs*.pt``); among several, the one trained nearest ``obstacles``."""
+    shipped = shipped_policies(models_dir)
+    exact = [p for p in shipped if p.min_escorts == p.max_escorts == escorts]
+    ranged = [p for p in shipped if p.min_escorts <= escorts <= p.max_escorts and p.min_escorts != p.max_escorts]
+    pool = exact or ranged
+    if not pool:
+        return None
+    return min(pool, key=lambda p: (abs(p.obstacles - obstacles), p.obstacles))
+
+
+def _relative(path: Path) -> str:
+    try:
+        return os.path.relpath(path)
+    except ValueError:  # pragma: no cover - another drive
+        return str(path)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from escort_sim.config import ConfigError
@@ -168,13 +226,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.episodes < 0:
         print("escort-launch: error: --episodes must be >= 0 (0 = forever)", file=sys.stderr)
         return 2
-    if args.policy != "untrained" and not os.path.isfile(args.policy):
-        print(f"escort-launch: error: policy file {args.policy!r} not found", file=sys.stderr)
-        return 2
     try:
         cfg = launch_config(args)
     except ConfigError as exc:
         print(f"escort-launch: error: {exc}", file=sys.stderr)
+        return 2
+    if args.policy is None and args.escorts > 0:
+        pick = default_policy(args.escorts, cfg.obstacles.count)
+        if pick is None:
+            have = ", ".join(p.path.name for p in shipped_policies()) or "none"
+            print(f"escort-launch: error: no shipped policy for {args.escorts} escorts in {_relative(MODELS_DIR)} "
+                  f"(escorts{args.escorts}_obs*.pt; shipped: {have}); pass --policy PATH, or "
+                  f"--policy untrained for an untrained network", file=sys.stderr)
+            return 2
+        args.policy = str(pick.path)
+        print(f"[launch] no --policy given: using {_relative(pick.path)} ({pick.describe()})", flush=True)
+    elif args.policy is None:
+        args.policy = "untrained"  # no escorts: nothing runs a policy
+
+    if args.policy != "untrained" and not os.path.isfile(args.policy):
+        print(f"escort-launch: error: policy file {args.policy!r} not found", file=sys.stderr)
         return 2
     if args.policy != "untrained":
         from escort_agent.policy import PolicyError, load_policy

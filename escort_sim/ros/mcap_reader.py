@@ -101,14 +101,18 @@ def open_recording(path: str, *, require_escort: bool = True) -> Recording:
         raise RecordingError(f"{path!r} does not exist")
     if os.path.isdir(path):
         raise RecordingError(f"{path!r} is a directory; give the .mcap file inside it")
-    size = os.path.getsize(path)
+    try:
+        size = os.path.getsize(path)
+        with open(path, "rb") as fh:
+            head = fh.read(8)
+            fh.seek(max(0, size - 8))
+            tail = fh.read(8)
+    except OSError as exc:
+        raise RecordingError(f"cannot read {path!r}: {exc.strerror or exc}") from None
     if size == 0:
         raise RecordingError(f"{path!r} is empty (0 bytes): not an MCAP recording")
-    with open(path, "rb") as fh:
-        if fh.read(8) != MCAP_MAGIC:
-            raise RecordingError(f"{path!r} is not an MCAP file (bad magic bytes)")
-        fh.seek(max(0, size - 8))
-        tail = fh.read(8)
+    if head != MCAP_MAGIC:
+        raise RecordingError(f"{path!r} is not an MCAP file (bad magic bytes)")
     if size < 16 or tail != MCAP_MAGIC:
         raise RecordingError(f"{path!r} is truncated or torn (no MCAP footer: the writer was killed "
                              f"or the copy is incomplete); salvage it with "

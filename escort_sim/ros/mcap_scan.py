@@ -142,7 +142,8 @@ class RecoverReport:
 
 def recover(src: str, dst: str) -> RecoverReport:
     """Copy every complete record of ``src`` (read linearly, up to the first torn or corrupt
-    record) into a new, valid MCAP file ``dst``."""
+    record) into a new, valid MCAP file ``dst``. Raises RecordingError (and writes nothing) when
+    ``src`` is not a ROS 2 MCAP file or holds no complete message."""
     from mcap import records as R
     from mcap.writer import CompressionType, Writer
 
@@ -161,6 +162,9 @@ def recover(src: str, dst: str) -> RecoverReport:
             break
     if header is None:
         raise RecordingError(f"{src!r} has no MCAP header record: nothing to recover")
+    if header.profile != PROFILE:
+        raise RecordingError(f"{src!r} is an MCAP file with profile {header.profile!r}, not a ROS 2 "
+                             f"({PROFILE!r}) recording: nothing to recover")
     ctype = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4}.get(comp, CompressionType.NONE)
     tmp = dst + ".partial"
     res = ScanResult()
@@ -201,6 +205,9 @@ def recover(src: str, dst: str) -> RecoverReport:
                     w.add_attachment(r.create_time, r.log_time, r.name, r.media_type, r.data)
                     rep.attachments += 1
             w.finish()
+        if rep.messages == 0:
+            raise RecordingError(f"{src!r}: no complete message to salvage ({res.reason or 'no messages'}); "
+                                 f"nothing was written to {dst!r}")
         os.replace(tmp, dst)
     except BaseException:
         try:

@@ -7,8 +7,10 @@
     escort-replay recover IN OUT
 
 Exit codes: 0 success; 1 ``info`` found a MISMATCH between the recorded events and what the
-recorded poses imply (or another failure); 2 bad input (missing, empty, non-MCAP, torn,
-foreign file, bad arguments); 130 interrupted. See docs/recording.md.
+recorded poses imply (or another failure); 2 bad input or output, checked before any work
+(missing, unreadable, empty, non-MCAP, torn, foreign file; an output in a missing or
+unwritable directory; bad arguments; ``recover`` of a non-ROS file or one with no complete
+message); 130 interrupted. See docs/recording.md.
 """
 
 from __future__ import annotations
@@ -128,6 +130,7 @@ def _cmd_render(a: argparse.Namespace) -> int:
         raise UsageError(f"--stride {a.stride} is invalid: expected an integer >= 1")
     if not (a.fps > 0 and math.isfinite(a.fps)):
         raise UsageError(f"--fps {a.fps} is invalid: expected a positive number")
+    check_output_path(a.out, "--out")
     rec = open_recording(a.path)
     cfg = recording_config(rec)
     ep = select_episode(episodes_for_render(load_timeline(rec), cfg), a.episode)
@@ -148,15 +151,24 @@ def _cmd_render(a: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def check_output_path(path: str, what: str) -> None:
+    """Fail fast (UsageError, exit 2) for an output file that cannot be written: before any work."""
+    parent = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(path):
+        raise UsageError(f"{what} {path!r} is a directory; give a file name")
+    if not os.path.isdir(parent):
+        raise UsageError(f"{what} {path!r}: directory {parent!r} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise UsageError(f"{what} {path!r}: directory {parent!r} is not writable")
+
+
 def _cmd_recover(a: argparse.Namespace) -> int:
+    check_output_path(a.dst, "OUT")
     rep = recover(a.src, a.dst)
     state = "complete file (nothing was torn)" if rep.complete else \
         f"torn at byte {rep.torn_at}: {rep.reason}"
     print(f"escort-replay: recovered {rep.messages} messages on {rep.channels} channels, "
           f"{rep.metadata} metadata records into {a.dst}; input: {state}", file=sys.stderr)
-    if rep.messages == 0:
-        print("escort-replay: warning: no complete message could be salvaged (the file was torn "
-              "before the first flush)", file=sys.stderr)
     if rep.dropped:
         print(f"escort-replay: warning: {rep.dropped} messages had no channel and were dropped",
               file=sys.stderr)

@@ -9,9 +9,9 @@ from typing import Any
 import numpy as np
 
 from escort_sim.config import SimConfig
-from escort_sim.episode_check import finite_or_none
-from escort_sim.episode_check import payload_radius
+from escort_sim.episode_check import COLLISIONS, closest_pair, finite_or_none, payload_radius
 from escort_sim.geometry import min_image_delta
+from escort_sim.metrics import Outcome
 from escort_sim.ros.mcap_layout import RecordingError, UsageError
 from escort_sim.ros.mcap_reader import Recording, stamp_ns
 from escort_sim.timeline import Episode, Timeline, split_episodes, whole_recording_episode
@@ -40,6 +40,8 @@ def episodes_for_render(tl: Timeline, cfg: SimConfig) -> list[Episode]:
 
 
 def build_scene(rec: Recording, ep: Episode, cfg: SimConfig, *, rays: bool) -> Any:
+    """The :class:`escort_sim.render.Scene` of ``ep``: positions, the payload radius, the goal,
+    episode time (step x ``world.dt``), the colliding pair of a collision, optionally the rays."""
     from escort_sim.render import Scene
 
     frames = ep.frames
@@ -78,8 +80,25 @@ def build_scene(rec: Recording, ep: Episode, cfg: SimConfig, *, rays: bool) -> A
                  obstacles=[f.obstacles for f in frames], escorts=esc, escort_mask=mask,
                  escort_ids=ids, cordon_radius=cfg.reward.cordon_radius, obstacle_radius=cfg.obstacles.radius,
                  escort_radius=cfg.escorts.radius, goal=goal,
-                 times=np.array([f.t_ns / 1e9 for f in frames]), steps=steps, rays=ray_arr,
-                 max_range=cfg.lidar.max_range, title=title)
+                 times=steps * cfg.world.dt, steps=steps, rays=ray_arr,
+                 max_range=cfg.lidar.max_range, title=title,
+                 collision=collision_mark(ep, cfg, float(radius[-1]) if Tn else 0.0))
+
+
+def collision_mark(ep: Episode, cfg: SimConfig, payload_r: float) -> Any:
+    """Where the episode's collision happened: the closest pair of the ``episode_end`` outcome's
+    kind in the last recorded state (None for goal/timeout or without recorded states)."""
+    from escort_sim.render import CollisionMark
+
+    outcome = str((ep.end or {}).get("outcome", "")).lower()
+    if outcome not in COLLISIONS or not ep.frames:
+        return None
+    pair = closest_pair(ep.frames[-1], cfg, outcome, payload_r)
+    if pair is None:
+        return None
+    ra = payload_r if outcome != Outcome.ESCORT_OBSTACLE.label else cfg.escorts.radius
+    rb = cfg.escorts.radius if outcome == Outcome.PAYLOAD_ESCORT.label else cfg.obstacles.radius
+    return CollisionMark(frame=len(ep.frames) - 1, a=pair.a, b=pair.b, ra=ra, rb=rb, label=outcome)
 
 
 def _goal_from_markers(rec: Recording, ep: Episode) -> Any:

@@ -8,7 +8,9 @@
     `ros2 run escort_bringup escort_agent --id K --policy PATH.pt`, and
     `ros2 launch escort_bringup escort.launch.py escorts:=3`. The nodes themselves live in the
     escort-teams Python project (escort_sim, escort_agent, escort_msgs_py), which must be
-    importable by the ROS Python interpreter (pip install -e /path/to/the/repo).
+    importable by the ROS Python interpreter (pip install -e /path/to/the/repo), which must be
+    Python 3.11 (the project's requires-python; e.g. the venv made by setup.sh, whose PyPI ROS
+    wheels colcon can build this package with).
   </description>
   <maintainer email="escort-teams@example.com">escort-teams</maintainer>
   <license>MIT</license>
