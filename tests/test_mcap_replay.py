@@ -400,18 +400,10 @@ def test_bad_output_paths_exit_2_before_any_work(synth, tmp_path, capsys, monkey
 
 
 def test_recover_refuses_non_ros_and_empty_salvage(synth, tmp_path, capsys):  # noqa: F811
-    from mcap.writer import Writer
-
     from escort_sim.ros.replay_cli import main
 
     foreign = tmp_path / "foreign.mcap"
-    with open(foreign, "wb") as fh:
-        w = Writer(fh)
-        w.start(profile="", library="test")
-        sid = w.register_schema("x", "jsonschema", b"{}")
-        cid = w.register_channel("/x", "json", sid)
-        w.add_message(cid, 1, b"{}", 1)
-        w.finish()
+    _foreign_json_mcap(foreign)
     assert main(["recover", str(foreign), str(tmp_path / "out1.mcap")]) == 2
     assert "not a ROS 2" in capsys.readouterr().err and not (tmp_path / "out1.mcap").exists()
     # torn before the first message: only the header and metadata survive
