@@ -170,3 +170,15 @@ def test_command_clears_the_watchdog():
     r.triple_sent(0, now=1.0)
     assert r.command_received(0, now=1.3) is None
     assert r.watchdog(now=5.0) == [] and r.get(0).commands == 1
+
+
+def test_rejections_are_counted_and_thinned():
+    r = _roster()
+    r.graph({0: {"cmd_vel": {b"a"}}}, now=0.0)
+    got = [r.rejected(0, "late") for _ in range(250)]
+    assert [x.count for x in got[:3]] == [1, 2, 3] and r.get(0).rejected == {"late": 250}
+    published = [x.count for x in got if x.publish_event]
+    assert published == list(range(1, 21)) + [100, 200]
+    assert not any(x.warn for x in got)
+    first, second = r.rejected(0, "clipped", warn_once=True), r.rejected(0, "clipped", warn_once=True)
+    assert first.warn and not second.warn and first.publish_event and second.publish_event

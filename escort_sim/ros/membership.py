@@ -71,6 +71,19 @@ class Left:
 
 Decision = Union[Discovered, Refused, Rejoin, Left]
 
+MAX_EVENTS_PER_REASON = 20
+"""command_rejected events per (escort, reason) before they are thinned to every 100th."""
+
+
+@dataclass(frozen=True)
+class Rejection:
+    """What to do about the ``count``-th rejected command of one escort for one reason."""
+
+    count: int
+    publish_event: bool  # the first MAX_EVENTS_PER_REASON, then every 100th
+    warn: bool           # the first of a kind that is logged once per escort
+
+
 GraphSnapshot = Mapping[int, Mapping[str, set]]
 """escort id -> {command topic (relative) -> publisher gids}, ids with at least one publisher."""
 
@@ -149,6 +162,16 @@ class Roster:
             self._rejoin(m, now)
             return Rejoin(k, "it is answering again")
         return None
+
+    def rejected(self, k: int, reason: str, *, warn_once: bool = False) -> Rejection:
+        """Count a rejected (or sanitized) command of escort ``k``; ``warn_once``: the reason is
+        logged as a warning the first time only."""
+        m = self.members[k]
+        n = m.rejected[reason] = m.rejected.get(reason, 0) + 1
+        warn = warn_once and reason not in m.warned
+        if warn:
+            m.warned.add(reason)
+        return Rejection(n, n <= MAX_EVENTS_PER_REASON or n % 100 == 0, warn)
 
     # ------------------------------------------------------------------ joining
     def ready(self, k: int, matched: bool, now: float) -> tuple[bool, bool]:

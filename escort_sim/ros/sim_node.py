@@ -69,8 +69,6 @@ from escort_sim.ros.summary import build_summary, print_summary, summary_text, w
 NS = 1_000_000_000
 TICK_S = 0.005
 """Housekeeping timer: step timeouts, the watchdog, joins waiting for matched subscriptions."""
-MAX_EVENTS_PER_REASON = 20
-"""command_rejected events per (escort, reason) before they are thinned to every 100th."""
 
 
 def _single_numba_thread() -> None:
@@ -339,18 +337,17 @@ class EscortSimNode(Node):
             self.recorder.record_command(k, self.g, recv_ns, vx, vy, status)
 
     def _reject(self, k: int, reason: str, vx: float, vy: float, recv_ns: int, **extra) -> None:
-        m = self.roster.get(k)
-        n = m.rejected[reason] = m.rejected.get(reason, 0) + 1
-        if reason in (convert.VELOCITY_NONFINITE, convert.VELOCITY_CLIPPED) and reason not in m.warned:
-            m.warned.add(reason)
+        sanitized = reason in (convert.VELOCITY_NONFINITE, convert.VELOCITY_CLIPPED)
+        r = self.roster.rejected(k, reason, warn_once=sanitized)
+        if r.warn:
             what = "non-finite (zeroed)" if reason == convert.VELOCITY_NONFINITE else \
                 f"faster than {self.max_speed} m/s (clipped)"
             self.get_logger().warning(f"escort {k}: command ({vx!r}, {vy!r}) is {what}; "
                                       f"further ones are counted, not logged")
-        if reason in (Verdict.LATE.value, Verdict.STALE.value):
+        if not sanitized:  # late / stale: logged as not applied
             self._record_cmd(k, recv_ns, vx, vy, reason)
-        if n <= MAX_EVENTS_PER_REASON or n % 100 == 0:
-            fields = {"count": n}
+        if r.publish_event:
+            fields = {"count": r.count}
             if math.isfinite(vx) and math.isfinite(vy):
                 fields.update(vx=vx, vy=vy)
             fields.update(extra)
