@@ -103,9 +103,9 @@ def _image_path_to_repo(path: str) -> Path:
 def check_escort_agent(argv: list[str]) -> None:
     from escort_agent.ros.agent_node import build_parser
 
-    from escort_msgs_py.ros_env import non_ros_args
+    from escort_sim.ros.runtime import split_ros_args
 
-    _, rest = non_ros_args("escort-agent", argv)
+    _, rest = split_ros_args("escort-agent", argv)
     try:
         ns = build_parser().parse_args(rest)
     except SystemExit as exc:  # argparse: bad arguments
@@ -124,9 +124,9 @@ def check_escort_agent(argv: list[str]) -> None:
 
 
 def check_escort_sim(argv: list[str]) -> None:
-    from escort_msgs_py.ros_env import non_ros_args
+    from escort_sim.ros.runtime import split_ros_args
 
-    parsed = non_ros_args("escort-sim", argv)
+    parsed = split_ros_args("escort-sim", argv)
     assert parsed is not None, f"escort-sim rejects {argv} (malformed --ros-args)"
     # escort-sim takes ROS arguments only: anything else exits 2 (sim_node.main)
     assert parsed[1] == [], f"escort-sim {argv}: arguments outside --ros-args: {parsed[1]}"
