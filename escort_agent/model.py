@@ -85,6 +85,10 @@ class ActorMean(nn.Module):
     def forward(self, obs: Tensor) -> Tensor:
         return self.max_speed * torch.tanh(self.head(self.encoder(obs)))
 
+    def prepared(self, x: Tensor) -> Tensor:
+        """The same from the encoder's prepared input (``encoder.prepare(obs)``)."""
+        return self.max_speed * torch.tanh(self.head(self.encoder.encode(x)))
+
 
 class ActorCriticBase(nn.Module):
     """Common interface and Gaussian-policy maths; subclasses build the four parts.
@@ -154,6 +158,39 @@ class ActorCriticBase(nn.Module):
     def clamped_log_std(self) -> Tensor:
         return torch.clamp(self.log_std, LOG_STD_MIN, LOG_STD_MAX)
 
+    # ----------------------------------------------------------------- prepared inputs
+    # Training stores ``prepare(obs)`` in its rollout buffer (the compact net's min-pooled
+    # proximity sectors are 4x smaller than the raw scans and need no gradient), then runs the
+    # ``*_prepared`` methods; the exported actor runs the same maths from the raw observation.
+    @property
+    def input_shape(self) -> tuple[int, ...]:
+        """Shape of one prepared input (``prepare(obs)[0]``)."""
+        return tuple(self.actor_encoder.input_shape)
+
+    def prepare(self, obs: Tensor) -> Tensor:
+        """``obs (B,H,C) -> (B, *input_shape)``: the parameter-free first stage of the encoders."""
+        self._check_obs(obs)
+        with torch.no_grad():
+            return self.actor_encoder.prepare(obs)
+
+    def _check_prepared(self, x: Tensor) -> None:
+        if tuple(x.shape[1:]) != self.input_shape:
+            raise ValueError(f"prepared input must have shape (B, {self.input_shape}), got {tuple(x.shape)}")
+
+    def forward_prepared(self, x: Tensor, extra: Optional[Tensor] = None) -> tuple[Tensor, Tensor, Tensor]:
+        """:meth:`forward` from ``prepare(obs)``."""
+        self._check_prepared(x)
+        fa = self.actor_encoder.encode(x)
+        fc = fa if self.critic_encoder is None else self.critic_encoder.encode(x)
+        value = self._value(self._critic_in(fc, extra))
+        return self._mean(fa), self.clamped_log_std(), value
+
+    def value_prepared(self, x: Tensor, extra: Optional[Tensor] = None) -> Tensor:
+        """:meth:`value` from ``prepare(obs)``."""
+        self._check_prepared(x)
+        enc = self.actor_encoder if self.critic_encoder is None else self.critic_encoder
+        return self._value(self._critic_in(enc.encode(x), extra))
+
     # ----------------------------------------------------------------- public interface
     def forward_actor(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         """``obs (B,H,C) -> (mean (B,2) m/s, log_std (2,))``."""
@@ -162,17 +199,11 @@ class ActorCriticBase(nn.Module):
 
     def value(self, obs: Tensor, extra: Optional[Tensor] = None) -> Tensor:
         """``obs (B,H,C)`` (+ ``extra (B, critic_extra_dim)``) ``-> (B,)``."""
-        self._check_obs(obs)
-        enc = self.actor_encoder if self.critic_encoder is None else self.critic_encoder
-        return self._value(self._critic_in(enc(obs), extra))
+        return self.value_prepared(self.prepare(obs), extra)
 
     def forward(self, obs: Tensor, extra: Optional[Tensor] = None) -> tuple[Tensor, Tensor, Tensor]:
         """Actor and critic in one pass (the shared trunk runs once): ``(mean, log_std, value)``."""
-        self._check_obs(obs)
-        fa = self.actor_encoder(obs)
-        fc = fa if self.critic_encoder is None else self.critic_encoder(obs)
-        value = self._value(self._critic_in(fc, extra))
-        return self._mean(fa), self.clamped_log_std(), value
+        return self.forward_prepared(self.prepare(obs), extra)
 
     def act_deterministic(self, obs: Tensor) -> Tensor:
         """The mean action with its norm clipped to ``max_speed`` (what the exported policy does)."""
@@ -235,11 +266,19 @@ class PaperEncoder(nn.Module):
         self.pool2 = nn.MaxPool1d(5, 5)
         self.fc = layer_init(nn.Linear(64 * length, hidden))
         self.flat_dim = 64 * length
+        self.input_shape = (history, c)
 
-    def forward(self, obs: Tensor) -> Tensor:
-        x = self.pool1(F.relu(self.conv1(obs)))
+    def prepare(self, obs: Tensor) -> Tensor:
+        """The paper net takes the raw ``(B, H, C)`` scans."""
+        return obs
+
+    def encode(self, x: Tensor) -> Tensor:
+        x = self.pool1(F.relu(self.conv1(x)))
         x = self.pool2(F.relu(self.conv2(x)))
         return F.relu(self.fc(torch.flatten(x, 1)))
+
+    def forward(self, obs: Tensor) -> Tensor:
+        return self.encode(self.prepare(obs))
 
 
 class PaperActorCritic(ActorCriticBase):
@@ -289,6 +328,7 @@ class CompactEncoder(nn.Module):
         self.flat_dim = c_in * length
         self.fc = layer_init(nn.Linear(self.flat_dim, hidden))
         self.out_dim = hidden
+        self.input_shape = (self.in_channels, n_beams // pool)
 
     def sectors(self, obs: Tensor) -> Tensor:
         """``(B, H, 3R) -> (B, 3H, R/pool)`` proximity ``1 - min(range in sector)``."""
@@ -296,9 +336,16 @@ class CompactEncoder(nn.Module):
         x = -F.max_pool1d(-x, self.pool, self.pool)  # min-pool: keep the nearest return
         return 1.0 - x
 
-    def forward(self, obs: Tensor) -> Tensor:
-        x = self.convs(self.sectors(obs))
+    def prepare(self, obs: Tensor) -> Tensor:
+        return self.sectors(obs)
+
+    def encode(self, x: Tensor) -> Tensor:
+        """``(B, 3H, R/pool)`` proximity sectors -> ``(B, hidden)``."""
+        x = self.convs(x)
         return F.relu(self.fc(torch.flatten(x, 1)))
+
+    def forward(self, obs: Tensor) -> Tensor:
+        return self.encode(self.sectors(obs))
 
 
 def _mlp_head(d_in: int, hidden: int, d_out: int, std: float) -> nn.Module:

@@ -25,7 +25,7 @@ from .ppo import compute_gae, episode_flags, next_values_from
 class RolloutBuffer:
     """One rollout, ``(T, N, ...)`` tensors (float32 unless noted)."""
 
-    obs: Tensor          # (T, N, H, C) observation at t
+    inputs: Tensor       # (T, N, *input_shape) the network's prepared input of o_t (model.prepare)
     actions: Tensor      # (T, N, 2) stored action: the sample (PPO) or the teacher's label (DAgger)
     logp: Tensor         # (T, N) log-prob of the stored sample (PPO only)
     values: Tensor       # (T, N) V(o_t) in return units
@@ -37,9 +37,9 @@ class RolloutBuffer:
     extra: Optional[Tensor] = None  # (T, N, F) privileged critic features (centralised critic)
 
     @classmethod
-    def allocate(cls, T: int, N: int, obs_shape: tuple[int, int], extra_dim: int = 0) -> "RolloutBuffer":
+    def allocate(cls, T: int, N: int, input_shape: tuple[int, ...], extra_dim: int = 0) -> "RolloutBuffer":
         z = torch.zeros
-        return cls(obs=z((T, N) + tuple(obs_shape)), actions=z((T, N, 2)), logp=z((T, N)),
+        return cls(inputs=z((T, N) + tuple(input_shape)), actions=z((T, N, 2)), logp=z((T, N)),
                    values=z((T, N)), final_values=z((T, N)), rewards=z((T, N)),
                    valid=z((T, N), dtype=torch.bool), dones=z((T, N), dtype=torch.bool),
                    truncs=z((T, N), dtype=torch.bool),
@@ -47,7 +47,7 @@ class RolloutBuffer:
 
     @property
     def steps(self) -> int:
-        return self.obs.shape[0]
+        return self.inputs.shape[0]
 
 
 @dataclass(frozen=True)
@@ -61,12 +61,14 @@ class Decision:
 
 
 class Behaviour(Protocol):
-    def __call__(self, obs: Tensor, idx: Tensor, extra: Optional[Tensor]) -> Decision:
-        """``obs (N, H, C)``, ``idx`` the active rows, ``extra (N, F)`` or None."""
+    def __call__(self, x: Tensor, idx: Tensor, extra: Optional[Tensor]) -> Decision:
+        """``x (N, *input_shape)`` prepared inputs, ``idx`` the active rows, ``extra (N, F)`` or None."""
 
 
 ValueFn = Callable[[Tensor, Optional[Tensor]], Tensor]
-"""``(obs (M, H, C), extra (M, F) | None) -> V (M,)`` in return units."""
+"""``(x (M, *input_shape), extra (M, F) | None) -> V (M,)`` in return units."""
+PrepareFn = Callable[[Tensor], Tensor]
+"""``obs (M, H, C) -> x (M, *input_shape)`` (``model.prepare``)."""
 FeatureFn = Callable[[object], np.ndarray]
 """``env -> (B, E, F)`` privileged features (``escort_sim.privileged.global_state``)."""
 
@@ -85,8 +87,9 @@ class Collector:
     reset or cleared the slot), a close stand-in for the final state.
     """
 
-    def __init__(self, env, features: Optional[FeatureFn] = None) -> None:
+    def __init__(self, env, prepare: PrepareFn, features: Optional[FeatureFn] = None) -> None:
         self.env = env
+        self.prepare = prepare
         self.features = features
         self.obs_np = env.reset()
         B, E = env.num_envs, env.max_escorts
@@ -106,17 +109,17 @@ class Collector:
         env, N = self.env, self.N
         episodes: list[EpisodeRecord] = []
         samples = 0
-        obs_t = torch.from_numpy(self.obs_np.reshape((N,) + self.obs_shape))
+        x_t = self.prepare(torch.from_numpy(self.obs_np.reshape((N,) + self.obs_shape)))
         extra_t = self._extra()
         t_env = t_pol = 0.0
         for t in range(buf.steps):
             active = env.active.copy()
-            buf.obs[t].copy_(obs_t)
+            buf.inputs[t].copy_(x_t)
             if buf.extra is not None:
                 buf.extra[t].copy_(extra_t)
             idx = torch.from_numpy(active.reshape(N)).nonzero().squeeze(-1)
             c0 = time.perf_counter()
-            d = behaviour(buf.obs[t], idx, None if buf.extra is None else buf.extra[t])
+            d = behaviour(buf.inputs[t], idx, None if buf.extra is None else buf.extra[t])
             buf.actions[t], buf.logp[t], buf.values[t] = d.stored, d.logp, d.value
             c1 = time.perf_counter()
             self.obs_np, rew, term, trunc, info = env.step(d.executed.numpy().reshape(self.B, self.E, 2))
@@ -133,18 +136,18 @@ class Collector:
             boot = buf.truncs[t]
             if bool(boot.any()):
                 bidx = boot.nonzero().squeeze(-1)
-                final = torch.from_numpy(info["final_obs"].reshape((N,) + self.obs_shape))[bidx]
+                final = torch.from_numpy(info["final_obs"].reshape((N,) + self.obs_shape)[bidx.numpy()])
                 fextra = None if buf.extra is None else buf.extra[t][bidx]
-                buf.final_values[t, bidx] = value_fn(final, fextra)
+                buf.final_values[t, bidx] = value_fn(self.prepare(final), fextra)
             samples += int(valid.sum())
             episodes.extend(info["episodes"])
-            obs_t = torch.from_numpy(self.obs_np.reshape((N,) + self.obs_shape))
+            x_t = self.prepare(torch.from_numpy(self.obs_np.reshape((N,) + self.obs_shape)))
             extra_t = self._extra()
         self.timing = {"env_s": t_env, "policy_s": t_pol}
         last_idx = torch.from_numpy(env.active.reshape(N).copy()).nonzero().squeeze(-1)
         last_v = torch.zeros(N)
         if last_idx.numel():
-            last_v[last_idx] = value_fn(obs_t[last_idx], None if extra_t is None else extra_t[last_idx])
+            last_v[last_idx] = value_fn(x_t[last_idx], None if extra_t is None else extra_t[last_idx])
         return samples, episodes, last_v
 
 
@@ -158,7 +161,7 @@ def advantages(buf: RolloutBuffer, last_values: Tensor, gamma: float, lam: float
 
 def flat(buf: RolloutBuffer) -> dict[str, Optional[Tensor]]:
     """The buffer's tensors with ``(T, N)`` merged into one sample axis."""
-    T, N = buf.obs.shape[:2]
+    T, N = buf.inputs.shape[:2]
     out: dict[str, Optional[Tensor]] = {}
     for f in fields(buf):
         v = getattr(buf, f.name)

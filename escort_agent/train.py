@@ -174,15 +174,15 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
     def autocast():
         return torch.autocast("cpu", dtype=torch.bfloat16, enabled=tc.bf16)
 
-    def value_fn(obs: torch.Tensor, extra: Optional[torch.Tensor]) -> torch.Tensor:
+    def value_fn(x: torch.Tensor, extra: Optional[torch.Tensor]) -> torch.Tensor:
         with torch.no_grad(), autocast():
-            return to_real(model.value(obs, extra).float())
+            return to_real(model.value_prepared(x, extra).float())
 
     # a resumed run continues the episode stream where it stopped (seed offset by the update)
     env = EscortEnv(sim, tc.num_envs, seed=tc.seed + 7919 * run.update)
-    collector = Collector(env, features=global_state if tc.central_critic else None)
+    collector = Collector(env, model.prepare, features=global_state if tc.central_critic else None)
     T, N = tc.rollout_steps, collector.N
-    buf = RolloutBuffer.allocate(T, N, env.obs_shape, extra_dim)
+    buf = RolloutBuffer.allocate(T, N, model.input_shape, extra_dim)
     teacher = make_teacher(tc.teacher)
     writer = _tensorboard(out)
     bar = None
@@ -379,13 +379,14 @@ class Reference:
     def state_dict(self) -> dict:
         return {"actor": self.actor.state_dict(), "log_std": self.log_std}
 
-    def means(self, obs, autocast, chunk: int = 8192):
+    def means(self, x, autocast, chunk: int = 8192):
+        """Reference means ``(M, 2)`` of prepared inputs ``x``."""
         import torch
 
         outs = []
         with torch.no_grad(), autocast():
-            for s in range(0, obs.shape[0], chunk):
-                outs.append(self.actor(obs[s:s + chunk]).float())
+            for s in range(0, x.shape[0], chunk):
+                outs.append(self.actor.prepared(x[s:s + chunk]).float())
         return torch.cat(outs) if outs else torch.zeros((0, 2))
 
 
@@ -395,18 +396,18 @@ class SampleBehaviour:
     def __init__(self, model, gen, autocast, to_real) -> None:
         self.model, self.gen, self.autocast, self.to_real = model, gen, autocast, to_real
 
-    def __call__(self, obs, idx, extra):
+    def __call__(self, x, idx, extra):
         import torch
 
         from .model import gaussian_log_prob
         from .rollout import Decision
 
-        N = obs.shape[0]
+        N = x.shape[0]
         act, logp, val = torch.zeros((N, 2)), torch.zeros(N), torch.zeros(N)
         if idx.numel():
             with torch.no_grad():
                 with self.autocast():
-                    mean, log_std, v = self.model(obs[idx], None if extra is None else extra[idx])
+                    mean, log_std, v = self.model.forward_prepared(x[idx], None if extra is None else extra[idx])
                 mean = mean.float()
                 a = mean + torch.exp(log_std) * torch.randn(mean.shape, generator=self.gen)
                 act[idx], logp[idx] = a, gaussian_log_prob(a, mean, log_std)
@@ -422,19 +423,19 @@ class DaggerBehaviour:
         self.model, self.teacher, self.collector = model, teacher, collector
         self.beta, self.gen, self.autocast, self.to_real = beta, gen, autocast, to_real
 
-    def __call__(self, obs, idx, extra):
+    def __call__(self, x, idx, extra):
         import torch
 
         from .model import clip_norm
         from .rollout import Decision
 
-        N = obs.shape[0]
+        N = x.shape[0]
         label = torch.from_numpy(self.teacher(self.collector.obs_np, self.collector.env).reshape(N, 2))
         student, val = torch.zeros((N, 2)), torch.zeros(N)
         if idx.numel():
             with torch.no_grad():
                 with self.autocast():
-                    mean, _, v = self.model(obs[idx], None if extra is None else extra[idx])
+                    mean, _, v = self.model.forward_prepared(x[idx], None if extra is None else extra[idx])
                 student[idx] = clip_norm(mean.float(), self.model.max_speed)
                 val[idx] = self.to_real(v.float())
         use_teacher = (torch.rand(N, generator=self.gen) < self.beta)[:, None]
@@ -452,20 +453,29 @@ def make_teacher(name: str):
 
 def make_batch(buf, gae, ret_norm, ref: Optional[Reference], autocast, flat):
     """The valid samples of ``buf`` as an :class:`~escort_agent.updates.Batch` (value targets
-    normalised when the critic learns normalised returns; reference means when ``ref``)."""
+    normalised when the critic learns normalised returns; reference means when ``ref``).
+    When every row is valid (a fixed team fills every slot) the tensors are views, not copies."""
     from .updates import Batch
 
     f = flat(buf)
-    idx = f["valid"].nonzero().squeeze(-1)
-    ret, val = gae.returns.reshape(-1)[idx], f["values"][idx]
+    valid = f["valid"]
+    if bool(valid.all()):
+        def take(v):
+            return v
+    else:
+        idx = valid.nonzero().squeeze(-1)
+
+        def take(v):
+            return v[idx]
+    ret, val = take(gae.returns.reshape(-1)), take(f["values"])
     if ret_norm is not None:
         ret_norm.update(ret)
         ret, val = ret_norm.normalize(ret).float(), ret_norm.normalize(val).float()
-    obs = f["obs"][idx]
-    return Batch(obs=obs, actions=f["actions"][idx], logp=f["logp"][idx],
-                 advantages=gae.advantages.reshape(-1)[idx], value_targets=ret, old_values=val,
-                 extra=None if f["extra"] is None else f["extra"][idx],
-                 ref_mean=None if ref is None else ref.means(obs, autocast))
+    x = take(f["inputs"])
+    return Batch(inputs=x, actions=take(f["actions"]), logp=take(f["logp"]),
+                 advantages=take(gae.advantages.reshape(-1)), value_targets=ret, old_values=val,
+                 extra=None if f["extra"] is None else take(f["extra"]),
+                 ref_mean=None if ref is None else ref.means(x, autocast))
 
 
 def evaluate(model, sim: SimConfig, tc: TrainConfig, autocast) -> dict:

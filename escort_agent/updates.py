@@ -28,7 +28,7 @@ class Batch:
     """The valid samples of one rollout, ``M`` rows (value targets already normalised if the
     critic learns normalised returns)."""
 
-    obs: Tensor            # (M, H, C)
+    inputs: Tensor         # (M, *input_shape) prepared network inputs
     actions: Tensor        # (M, 2)
     logp: Tensor           # (M,)
     advantages: Tensor     # (M,)
@@ -38,11 +38,11 @@ class Batch:
     ref_mean: Optional[Tensor] = None  # (M, 2) the reference policy's mean (KL penalty)
 
     def __len__(self) -> int:
-        return self.obs.shape[0]
+        return self.inputs.shape[0]
 
     def rows(self, i: Tensor) -> "Batch":
         return Batch(*(None if v is None else v[i] for v in (
-            self.obs, self.actions, self.logp, self.advantages, self.value_targets, self.old_values,
+            self.inputs, self.actions, self.logp, self.advantages, self.value_targets, self.old_values,
             self.extra, self.ref_mean)))
 
 
@@ -98,7 +98,7 @@ def ppo_update(model, opt: torch.optim.Optimizer, batch: Batch, coefs: PPOCoefs,
     for epoch, i in minibatches(len(batch), minibatch_size, epochs, gen):
         mb = batch.rows(i)
         with _autocast(bf16):
-            mean, log_std, value = model(mb.obs, mb.extra)
+            mean, log_std, value = model.forward_prepared(mb.inputs, mb.extra)
         mean, value = mean.float(), value.float()
         newlogp = gaussian_log_prob(mb.actions, mean, log_std)  # fp32, like the rollout's
         entropy = gaussian_entropy(log_std).expand(mean.shape[0])
@@ -132,7 +132,7 @@ def distill_update(model, opt: torch.optim.Optimizer, batch: Batch, *, vf_coef: 
     for _epoch, i in minibatches(len(batch), minibatch_size, epochs, gen):
         mb = batch.rows(i)
         with _autocast(bf16):
-            mean, _, value = model(mb.obs, mb.extra)
+            mean, _, value = model.forward_prepared(mb.inputs, mb.extra)
         bc = F.mse_loss(mean.float(), mb.actions)
         v_loss = 0.5 * F.mse_loss(value.float(), mb.value_targets)
         st = {"bc_loss": float(bc.detach()), "v_loss": float(v_loss.detach())}

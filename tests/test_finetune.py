@@ -84,7 +84,7 @@ def _batch(model, M=64, seed=0, extra_dim=0):
     act = mean + torch.exp(log_std) * torch.randn(M, 2, generator=g)
     from escort_agent.model import gaussian_log_prob
 
-    return Batch(obs=obs, actions=act, logp=gaussian_log_prob(act, mean, log_std).detach(),
+    return Batch(inputs=model.prepare(obs), actions=act, logp=gaussian_log_prob(act, mean, log_std).detach(),
                  advantages=torch.randn(M, generator=g), value_targets=torch.randn(M, generator=g),
                  old_values=v.detach(), ref_mean=torch.zeros(M, 2))
 
@@ -113,7 +113,7 @@ def test_ref_kl_penalty_pulls_the_mean_toward_the_reference():
 
     def kl():
         with torch.no_grad():
-            return float(gaussian_kl(model(b.obs)[0], ls, b.ref_mean, ls).mean())
+            return float(gaussian_kl(model.forward_prepared(b.inputs)[0], ls, b.ref_mean, ls).mean())
     k0 = kl()
     for _ in range(5):
         st = ppo_update(model, opt, b, PPOCoefs(ref_kl=1.0, vf=0.0), epochs=1, minibatch_size=64,
@@ -242,9 +242,10 @@ def test_collector_flags_under_churn_and_gae_cut():
     cfg = SimConfig().replace(**{"escorts.count": 4, "escorts.count_min": 1, "escorts.max_count": 4,
                                  "escorts.churn_prob": 0.2, "obstacles.count": 10, "episode.max_steps": 30})
     env = EscortEnv(cfg, 3, seed=11)
-    col = Collector(env)
+    model = build_model("compact", cfg=cfg)
+    col = Collector(env, model.prepare)
     T = 40
-    buf = RolloutBuffer.allocate(T, col.N, env.obs_shape)
+    buf = RolloutBuffer.allocate(T, col.N, model.input_shape)
 
     def behaviour(obs, idx, extra):
         from escort_agent.rollout import Decision
@@ -288,3 +289,21 @@ def test_critic_saved_beside_the_policy_round_trips(tmp_path):
     (tmp_path / "bad.pt").write_text("x")
     with pytest.raises(ValueError, match="not a readable critic file"):
         load_critic(tmp_path / "bad.pt")
+
+
+def test_prepared_path_equals_the_raw_path():
+    """Training runs the nets from ``prepare(obs)`` (stored in the buffer); the exported actor
+    runs from raw scans: both must give the same numbers."""
+    torch.manual_seed(0)
+    obs = torch.rand(6, 3, 3 * 512)
+    for arch, kw in (("compact", {"separate_critic": True}), ("compact", {}), ("paper", {})):
+        m = build_model(arch, **kw)
+        x = m.prepare(obs)
+        assert tuple(x.shape[1:]) == m.input_shape
+        with torch.no_grad():
+            a, b = m(obs), m.forward_prepared(x)
+            for u, v in zip(a, b):
+                assert torch.equal(u, v)
+            assert torch.equal(m.value(obs), m.value_prepared(x))
+            assert torch.equal(m.actor_module()(obs), m.actor_module().prepared(x))
+    assert build_model("compact").input_shape == (9, 128)
