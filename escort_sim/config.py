@@ -154,8 +154,6 @@ def validate(cfg: SimConfig) -> None:
         if isinstance(value, float):
             _check(math.isfinite(value), key, value, "a finite number")
     w, p, o, e, l, r = cfg.world, cfg.payload, cfg.obstacles, cfg.escorts, cfg.lidar, cfg.reward
-    _check(w.size > 2 * (l.max_range + max(p.transform_max_radius, p.radius)), "world.size", w.size,
-           "larger than twice (lidar.max_range + payload radius) so one periodic image suffices")
     _check(w.dt > 0, "world.dt", w.dt, "> 0")
     _check(1 <= w.substeps <= 64, "world.substeps", w.substeps, "an integer in [1, 64]")
     _check(p.radius > 0, "payload.radius", p.radius, "> 0")
@@ -195,6 +193,81 @@ def validate(cfg: SimConfig) -> None:
     _check(r.cordon_coef >= 0, "reward.cordon_coef", r.cordon_coef, ">= 0")
     _check(r.cordon_radius > 0, "reward.cordon_radius", r.cordon_radius, "> 0")
     _check(1 <= cfg.episode.max_steps <= 10**6, "episode.max_steps", cfg.episode.max_steps, "an integer in [1, 1e6]")
+    _check_physics(cfg)
+
+
+# --------------------------------------------------------------------------- physical bounds
+# Each bound follows from the model (docs/model.md, "Physical bounds of a configuration").
+
+def substep(cfg: SimConfig) -> float:
+    """h = world.dt / world.substeps: the integration step of the physics, s."""
+    return cfg.world.dt / cfg.world.substeps
+
+
+def payload_max_radius(cfg: SimConfig) -> float:
+    """The largest radius the payload takes (``transform_max_radius`` with the transform)."""
+    p = cfg.payload
+    return p.transform_max_radius if p.transform else p.radius
+
+
+def _check_physics(cfg: SimConfig) -> None:
+    """Bounds without which the simulation is wrong rather than merely hard (ConfigError)."""
+    w, p, o, e, l = cfg.world, cfg.payload, cfg.obstacles, cfg.escorts, cfg.lidar
+    # 1. LiDAR: the scan of a disc uses its nearest periodic image only; that is the only image
+    #    within max_range + radius of the escort iff max_range + radius < world.size / 2.
+    radii = {"payload.transform_max_radius" if p.transform else "payload.radius": payload_max_radius(cfg),
+             "obstacles.radius": o.radius, "escorts.radius": e.radius}
+    key, r = max(radii.items(), key=lambda kv: kv[1])
+    limit = w.size / 2 - l.max_range
+    _check(r < limit, key, r,
+           f"< world.size/2 - lidar.max_range = {limit:g} m: the LiDAR sees the nearest periodic image of "
+           f"each disc only, which is the only one in range iff lidar.max_range + radius < world.size/2")
+    # 2. Obstacles: explicit Euler on dw/dt = (v0 e - w) / tau multiplies the velocity error by
+    #    (1 - h/tau) per sub-step: monotone relaxation for h <= tau, oscillating for tau < h < 2 tau,
+    #    divergent for h >= 2 tau.
+    h = substep(cfg)
+    _check(h <= o.relaxation_time, "world.dt", w.dt,
+           f"world.dt / world.substeps <= obstacles.relaxation_time = {o.relaxation_time:g} s (now "
+           f"{h:g} s): explicit Euler relaxes the obstacles' velocity monotonically only for h <= tau "
+           f"(it oscillates above, diverges from 2 tau); raise world.substeps")
+    # 3. Collisions are tested after every sub-step: two discs closing at v_a + v_b may move at
+    #    most one contact distance r_a + r_b per sub-step, or a crossing can fall between two tests.
+    pairs = ((("escorts.max_speed", e.max_speed), ("obstacles.max_speed", o.max_speed), e.radius + o.radius),
+             (("escorts.max_speed", e.max_speed), ("payload.speed", p.speed), e.radius + p.radius),
+             (("obstacles.max_speed", o.max_speed), ("payload.speed", p.speed), o.radius + p.radius))
+    for (key_a, v_a), (key_b, v_b), contact in pairs:
+        if (v_a + v_b) * h <= contact:
+            continue
+        key, value, other_key, other = (key_a, v_a, key_b, v_b) if v_a >= v_b else (key_b, v_b, key_a, v_a)
+        _check(False, key, value,
+               f"{key} + {other_key} <= {contact / h:g} m/s (now {other:g} for {other_key}): with sub-step "
+               f"h = {h:g} s two discs closing at that speed may move at most their contact distance "
+               f"{contact:g} m per sub-step (collisions are tested after each sub-step; faster bodies "
+               f"tunnel); raise world.substeps")
+    # 4. Spawning: at t = 0 nothing may already overlap the payload (a collision at step 0).
+    _check(e.spawn_min_distance >= e.radius + p.radius, "escorts.spawn_min_distance", e.spawn_min_distance,
+           f">= payload.radius + escorts.radius = {e.radius + p.radius:g} m: escorts spawn on the annulus "
+           f"[spawn_min_distance, spawn_max_distance] around the payload centre and must not overlap it")
+    _check(o.spawn_min_payload_distance >= o.radius + p.radius, "obstacles.spawn_min_payload_distance",
+           o.spawn_min_payload_distance,
+           f">= payload.radius + obstacles.radius = {o.radius + p.radius:g} m: an obstacle spawned closer "
+           f"overlaps the payload at step 0")
+
+
+def check_task(cfg: SimConfig) -> SimConfig:
+    """Raise ConfigError when no episode of ``cfg`` can succeed: the payload needs more steps to
+    reach its goal than ``episode.max_steps`` (every episode would time out). Called where a user's
+    configuration enters a run (the CLIs, ROS parameters), not by :func:`validate`: the core's own
+    tests build such worlds on purpose to exercise the time limit. Returns ``cfg``."""
+    p, w, ep = cfg.payload, cfg.world, cfg.episode
+    if cfg.steps_to_goal > ep.max_steps:
+        v_min = p.goal_distance / (ep.max_steps * w.dt)
+        raise ConfigError(
+            f"payload.speed={p.speed!r} is invalid: expected >= {v_min:g} m/s for payload.goal_distance="
+            f"{p.goal_distance:g} m within episode.max_steps={ep.max_steps} steps of {w.dt:g} s (it needs "
+            f"{cfg.steps_to_goal} steps: every episode would time out); raise payload.speed or "
+            f"episode.max_steps, or shorten payload.goal_distance")
+    return cfg
 
 
 # --------------------------------------------------------------------------- dict / dotted keys

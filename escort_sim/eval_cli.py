@@ -23,7 +23,7 @@ import time
 from typing import Callable
 
 from .baselines import Interceptor, NoEscorts, StaticFormation, StaticFormationConfig
-from .config import ConfigError, SimConfig, load_yaml, parse_set_args, to_dict, with_overrides
+from .config import ConfigError, SimConfig, check_task, load_yaml, parse_set_args, to_dict, with_overrides
 from .evaluation import Controller, run_episodes
 from .metrics import summarize, summary_table
 
@@ -82,7 +82,7 @@ def resolve_config(args: argparse.Namespace) -> SimConfig:
     if args.obstacles is not None:
         flags["obstacles.count"] = args.obstacles
     flags.update(parse_set_args(args.set))
-    return with_overrides(cfg, flags)
+    return check_task(with_overrides(cfg, flags))
 
 
 def make_controller(name: str, cfg: SimConfig, args: argparse.Namespace,

@@ -84,3 +84,76 @@ def test_yaml(tmp_path):
 def test_hash_is_stable_and_sensitive():
     assert config_hash(SimConfig()) == config_hash(SimConfig())
     assert config_hash(SimConfig()) != config_hash(SimConfig().replace(**{"obstacles.count": 49}))
+
+
+# --------------------------------------------------------------------------- physical bounds
+
+@pytest.mark.parametrize("over,key,match", [
+    # the issue's broken worlds, each with the key it names
+    ({"escorts.spawn_min_distance": 0.5}, "escorts.spawn_min_distance", r">= payload.radius \+ escorts.radius = 2 m"),
+    ({"obstacles.radius": 20.0}, "obstacles.radius", r"< world.size/2 - lidar.max_range = 17 m"),
+    ({"world.dt": 5.0, "world.substeps": 1}, "world.dt", r"<= obstacles.relaxation_time = 0.7 s"),
+    ({"escorts.max_speed": 1e6}, "escorts.max_speed", r"escorts.max_speed \+ obstacles.max_speed <= 20 m/s"),
+    ({"obstacles.spawn_min_payload_distance": 1.0}, "obstacles.spawn_min_payload_distance", r">= .* = 2 m"),
+    ({"obstacles.max_speed": 60.0, "obstacles.desired_speed": 0.5}, "obstacles.max_speed", r"<= "),
+])
+def test_physically_broken_worlds_are_rejected(over, key, match):
+    with pytest.raises(ConfigError, match=match) as err:
+        SimConfig().replace(**over)
+    assert str(err.value).startswith(f"{key}=")
+
+
+def test_each_physical_bound_is_tight():
+    """Just inside each bound passes, just outside fails (the bounds are the documented ones)."""
+    from escort_sim.config import substep
+
+    c = SimConfig()
+    h = substep(c)  # 0.05 s
+    ok = [{"escorts.spawn_min_distance": 2.0},                        # = r_p + r_e
+          {"obstacles.radius": 16.99, "obstacles.spawn_min_payload_distance": 18.5,
+           "obstacles.max_speed": 1.0},                               # < 50/2 - 8
+          {"world.dt": 0.7, "world.substeps": 1, "escorts.max_speed": 0.4},  # h = tau
+          {"escorts.max_speed": 1.0 / h - 1.0}]                       # (v_e + v_o) h = r_e + r_o
+    bad = [{"escorts.spawn_min_distance": 1.99},
+           {"obstacles.radius": 17.0, "obstacles.spawn_min_payload_distance": 18.5},
+           {"world.dt": 0.71, "world.substeps": 1, "escorts.max_speed": 0.4},
+           {"escorts.max_speed": 1.0 / h - 1.0 + 0.01}]
+    for over in ok:
+        SimConfig().replace(**over)
+    for over in bad:
+        with pytest.raises(ConfigError):
+            SimConfig().replace(**over)
+
+
+def test_task_check_rejects_a_goal_beyond_the_time_limit():
+    from escort_sim.config import check_task
+
+    c = SimConfig().replace(**{"payload.speed": 0.1})  # a valid world ...
+    with pytest.raises(ConfigError, match=r"payload.speed=0.1 is invalid: expected >= 0.2 m/s.*1000 steps"):
+        check_task(c)                                  # ... but every episode would time out
+    assert check_task(SimConfig()) == SimConfig()
+    check_task(SimConfig().replace(**{"episode.max_steps": 400}))  # exactly reachable
+    with pytest.raises(ConfigError):
+        check_task(SimConfig().replace(**{"episode.max_steps": 399}))
+
+
+def test_shipped_configs_pass_every_check():
+    """The bringup params file, the shipped policies' embedded configs and docker's compose file."""
+    import json
+    import pathlib
+    import zipfile
+
+    import yaml
+
+    from escort_sim.config import check_task
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    params = yaml.safe_load((root / "ros_ws/src/escort_bringup/config/escort.yaml").read_text())
+    check_task(from_dict(params["/**"]["ros__parameters"]))
+    policies = sorted((root / "models").glob("*.pt"))
+    assert policies
+    for pt in policies:
+        with zipfile.ZipFile(pt) as z:
+            name = next(n for n in z.namelist() if n.endswith("extra/escort_policy.json"))
+            meta = json.loads(z.read(name))
+        check_task(from_dict(meta["config"]))

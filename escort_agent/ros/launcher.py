@@ -117,7 +117,7 @@ def build_children(args, policy_path: str) -> list[Child]:
 
 def launch_config(args):
     """The config tree every node of this launch resolves (params file not included)."""
-    from escort_sim.config import SimConfig, parse_set_args, with_overrides
+    from escort_sim.config import SimConfig, check_task, parse_set_args, with_overrides
 
     over: dict = dict(parse_set_args(args.set))
     if args.obstacles is not None:
@@ -128,7 +128,7 @@ def launch_config(args):
         base = _config_from_params_file(args.params_file)
     if args.escorts > base.escorts.max_count and "escorts.max_count" not in over:
         over["escorts.max_count"] = args.escorts
-    return with_overrides(base, over)
+    return check_task(with_overrides(base, over))
 
 
 def _config_from_params_file(path: str):

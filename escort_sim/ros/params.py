@@ -19,7 +19,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
-from escort_sim.config import ConfigError, SimConfig, _suggest, coerce, flatten, leaf_types, with_overrides
+from escort_sim.config import (ConfigError, SimConfig, _suggest, check_task, coerce, flatten, leaf_types,
+                               with_overrides)
 
 MODES = ("lockstep", "realtime")
 
@@ -146,9 +147,10 @@ def validate_node_values(spec: Mapping[str, NodeParam], raw: Mapping[str, Any]) 
 
 
 def build_config(raw: Mapping[str, Any]) -> SimConfig:
-    """Config tree from the (possibly partial) dotted parameter values; errors -> ParamError."""
+    """Config tree from the (possibly partial) dotted parameter values, checked to be a task an
+    episode can succeed at (:func:`escort_sim.config.check_task`); errors -> ParamError."""
     try:
-        return with_overrides(SimConfig(), dict(raw))
+        return check_task(with_overrides(SimConfig(), dict(raw)))
     except ParamError:
         raise
     except ConfigError as exc:
