@@ -10,11 +10,19 @@ kind                 required fields
 episode_start        episode
 episode_end          episode, outcome, success, length, breach_time, return, n_escorts
 escort_joined        escort
-escort_left          escort, reason: shutdown | timeout | liveliness
-escort_refused       escort, reason (free text, e.g. "no free slot")
-command_rejected     escort, reason: nonfinite | clipped | late | stale
+escort_left          escort, reason: shutdown | timeout | ambiguous | replaced
+escort_suspended     escort, reason: timeout | ambiguous (it stays in the world and idles)
+escort_resumed       escort (its owner answers again / its command topic is its own again)
+escort_refused       escort, reason (free text, e.g. "duplicate id 2", "not an escort node (/x)")
+command_rejected     escort, reason: nonfinite | clipped | late | stale | foreign | ambiguous | rate
 step_timeout         missing (list of escort ids whose command did not arrive)
+policy_fault         escort, reason: nonfinite | overspeed, count, consecutive (published by the
+                     escort node on /escort_<k>/events, relayed by the simulator)
 ===================  =============================================================
+
+Repeated events of one kind and reason (``command_rejected``, ``policy_fault``) are thinned:
+:func:`thinned` says which to publish (the first :data:`MAX_EVENTS_PER_REASON`, then every 100th),
+each with the running ``count``.
 
 ``return`` is a Python keyword: pass it as ``**{"return": r}`` or as ``return_=r``.
 """
@@ -35,8 +43,11 @@ ESCORT_LEFT = "escort_left"
 ESCORT_REFUSED = "escort_refused"
 COMMAND_REJECTED = "command_rejected"
 STEP_TIMEOUT = "step_timeout"
+ESCORT_SUSPENDED = "escort_suspended"
+ESCORT_RESUMED = "escort_resumed"
+POLICY_FAULT = "policy_fault"
 EVENT_KINDS = (EPISODE_START, EPISODE_END, ESCORT_JOINED, ESCORT_LEFT, ESCORT_REFUSED,
-               COMMAND_REJECTED, STEP_TIMEOUT)
+               COMMAND_REJECTED, STEP_TIMEOUT, ESCORT_SUSPENDED, ESCORT_RESUMED, POLICY_FAULT)
 
 COMMON_FIELDS = ("kind", "t", "step")
 REQUIRED_FIELDS: dict[str, tuple[str, ...]] = {
@@ -47,14 +58,29 @@ REQUIRED_FIELDS: dict[str, tuple[str, ...]] = {
     ESCORT_REFUSED: ("escort", "reason"),
     COMMAND_REJECTED: ("escort", "reason"),
     STEP_TIMEOUT: ("missing",),
+    ESCORT_SUSPENDED: ("escort", "reason"),
+    ESCORT_RESUMED: ("escort",),
+    POLICY_FAULT: ("escort", "reason", "count", "consecutive"),
 }
 
-LEFT_REASONS = ("shutdown", "timeout", "liveliness")
-REJECT_REASONS = ("nonfinite", "clipped", "late", "stale")
-REASONS: dict[str, tuple[str, ...]] = {ESCORT_LEFT: LEFT_REASONS, COMMAND_REJECTED: REJECT_REASONS}
+LEFT_REASONS = ("shutdown", "timeout", "ambiguous", "replaced")
+SUSPEND_REASONS = ("timeout", "ambiguous")
+REJECT_REASONS = ("nonfinite", "clipped", "late", "stale", "foreign", "ambiguous", "rate")
+POLICY_FAULT_REASONS = ("nonfinite", "overspeed")
+REASONS: dict[str, tuple[str, ...]] = {ESCORT_LEFT: LEFT_REASONS, COMMAND_REJECTED: REJECT_REASONS,
+                                       ESCORT_SUSPENDED: SUSPEND_REASONS, POLICY_FAULT: POLICY_FAULT_REASONS}
+
+MAX_EVENTS_PER_REASON = 20
+"""Events of one kind and reason per escort before they are thinned to every 100th."""
+
+
+def thinned(count: int) -> bool:
+    """Publish the ``count``-th repeated event (1-based)? The first :data:`MAX_EVENTS_PER_REASON`,
+    then every 100th."""
+    return count <= MAX_EVENTS_PER_REASON or count % 100 == 0
 """Kinds whose ``reason`` is restricted to a fixed set (``escort_refused`` takes free text)."""
 
-_INT_FIELDS = ("step", "episode", "escort", "length", "n_escorts")
+_INT_FIELDS = ("step", "episode", "escort", "length", "n_escorts", "count", "consecutive")
 _NUMBER_FIELDS = ("t", "breach_time", "return")
 
 

@@ -105,6 +105,12 @@ def escort_node_name(k: int) -> str:
     return f"{ESCORT_PREFIX}{_check_id(k)}"
 
 
+def escort_node_fqn(k: int) -> str:
+    """``"/escort_<k>/escort_<k>"``: the fully qualified name of escort ``k``'s node, the only
+    node whose command publisher may own id ``k`` (docs/ros.md, ownership)."""
+    return f"{escort_ns(k)}/{escort_node_name(k)}"
+
+
 def base_frame(k: int) -> str:
     """``"escort_<k>/base_link"``: the (world-aligned, escorts have no heading) body frame."""
     return f"{ESCORT_PREFIX}{_check_id(k)}/base_link"

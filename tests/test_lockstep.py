@@ -1,11 +1,9 @@
-"""The lockstep protocol (escort_sim.ros.lockstep) and the join/leave decisions
-(escort_sim.ros.membership) driven directly: no DDS, no rclpy, no clock."""
+"""The lockstep protocol (escort_sim.ros.lockstep) driven directly: no DDS, no rclpy, no clock.
+(The join/leave/ownership decisions: tests/test_membership.py.)"""
 
 from __future__ import annotations
 
 from escort_sim.ros.lockstep import StepArbiter, TickDecision, Verdict
-from escort_sim.ros.membership import (ACTIVE, EVICTED, PENDING, Discovered, Left, Refused, Rejoin,
-                                       Roster)
 
 DT = 200_000_000
 
@@ -104,81 +102,15 @@ def test_remove_completes_a_waiting_step():
     assert not b.remove(0)  # an empty step is not "complete": the idle pace takes over
 
 
-# --------------------------------------------------------------------------- membership
+# --------------------------------------------------------------------------- real-time stamps
 
-def _roster() -> Roster:
-    return Roster(4, join_timeout_s=2.0, escort_timeout_s=0.5)
+def test_realtime_stamps_must_answer_a_recent_published_step():
+    from escort_sim.ros.lockstep import realtime_verdict
 
-
-def test_discover_ready_join_and_clean_leave():
-    r = _roster()
-    assert r.graph({0: {"cmd_vel_stamped": {b"a"}}}, now=0.0) == [Discovered(0)]
-    assert r.get(0).state == PENDING
-    assert r.ready(0, matched=False, now=1.0) == (False, False)
-    assert r.ready(0, matched=True, now=1.1) == (True, False)
-    r.activated(0, now=1.1)
-    assert r.graph({0: {"cmd_vel_stamped": {b"a"}}}, now=1.2) == []
-    assert r.graph({}, now=1.3) == [Left(0, "shutdown", destroy=True)]
-    assert r.left(0, destroy=True) and r.get(0) is None
-
-
-def test_join_timeout_forces_the_join():
-    r = _roster()
-    r.graph({2: {"cmd_vel": {b"x"}}}, now=0.0)
-    assert r.ready(2, matched=False, now=2.01) == (True, True)
-    assert r.ready(2, matched=False, now=2.02) == (True, False)  # once ready, stays ready
-
-
-def test_refused_ids_are_reported_once():
-    r = _roster()
-    assert r.graph({7: {"cmd_vel": {b"x"}}}, now=0.0) == [
-        Refused(7, "id 7 >= escorts.max_count=4", "refusing escort 7: ids must be < escorts.max_count=4")]
-    assert r.graph({7: {"cmd_vel": {b"x"}}}, now=0.1) == []
-    assert r.get(7) is None
-    r.graph({1: {"cmd_vel_stamped": {b"a"}}}, now=0.0)
-    r.activated(1, now=0.0)
-    d = r.graph({1: {"cmd_vel_stamped": {b"a", b"b"}}}, now=0.2)
-    assert [type(x) for x in d] == [Refused] and d[0].reason == "duplicate id 1"
-    assert r.graph({1: {"cmd_vel_stamped": {b"a", b"b"}}}, now=0.3) == []
-
-
-def test_watchdog_evicts_and_the_escort_rejoins():
-    r = _roster()
-    r.graph({0: {"cmd_vel_stamped": {b"a"}}}, now=0.0)
-    r.activated(0, now=0.0)
-    r.triple_sent(0, now=1.0)
-    r.triple_sent(0, now=1.2)  # the oldest unanswered triple counts
-    assert r.watchdog(now=1.4) == []
-    assert r.watchdog(now=1.51) == [Left(0, "timeout", destroy=False)]
-    assert r.left(0, destroy=False, stale_sub_gids={b"s"})
-    assert r.get(0).state == EVICTED and r.get(0).timeouts == 1 and r.get(0).stale_sub_gids == {b"s"}
-    # hung, then alive again: rejoins on its next command
-    assert r.command_received(0, now=2.0) == Rejoin(0, "it is answering again")
-    assert r.get(0).state == PENDING and not r.get(0).ready
-    # or: restarted (a new publisher instance appears while the old one lingers in the graph)
-    r.activated(0, now=2.5)
-    r.left(0, destroy=False)
-    assert r.graph({0: {"cmd_vel_stamped": {b"a"}}}, now=3.0) == []  # only the dead instance
-    assert r.graph({0: {"cmd_vel_stamped": {b"a", b"c"}}}, now=3.1) == [Rejoin(0, "a new instance appeared")]
-    assert r.in_state(PENDING) == [0] and r.in_state(ACTIVE) == []
-
-
-def test_command_clears_the_watchdog():
-    r = _roster()
-    r.graph({0: {"cmd_vel": {b"a"}}}, now=0.0)
-    r.activated(0, now=0.0)
-    r.triple_sent(0, now=1.0)
-    assert r.command_received(0, now=1.3) is None
-    assert r.watchdog(now=5.0) == [] and r.get(0).commands == 1
-
-
-def test_rejections_are_counted_and_thinned():
-    r = _roster()
-    r.graph({0: {"cmd_vel": {b"a"}}}, now=0.0)
-    got = [r.rejected(0, "late") for _ in range(250)]
-    assert [x.count for x in got[:3]] == [1, 2, 3] and r.get(0).rejected == {"late": 250}
-    published = [x.count for x in got if x.publish_event]
-    assert published == list(range(1, 21)) + [100, 200]
-    assert not any(x.warn for x in got)
-    first, second = r.rejected(0, "clipped", warn_once=True), r.rejected(0, "clipped", warn_once=True)
-    assert first.warn and not second.warn and first.publish_event and second.publish_event
+    cur, age = 10 * DT, 5 * DT
+    assert realtime_verdict(cur, cur, None, age) == Verdict.ACCEPT
+    assert realtime_verdict(cur - DT, cur, cur - 2 * DT, age) == Verdict.ACCEPT   # one behind: fine
+    assert realtime_verdict(cur + DT, cur, None, age) == Verdict.STALE            # a future step
+    assert realtime_verdict(cur - 6 * DT, cur, None, age) == Verdict.LATE         # too old
+    assert realtime_verdict(cur - DT, cur, cur - DT, age) == Verdict.LATE         # not newer than applied
+    assert realtime_verdict(2**62, cur, None, age) == Verdict.STALE

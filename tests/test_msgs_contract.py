@@ -406,8 +406,8 @@ def test_event_round_trip():
     assert ev == {"kind": "episode_end", "t": 12.4, "step": 62, "episode": 3, "outcome": "goal",
                   "success": True, "length": 62, "breach_time": 12.5, "return": 0.42,
                   "n_escorts": 3, "extra": [1, 2]}
-    msg = events.make_event_msg("escort_left", t=1.0, step=5, escort=2, reason="liveliness")
-    assert events.parse_event(msg)["reason"] == "liveliness"
+    msg = events.make_event_msg("escort_left", t=1.0, step=5, escort=2, reason="replaced")
+    assert events.parse_event(msg)["reason"] == "replaced"
     assert events.parse_event(events.event_msg(text).data) == ev
     assert events.parse_event(text.encode()) == ev
     for kind, fields in [

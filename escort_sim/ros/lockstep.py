@@ -15,6 +15,10 @@ Matching, per escort ``k`` and the current step (stamp ``cur``):
 * plain (``Twist``): a reply owed from a timed-out step is consumed first (``late``); else the
   step's answer if ``k`` still owes it; else ``stale``.
 
+Real-time mode (no barrier) applies each escort's latest command; a stamped one must answer a
+published step, newer than the last one applied and at most ``max_age_ns`` old
+(:func:`realtime_verdict`).
+
 A step is complete when every escort it was published to has answered; :meth:`tick` re-sends
 an unanswered triple after ``resend_after_s`` x 1, 2, 3 and, after ``step_timeout_s``, times
 the step out (the missing escorts idle; a plain one then owes one late reply). With nobody to
@@ -182,3 +186,15 @@ class StepArbiter:
     def _accept(self, k: int, vx: float, vy: float) -> CommandDecision:
         self._step.replies[k] = (float(vx), float(vy))
         return CommandDecision(Verdict.ACCEPT, complete=self.complete)
+
+
+def realtime_verdict(stamp_ns: int, current_ns: int, last_applied_ns: int | None, max_age_ns: int) -> Verdict:
+    """Real-time mode, a stamped command answering step ``stamp_ns`` while step ``current_ns`` is
+    the latest published: ACCEPT if it is no newer than ``current_ns``, newer than the last one
+    applied for this escort and at most ``max_age_ns`` old; LATE if older; STALE if it names a
+    step not published yet."""
+    if stamp_ns > current_ns:
+        return Verdict.STALE
+    if (last_applied_ns is not None and stamp_ns <= last_applied_ns) or current_ns - stamp_ns > max_age_ns:
+        return Verdict.LATE
+    return Verdict.ACCEPT

@@ -1,28 +1,69 @@
-"""Who is in the team: join/leave decisions of the simulator as plain Python (docs/ros.md).
+"""Who is in the team and who may drive each escort: the simulator's decisions as plain Python
+(docs/ros.md, "Joining, leaving and ownership").
 
-:class:`Roster` keeps one :class:`Member` per escort id and turns observations into decisions:
+:class:`Roster` keeps one :class:`Member` per escort id and turns observations into decisions.
 
-* :meth:`~Roster.graph` -- a snapshot of the ROS graph (per id, the command topics it publishes
-  and the publisher gids on each) -> :class:`Discovered` (a new id: create its publishers),
-  :class:`Refused` (id out of range, or a second publisher for an active id), :class:`Rejoin`
-  (a new instance of an evicted id), :class:`Left` (every command publisher gone: a clean exit);
-* :meth:`~Roster.watchdog` -> :class:`Left` (``timeout``) for an active escort that has left a
-  triple unanswered for ``escort_timeout_s`` (dead or hung);
-* :meth:`~Roster.command_received` -> :class:`Rejoin` when an evicted escort speaks again;
-* :meth:`~Roster.ready` -> whether a pending escort can be added (its topics matched, or
-  ``join_timeout_s`` passed).
+**Ownership.** An id belongs to one *escort node instance*: the command publisher(s) of a node
+named ``/escort_<k>/escort_<k>`` (:func:`escort_msgs_py.topics.escort_node_fqn`) first seen on
+``/escort_<k>/cmd_vel`` or ``cmd_vel_stamped``. A publisher of any other node never owns an id
+(no robot is spawned for it: :class:`Refused`, ``not an escort node``); a second escort node
+instance that appears while the owner is there is refused for as long as it exists
+(``duplicate id``). rclpy 7.1.6 does not tell a subscription callback which publisher sent a
+message (its message info has timestamps and sequence numbers only), so a message is attributed
+by its topic and the graph (:meth:`Roster.command`):
 
-The simulator node (:mod:`escort_sim.ros.sim_node`) reads the graph, carries the decisions out
-(env, publishers, events) and calls :meth:`Roster.activated` / :meth:`Roster.left`.
+* on a command topic the owner does not publish on -> ``foreign`` (rejected);
+* on the owner's topic while the graph shows no other live publisher there -> the owner's;
+* on the owner's topic while another publisher shares it -> nobody can tell whose it is: the
+  escort is *suspended* (``ambiguous``; it stays in the world and idles) until the other
+  publisher is gone, and the messages are rejected as ``ambiguous``.
+
+**Liveness.** :meth:`Roster.watchdog`: an active escort that leaves a triple unanswered for
+``escort_timeout_s`` is suspended (``timeout``: it stays where it is, idles, nobody waits for
+it); one suspended for ``remove_after_s`` more leaves the world (:class:`Left`, ``timeout``).
+The owner speaking again resumes a suspended escort at once, in place (:class:`Resume`), or
+re-adds an evicted one (:class:`Rejoin`, spawned anew). A new escort node instance appearing for
+a suspended or evicted id takes it over (a restart; the old instance is retired). Every command
+publisher of the owner gone from the graph -> :class:`Left` (``shutdown``).
+
+**Rate.** Each member may send ``commands_per_step`` commands per published step
+(:meth:`Roster.new_step` refills); more are rejected as ``rate`` before any other work.
+
+The simulator node (:mod:`escort_sim.ros.sim_node`) reads the graph (:mod:`escort_sim.ros.sim_graph`),
+carries the decisions out (env, publishers, events) and reports back (:meth:`Roster.activated`,
+:meth:`Roster.left`).
 """
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass, field
-from typing import Mapping, Union
+from typing import Iterable, Mapping, Union
 
-PENDING, ACTIVE, EVICTED, REMOVED = "pending", "active", "evicted", "removed"
-"""Member states: pending -> active -> (evicted -> pending -> active ...); removed = gone."""
+from escort_msgs_py.events import thinned
+from escort_msgs_py.topics import escort_node_fqn
+
+PENDING, ACTIVE, SUSPENDED, EVICTED, REMOVED = "pending", "active", "suspended", "evicted", "removed"
+"""Member states: pending -> active <-> suspended -> evicted -> pending ...; removed = gone."""
+
+TIMEOUT, AMBIGUOUS = "timeout", "ambiguous"
+"""Why an escort is suspended."""
+
+COMMANDS_PER_STEP = 8
+"""Default command budget per escort and step: one answer, up to three answers to re-sent triples,
+and slack (``escort-agent`` sends one per triple)."""
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """One publisher on the graph: its gid and the fully qualified name of its node."""
+
+    gid: bytes
+    node: str
+
+
+GraphSnapshot = Mapping[int, Mapping[str, Iterable[Endpoint]]]
+"""escort id -> {command topic (relative) -> its publishers}, ids with at least one publisher."""
 
 
 @dataclass
@@ -31,11 +72,18 @@ class Member:
 
     k: int
     state: str = PENDING
-    known_gids: set = field(default_factory=set)       # command publishers seen for this id
-    stale_sub_gids: set = field(default_factory=set)   # scan subscriptions of a dead instance
+    owner: frozenset = frozenset()            # gids of the owning instance's command publishers
+    owner_topics: frozenset = frozenset()     # the command topics it publishes on
+    retired: set = field(default_factory=set)  # gids of instances it replaced (dead or hung)
+    stale_sub_gids: set = field(default_factory=set)  # scan subscriptions of a replaced instance
     pending_since: float = 0.0
     ready: bool = False
-    first_unanswered: float | None = None  # when its oldest unanswered triple went out
+    warned_unmatched: bool = False
+    first_unanswered: float | None = None     # when its oldest unanswered triple went out
+    suspended_since: float | None = None
+    suspend_reason: str = ""
+    shared: frozenset = frozenset()           # other live publishers on the owner's topic
+    budget: int = COMMANDS_PER_STEP
     last_cmd_wall: float = 0.0
     joined_wall: float = 0.0
     commands: int = 0
@@ -52,27 +100,54 @@ class Discovered:
 @dataclass(frozen=True)
 class Refused:
     k: int
-    reason: str   # for the escort_refused event
-    message: str  # for the log
+    reason: str                # for the escort_refused event
+    message: str               # for the log
+    publishers: tuple = ()     # (node, gid hex) of the refused publishers
 
 
 @dataclass(frozen=True)
 class Rejoin:
     k: int
     why: str
+    new_instance: bool = False  # a restart took over: the old robot (if any) is replaced
 
 
 @dataclass(frozen=True)
 class Left:
     k: int
-    reason: str    # "shutdown" (clean exit) or "timeout" (watchdog)
+    reason: str    # "shutdown" (clean exit), "timeout" (suspended too long)
     destroy: bool  # forget the id (shutdown) or keep it to rejoin (timeout)
 
 
-Decision = Union[Discovered, Refused, Rejoin, Left]
+@dataclass(frozen=True)
+class Suspend:
+    k: int
+    reason: str    # TIMEOUT or AMBIGUOUS
 
-MAX_EVENTS_PER_REASON = 20
-"""command_rejected events per (escort, reason) before they are thinned to every 100th."""
+
+@dataclass(frozen=True)
+class Resume:
+    k: int
+    why: str
+
+
+Decision = Union[Discovered, Refused, Rejoin, Left, Suspend, Resume]
+
+
+class Source(str, enum.Enum):
+    """Whose command a message is (:meth:`Roster.command`)."""
+
+    OWNER = "owner"          # apply it (the arbiter decides which step)
+    PENDING = "pending"      # the owner's, but it is not in the world yet: drop silently
+    FOREIGN = "foreign"      # not the owner's topic, or no owner: reject
+    AMBIGUOUS = "ambiguous"  # the owner's topic is shared: nobody can tell: reject
+    RATE = "rate"            # over the per-step budget: reject
+
+
+@dataclass(frozen=True)
+class CommandCheck:
+    source: Source
+    wake: Resume | Rejoin | None = None  # the owner spoke again after a suspension or eviction
 
 
 @dataclass(frozen=True)
@@ -80,71 +155,128 @@ class Rejection:
     """What to do about the ``count``-th rejected command of one escort for one reason."""
 
     count: int
-    publish_event: bool  # the first MAX_EVENTS_PER_REASON, then every 100th
+    publish_event: bool  # the first MAX_EVENTS_PER_REASON, then every 100th (events.thinned)
     warn: bool           # the first of a kind that is logged once per escort
 
 
-GraphSnapshot = Mapping[int, Mapping[str, set]]
-"""escort id -> {command topic (relative) -> publisher gids}, ids with at least one publisher."""
+def _hex(gid: bytes) -> str:
+    return bytes(gid).hex()
 
 
 class Roster:
-    def __init__(self, max_escorts: int, *, join_timeout_s: float, escort_timeout_s: float) -> None:
+    def __init__(self, max_escorts: int, *, join_timeout_s: float, escort_timeout_s: float,
+                 remove_after_s: float = 2.0, commands_per_step: int = COMMANDS_PER_STEP) -> None:
         self.max_escorts = int(max_escorts)
         self.join_timeout_s = float(join_timeout_s)
         self.escort_timeout_s = float(escort_timeout_s)
+        self.remove_after_s = float(remove_after_s)
+        self.commands_per_step = int(commands_per_step)
         self.members: dict[int, Member] = {}
-        self.refused: dict[int, set] = {}  # id -> gids refused (so each is reported once)
+        self.refused: dict[int, set] = {}       # id -> gids refused (each reported once)
+        self.foreign: dict[int, dict] = {}      # id -> reason -> count, for ids without a member
 
     def get(self, k: int) -> Member | None:
         return self.members.get(k)
 
-    def in_state(self, state: str) -> list[int]:
-        return sorted(k for k, m in self.members.items() if m.state == state)
+    def in_state(self, *states: str) -> list[int]:
+        return sorted(k for k, m in self.members.items() if m.state in states)
 
     # ------------------------------------------------------------------ graph
     def graph(self, seen: GraphSnapshot, now: float) -> list[Decision]:
         """Decisions for one snapshot of the graph (see the module docstring), in id order."""
         out: list[Decision] = []
         for k in sorted(seen):
-            gids = set().union(*seen[k].values())
+            by_topic = {rel: frozenset(eps) for rel, eps in seen[k].items()}
+            eps = frozenset().union(*by_topic.values())
+            refused = self.refused.setdefault(k, set())
+            refused &= {ep.gid for ep in eps}  # forget publishers that are gone
             if k >= self.max_escorts:
-                new = gids - self.refused.get(k, set())
+                new = sorted({ep for ep in eps if ep.gid not in refused}, key=lambda ep: ep.gid)
                 if new:
-                    self.refused.setdefault(k, set()).update(new)
+                    refused.update(ep.gid for ep in new)
                     out.append(Refused(k, f"id {k} >= escorts.max_count={self.max_escorts}",
-                                       f"refusing escort {k}: ids must be < escorts.max_count={self.max_escorts}"))
+                                       f"refusing escort {k}: ids must be < escorts.max_count={self.max_escorts}",
+                                       tuple((ep.node, _hex(ep.gid)) for ep in new)))
                 continue
+            fqn = escort_node_fqn(k)
+            foreign = sorted({ep for ep in eps if ep.node != fqn and ep.gid not in refused}, key=lambda ep: ep.gid)
+            for ep in foreign:
+                refused.add(ep.gid)
+                out.append(Refused(k, f"not an escort node ({ep.node})",
+                                   f"refusing the publisher of node {ep.node} on escort {k}'s command topics: "
+                                   f"only the escort node {fqn} may drive escort {k}; its commands are rejected",
+                                   ((ep.node, _hex(ep.gid)),)))
             m = self.members.get(k)
+            if m is not None:
+                m.retired &= {ep.gid for ep in eps}
+            retired = m.retired if m is not None else set()
+            candidates = {ep.gid for ep in eps if ep.node == fqn} - refused - retired
+            topics_of = {gid: frozenset(rel for rel, e in by_topic.items() if gid in {x.gid for x in e})
+                         for gid in candidates}
             if m is None:
-                self.members[k] = m = Member(k=k, known_gids=set(gids), pending_since=now)
-                out.append(Discovered(k))
-            elif m.state == EVICTED and gids - m.known_gids:
+                if candidates:
+                    self.members[k] = self._new_member(k, candidates, topics_of, now)
+                    out.append(Discovered(k))
+                continue
+            extra = candidates - m.owner
+            if extra and m.state in (SUSPENDED, EVICTED) and m.suspend_reason != AMBIGUOUS:
+                # a new instance for a silent id: a restart takes it over
+                m.retired |= set(m.owner)
+                self._own(m, extra, topics_of)
                 self._rejoin(m, now)
-                out.append(Rejoin(k, "a new instance appeared"))
-            elif m.state == ACTIVE:
-                extra = gids - m.known_gids - self.refused.get(k, set())
-                if extra and len(gids) > 1:
-                    self.refused.setdefault(k, set()).update(extra)
-                    out.append(Refused(k, f"duplicate id {k}",
-                                       f"a second node publishes commands for escort {k}; refusing it "
-                                       f"(duplicate id)"))
-            m.known_gids |= gids
+                out.append(Rejoin(k, "a new instance appeared", new_instance=True))
+            elif extra:
+                refused.update(extra)
+                out.append(Refused(k, f"duplicate id {k}",
+                                   f"a second escort node instance publishes commands for escort {k}; "
+                                   f"refusing it (duplicate id): run each id once",
+                                   tuple((fqn, _hex(g)) for g in sorted(extra))))
+            present = {ep.gid for ep in eps}
+            if not m.owner & present:
+                out.append(Left(k, "shutdown", destroy=True))
+                continue
+            live_others = frozenset(ep.gid for rel in m.owner_topics for ep in by_topic.get(rel, ())
+                                    if ep.gid not in m.owner and ep.gid not in m.retired)
+            out += self._ambiguity(m, live_others, now)
         for k in sorted(self.members):
             if k not in seen:  # every command publisher of k is gone: clean exit
                 out.append(Left(k, "shutdown", destroy=True))
         return out
 
+    def _new_member(self, k: int, gids: set, topics_of: dict, now: float) -> Member:
+        m = Member(k=k, pending_since=now, budget=self.commands_per_step)
+        self._own(m, gids, topics_of)
+        return m
+
+    @staticmethod
+    def _own(m: Member, gids: set, topics_of: dict) -> None:
+        m.owner = frozenset(gids)
+        m.owner_topics = frozenset().union(*(topics_of[g] for g in gids))
+        m.shared = frozenset()
+
+    def _ambiguity(self, m: Member, live_others: frozenset, now: float) -> list[Decision]:
+        m.shared = live_others
+        if live_others and m.state == ACTIVE:
+            self._suspend(m, AMBIGUOUS, now)
+            return [Suspend(m.k, AMBIGUOUS)]
+        if not live_others and m.state == SUSPENDED and m.suspend_reason == AMBIGUOUS:
+            return [self._resume(m, "the other publisher on its command topic is gone")]
+        return []
+
     # ------------------------------------------------------------------ liveness
-    def watchdog(self, now: float) -> list[Left]:
-        """Active escorts silent for ``escort_timeout_s`` with a triple to answer."""
-        out = []
+    def watchdog(self, now: float) -> list[Decision]:
+        """Suspend active escorts silent for ``escort_timeout_s`` with a triple to answer; remove
+        escorts suspended for ``remove_after_s``."""
+        out: list[Decision] = []
         for k in sorted(self.members):
             m = self.members[k]
             if m.state == ACTIVE and m.first_unanswered is not None \
                     and now - m.first_unanswered > self.escort_timeout_s:
                 m.timeouts += 1
-                out.append(Left(k, "timeout", destroy=False))
+                self._suspend(m, TIMEOUT, now)
+                out.append(Suspend(k, TIMEOUT))
+            elif m.state == SUSPENDED and now - m.suspended_since > self.remove_after_s:
+                out.append(Left(k, m.suspend_reason, destroy=False))
         return out
 
     def triple_sent(self, k: int, now: float) -> None:
@@ -152,62 +284,109 @@ class Roster:
         if m.first_unanswered is None:
             m.first_unanswered = now
 
-    def command_received(self, k: int, now: float) -> Rejoin | None:
-        """Escort ``k`` sent a command (any kind); an evicted one rejoins."""
-        m = self.members[k]
+    def new_step(self) -> None:
+        """A step was published: refill every member's command budget."""
+        for m in self.members.values():
+            m.budget = self.commands_per_step
+
+    def command(self, k: int, topic: str, now: float) -> CommandCheck:
+        """A command for escort ``k`` arrived on relative command topic ``topic``: whose is it?
+        Counts it against the owner's budget; the owner speaking again wakes a suspended
+        (:class:`Resume`) or evicted (:class:`Rejoin`) escort."""
+        m = self.members.get(k)
+        if m is None or topic not in m.owner_topics:
+            return CommandCheck(Source.FOREIGN)
+        if m.shared:
+            return CommandCheck(Source.AMBIGUOUS)
+        if m.budget <= 0:
+            return CommandCheck(Source.RATE)
+        m.budget -= 1
         m.last_cmd_wall = now
         m.first_unanswered = None
         m.commands += 1
+        if m.state == SUSPENDED:
+            return CommandCheck(Source.OWNER, self._resume(m, "it is answering again"))
         if m.state == EVICTED:
             self._rejoin(m, now)
-            return Rejoin(k, "it is answering again")
-        return None
+            m.ready = True  # the same instance: its scan subscriptions never went away
+            return CommandCheck(Source.PENDING, Rejoin(k, "it is answering again"))
+        if m.state == PENDING:
+            return CommandCheck(Source.PENDING)
+        return CommandCheck(Source.OWNER)
 
     def rejected(self, k: int, reason: str, *, warn_once: bool = False) -> Rejection:
-        """Count a rejected (or sanitized) command of escort ``k``; ``warn_once``: the reason is
-        logged as a warning the first time only."""
-        m = self.members[k]
-        n = m.rejected[reason] = m.rejected.get(reason, 0) + 1
-        warn = warn_once and reason not in m.warned
-        if warn:
+        """Count a rejected (or sanitized) command for escort ``k`` (member or not); ``warn_once``:
+        the reason is logged as a warning the first time only."""
+        m = self.members.get(k)
+        counts = m.rejected if m is not None else self.foreign.setdefault(k, {})
+        n = counts[reason] = counts.get(reason, 0) + 1
+        warn = False
+        if warn_once and m is not None and reason not in m.warned:
             m.warned.add(reason)
-        return Rejection(n, n <= MAX_EVENTS_PER_REASON or n % 100 == 0, warn)
+            warn = True
+        return Rejection(n, thinned(n), warn)
 
     # ------------------------------------------------------------------ joining
     def ready(self, k: int, matched: bool, now: float) -> tuple[bool, bool]:
-        """``(ready, forced)``: a pending escort is ready once its topics have ``matched``, or
-        when ``join_timeout_s`` has passed since it was discovered (``forced``)."""
+        """``(ready, warn)``: a pending escort is ready once its topics have ``matched`` (its
+        command publisher is seen and its scan subscriptions match ours); ``warn`` once when that
+        has not happened within ``join_timeout_s`` (it keeps waiting: nothing is spawned for a
+        node that does not listen to its scans)."""
         m = self.members[k]
         if m.ready:
             return True, False
         if matched:
             m.ready = True
             return True, False
-        if now - m.pending_since > self.join_timeout_s:
-            m.ready = True
-            return True, True
+        if now - m.pending_since > self.join_timeout_s and not m.warned_unmatched:
+            m.warned_unmatched = True
+            return False, True
         return False, False
 
     def activated(self, k: int, now: float) -> None:
         m = self.members[k]
         m.state = ACTIVE
         m.first_unanswered = None
+        m.suspended_since = None
+        m.suspend_reason = ""
         m.joined_wall = now
+        m.stale_sub_gids = set()
 
-    def left(self, k: int, *, destroy: bool, stale_sub_gids: set | None = None) -> bool:
-        """Record that ``k`` left; returns whether it was active (in the world)."""
+    def left(self, k: int, *, destroy: bool) -> bool:
+        """Record that ``k`` left the world; returns whether its robot was in it."""
         m = self.members[k]
-        was_active = m.state == ACTIVE
+        in_world = m.state in (ACTIVE, SUSPENDED)
         m.ready = False
         if destroy:
             m.state = REMOVED
             del self.members[k]
+            # a replaced instance may still linger in the graph (a SIGKILLed process, ~20 s): it
+            # must not be mistaken for a new escort once the member is gone
+            self.refused.setdefault(k, set()).update(m.retired)
         else:
             m.state = EVICTED
-            m.stale_sub_gids |= set(stale_sub_gids or ())
-        return was_active
+        return in_world
+
+    def retire_subscriptions(self, k: int, gids: Iterable[bytes]) -> None:
+        """The scan subscriptions of the instance a restart replaced: the new one must bring fresh ones."""
+        self.members[k].stale_sub_gids |= set(gids)
+
+    def _suspend(self, m: Member, reason: str, now: float) -> None:
+        m.state = SUSPENDED
+        m.suspend_reason = reason
+        m.suspended_since = now
+
+    def _resume(self, m: Member, why: str) -> Resume:
+        m.state = ACTIVE
+        m.suspend_reason = ""
+        m.suspended_since = None
+        m.first_unanswered = None
+        return Resume(m.k, why)
 
     def _rejoin(self, m: Member, now: float) -> None:
         m.state = PENDING
         m.ready = False
+        m.warned_unmatched = False
         m.pending_since = now
+        m.suspended_since = None
+        m.suspend_reason = ""

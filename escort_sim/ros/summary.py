@@ -5,21 +5,19 @@ from __future__ import annotations
 
 import json
 import sys
-from typing import IO, Any, Iterable, Mapping, Sequence
-
-import numpy as np
+from typing import IO, Any, Mapping, Sequence
 
 from escort_sim.metrics import EpisodeRecord, summarize, summary_table
+from escort_sim.ros.latency import LatencyHistogram
 
 SUMMARY_BEGIN = "=== escort-sim summary ==="
 SUMMARY_END = "=== end of summary ==="
 
 
 def build_summary(records: Sequence[EpisodeRecord], *, steps: int, step_timeouts: int, resends: int,
-                  stop_reason: str, wall_s: float, run_s: float, latencies_ns: Iterable[int],
+                  stop_reason: str, wall_s: float, run_s: float, latency: LatencyHistogram,
                   rejected: Mapping[int, Mapping[str, int]], env_rejected_actions: int) -> dict[str, Any]:
-    """The JSON-ready summary of a run (``latencies_ns``: scan -> command, per accepted answer)."""
-    lat = np.array(list(latencies_ns), np.float64) / 1e6
+    """The JSON-ready summary of a run (``latency``: scan -> command, per accepted answer)."""
     return {
         "stats": summarize(records),
         "episodes": [r.to_dict() for r in records],
@@ -29,9 +27,7 @@ def build_summary(records: Sequence[EpisodeRecord], *, steps: int, step_timeouts
         "stop_reason": stop_reason,
         "wall_s": wall_s,
         "run_s": run_s,
-        "latency_ms": ({"n": int(lat.size), "p50": float(np.percentile(lat, 50)),
-                        "p99": float(np.percentile(lat, 99)), "max": float(lat.max())}
-                       if lat.size else {"n": 0}),
+        "latency_ms": latency.summary_ms(),
         "rejected": {k: dict(v) for k, v in rejected.items() if v},
         "env_rejected_actions": int(env_rejected_actions),
     }
