@@ -113,6 +113,14 @@ Exactly the subscription ``rclpy.time_source.TimeSource`` creates for ``use_sim_
 only the newest time matters.  Nodes must not rely on /clock for lockstep (best effort may
 drop, and ``now()`` is 0 until the first /clock arrives): the scan stamps carry the step."""
 
+TF_QOS = _profile(100, ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE)
+"""``/tf``: RELIABLE, KEEP_LAST 100, VOLATILE -- tf2_ros's TransformBroadcaster/Listener default."""
+
+TF_STATIC_QOS = _profile(1, ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL)
+"""``/tf_static``: RELIABLE, KEEP_LAST 1, TRANSIENT_LOCAL -- tf2_ros's static broadcaster/listener
+default; one message holds every static transform (a later one replaces it), and a late
+subscriber or recording still gets it."""
+
 TOPIC_QOS = {
     topics.SCAN_ESCORTS: SCAN_QOS,
     topics.SCAN_PAYLOAD: SCAN_QOS,
@@ -120,11 +128,14 @@ TOPIC_QOS = {
     topics.ODOM: ODOM_QOS,
     topics.CMD_VEL: CMD_QOS,
     topics.CMD_VEL_STAMPED: CMD_QOS,
+    topics.ESCORT_EVENTS: EVENTS_QOS,
     topics.PAYLOAD_ODOM: ODOM_QOS,
     topics.OBSTACLES: OBSTACLES_QOS,
     topics.MARKERS: MARKERS_QOS,
     topics.EVENTS: EVENTS_QOS,
     topics.CLOCK: CLOCK_QOS,
+    topics.TF: TF_QOS,
+    topics.TF_STATIC: TF_STATIC_QOS,
 }
 """Relative escort topic or global topic -> the profile its publisher offers."""
 

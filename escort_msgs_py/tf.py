@@ -15,8 +15,9 @@ truth, hence ``map -> odom`` is the identity.
 ``tf2_msgs`` has no PyPI wheel: ``./setup.sh`` builds it from ``ros_ws/interfaces/tf2_msgs``
 (the upstream definition; the type hash equals the official Jazzy one, ``tests/test_tf.py``).
 
-The topic names, frame id and QoS profiles below belong in :mod:`escort_msgs_py.topics` and
-:mod:`escort_msgs_py.qos`; they live here until the simulator node publishes /tf.
+Topic names and the frame id are in :mod:`escort_msgs_py.topics` (``TF``, ``TF_STATIC``,
+``ODOM_FRAME``, ``TF_MESSAGE``), the QoS profiles in :mod:`escort_msgs_py.qos` (``TF_QOS``,
+``TF_STATIC_QOS``); the simulator's :class:`escort_sim.ros.sim_publisher.SimPublisher` publishes them.
 """
 
 from __future__ import annotations
@@ -26,7 +27,6 @@ from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import TransformStamped
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 
 try:
     from tf2_msgs.msg import TFMessage
@@ -37,23 +37,9 @@ except ImportError as _exc:  # pragma: no cover - only without ./setup.sh
 from escort_msgs_py import topics
 from escort_msgs_py.convert import _stamp, nanoseconds_from_stamp
 
-TF_TOPIC = "/tf"
-TF_STATIC_TOPIC = "/tf_static"
-TF_MESSAGE_TYPE = "tf2_msgs/msg/TFMessage"
-TF_TOPIC_TYPES = {TF_TOPIC: TF_MESSAGE_TYPE, TF_STATIC_TOPIC: TF_MESSAGE_TYPE}
-ODOM_FRAME = "odom"
 TF_MESSAGE_TYPE_HASH = "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087"
 """The official ROS 2 Jazzy type hash of tf2_msgs/msg/TFMessage (what RViz, Foxglove and every
 Jazzy tf2 node expect in discovery and in MCAP ``topic_type_hash``)."""
-
-TF_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                    durability=DurabilityPolicy.VOLATILE, liveliness=LivelinessPolicy.AUTOMATIC)
-"""``/tf``: RELIABLE, KEEP_LAST 100, VOLATILE -- tf2_ros's TransformBroadcaster/Listener default."""
-
-TF_STATIC_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.TRANSIENT_LOCAL, liveliness=LivelinessPolicy.AUTOMATIC)
-"""``/tf_static``: RELIABLE, KEEP_LAST 1, TRANSIENT_LOCAL -- tf2_ros's static broadcaster/listener
-default; publish one message holding every static transform (a later one replaces it)."""
 
 
 @dataclass(frozen=True)
@@ -80,7 +66,7 @@ def _planar(parent: str, child: str, x: float, y: float, stamp) -> TransformStam
 
 def static_transforms_message(stamp: Any = 0.0) -> TFMessage:
     """The ``/tf_static`` message: ``map -> odom``, identity (ground-truth odometry)."""
-    return TFMessage(transforms=[_planar(topics.MAP_FRAME, ODOM_FRAME, 0.0, 0.0, _stamp(stamp))])
+    return TFMessage(transforms=[_planar(topics.MAP_FRAME, topics.ODOM_FRAME, 0.0, 0.0, _stamp(stamp))])
 
 
 def _finite_xy(a: Any, shape: tuple[int, ...], what: str) -> np.ndarray:
@@ -111,8 +97,8 @@ def transforms_message(stamp: Any, escort_pos: Any, active: Any, payload_pos: An
     _finite_xy(pos[slots], (len(slots), 2), "escort_pos of the active slots")
     px, py = _finite_xy(payload_pos, (2,), "payload_pos")
     t = _stamp(stamp)
-    out = [_planar(ODOM_FRAME, topics.base_frame(int(k)), float(pos[k, 0]), float(pos[k, 1]), t) for k in slots]
-    out.append(_planar(ODOM_FRAME, topics.PAYLOAD_FRAME, float(px), float(py), t))
+    out = [_planar(topics.ODOM_FRAME, topics.base_frame(int(k)), float(pos[k, 0]), float(pos[k, 1]), t) for k in slots]
+    out.append(_planar(topics.ODOM_FRAME, topics.PAYLOAD_FRAME, float(px), float(py), t))
     return TFMessage(transforms=out)
 
 
@@ -135,7 +121,7 @@ def positions_from_message(msg: TFMessage, max_count: int) -> tuple[np.ndarray, 
     active = np.zeros(max_count, bool)
     payload = None
     for child, ft in decode(msg).items():
-        if ft.parent != ODOM_FRAME:
+        if ft.parent != topics.ODOM_FRAME:
             continue
         xy = np.asarray(ft.translation[:2], np.float32)
         if child == topics.PAYLOAD_FRAME:

@@ -14,11 +14,13 @@ topic                            type                                publisher -
 /escort_<k>/odom                 nav_msgs/msg/Odometry               sim -> tools
 /escort_<k>/cmd_vel              geometry_msgs/msg/Twist             escort k -> sim
 /escort_<k>/cmd_vel_stamped      geometry_msgs/msg/TwistStamped      escort k -> sim (lockstep)
+/escort_<k>/events               std_msgs/msg/String (one JSON obj)  escort k -> sim (relayed)
 /payload/odom                    nav_msgs/msg/Odometry               sim -> tools
 /obstacles                       geometry_msgs/msg/PoseArray         sim -> tools
 /escort_sim/markers              visualization_msgs/msg/MarkerArray  sim -> RViz / Foxglove
 /escort_sim/events               std_msgs/msg/String (one JSON obj)  sim -> tools
 /clock                           rosgraph_msgs/msg/Clock             sim -> everyone
+/tf, /tf_static                  tf2_msgs/msg/TFMessage              sim -> RViz / Foxglove
 ===============================  ==================================  ==========================
 
 The three scans of one step carry the same ``header.stamp``; a ``cmd_vel_stamped`` answer echoes
@@ -47,8 +49,10 @@ CMD_VEL = "cmd_vel"
 """geometry_msgs/Twist, world-frame (vx, vy) in m/s; applied at the next step."""
 CMD_VEL_STAMPED = "cmd_vel_stamped"
 """geometry_msgs/TwistStamped whose header.stamp echoes the stamp of the scan triple it answers."""
+ESCORT_EVENTS = "events"
+"""std_msgs/String events of the escort node itself (``policy_fault``); the sim relays them."""
 
-ESCORT_RELATIVE_TOPICS = SCAN_TOPICS + (ODOM, CMD_VEL, CMD_VEL_STAMPED)
+ESCORT_RELATIVE_TOPICS = SCAN_TOPICS + (ODOM, CMD_VEL, CMD_VEL_STAMPED, ESCORT_EVENTS)
 ESCORT_PUBLISHED = (CMD_VEL, CMD_VEL_STAMPED)
 """Relative topics the escort node publishes (the sim subscribes)."""
 SIM_PUBLISHED_PER_ESCORT = SCAN_TOPICS + (ODOM,)
@@ -61,11 +65,17 @@ OBSTACLES = "/obstacles"
 MARKERS = "/escort_sim/markers"
 EVENTS = "/escort_sim/events"
 CLOCK = "/clock"
-GLOBAL_TOPICS = (PAYLOAD_ODOM, OBSTACLES, MARKERS, EVENTS, CLOCK)
+TF = "/tf"
+"""``odom -> escort_<k>/base_link`` and ``odom -> payload/base_link`` every step (escort_msgs_py.tf)."""
+TF_STATIC = "/tf_static"
+"""``map -> odom`` (identity: the odometry is ground truth), once, transient local."""
+GLOBAL_TOPICS = (PAYLOAD_ODOM, OBSTACLES, MARKERS, EVENTS, CLOCK, TF, TF_STATIC)
 
 # ----------------------------------------------------------------------------- frames and nodes
 
 MAP_FRAME = "map"
+ODOM_FRAME = "odom"
+"""REP 105: the odometry frame, parent of every body frame (``map -> odom`` is static)."""
 PAYLOAD_FRAME = "payload/base_link"
 SIM_NODE_NAME = "escort_sim"
 
@@ -149,6 +159,7 @@ POSE_ARRAY = "geometry_msgs/msg/PoseArray"
 MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
 STRING = "std_msgs/msg/String"
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 
 ESCORT_TOPIC_TYPES = {
     SCAN_ESCORTS: LASER_SCAN,
@@ -157,6 +168,7 @@ ESCORT_TOPIC_TYPES = {
     ODOM: ODOMETRY,
     CMD_VEL: TWIST,
     CMD_VEL_STAMPED: TWIST_STAMPED,
+    ESCORT_EVENTS: STRING,
 }
 """Relative escort topic -> ROS type name."""
 
@@ -166,6 +178,8 @@ GLOBAL_TOPIC_TYPES = {
     MARKERS: MARKER_ARRAY,
     EVENTS: STRING,
     CLOCK: CLOCK_TYPE,
+    TF: TF_MESSAGE,
+    TF_STATIC: TF_MESSAGE,
 }
 
 ESCORT_ID_WILDCARD = "*"

@@ -231,7 +231,7 @@ def test_escort_eval_runs_a_policy_file_and_rejects_a_bad_one(tmp_path, capsys):
     path = tmp_path / "p.pt"
     export_untrained(path, SimConfig())
     argv = ["--controller", str(path), "--escorts", "2", "--obstacles", "5", "--episodes", "2",
-            "--json", "--no-progress", "--set", "episode.max_steps=20"]
+            "--json", "--no-progress", "--set", "episode.max_steps=20", "--set", "payload.goal_distance=1.0"]
     assert eval_cli.main(argv) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["controller"]["name"] == "policy" and out["controller"]["path"] == str(path)

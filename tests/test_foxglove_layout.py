@@ -39,7 +39,7 @@ def _script_outputs() -> set[str]:
 
 
 def _is_known(topic: str) -> bool:
-    return topics.topic_type(topic) is not None or topic in tf.TF_TOPIC_TYPES or topic in _script_outputs()
+    return topics.topic_type(topic) is not None or topic in topics.GLOBAL_TOPIC_TYPES or topic in _script_outputs()
 
 
 def _topic_of_path(path: str) -> str:

@@ -106,6 +106,17 @@ def test_duplicate_id_is_refused_for_real():
     assert r.graph({0: {ST: [esc(0, b"c")]}}, now=2.2) == [] and r.get(0) is None
 
 
+def test_an_endpoint_whose_node_is_unknown_is_not_refused_yet():
+    """A node being destroyed (or created) shows its endpoints with an unknown node for a moment:
+    not refused as foreign, but it does share the topic."""
+    r = _roster()
+    _active(r)
+    d = r.graph({0: {ST: [esc(0, b"a"), Endpoint(b"z", "")]}}, now=1.0)
+    assert d == [Suspend(0, AMBIGUOUS)]
+    assert [type(x) for x in r.graph({0: {ST: [esc(0, b"a")]}}, now=1.1)] == [Resume]
+    assert r.refused.get(0, set()) == set()
+
+
 def test_watchdog_suspends_in_place_and_the_owner_resumes():
     r = _roster()
     _active(r)
@@ -147,8 +158,6 @@ def test_a_restart_takes_over_a_silent_id():
     assert d == [Rejoin(0, "a new instance appeared", new_instance=True)]
     m = r.get(0)
     assert m.owner == {b"n"} and m.retired == {b"a"} and m.state == PENDING and not m.shared
-    r.retire_subscriptions(0, {b"s_old"})
-    assert m.stale_sub_gids == {b"s_old"}
     r.ready(0, matched=True, now=2.6)
     r.activated(0, now=2.6)
     assert r.graph({0: {ST: [esc(0, b"a"), esc(0, b"n")]}}, now=2.7) == []  # not ambiguous

@@ -24,8 +24,14 @@ from rclpy.parameter import Parameter  # noqa: E402
 from escort_msgs_py import convert, events, qos, topics  # noqa: E402
 from escort_sim.config import SimConfig  # noqa: E402
 
-# A small world that still exercises everything: 20 obstacles, short episodes.
-BASE = {"obstacles.count": 20, "episode.max_steps": 60}
+# A small world that still exercises everything: 20 obstacles, short episodes (the goal 2.5 m
+# away, reached after 50 of the 60 steps: a world where every episode times out is refused).
+BASE = {"obstacles.count": 20, "episode.max_steps": 60, "payload.goal_distance": 2.5}
+
+
+def short(steps: int) -> dict:
+    """Episodes of at most ``steps`` steps whose goal is reachable in them."""
+    return {"episode.max_steps": steps, "payload.goal_distance": steps * 0.25 * 0.2}
 
 
 def _cfg(**extra) -> SimConfig:
@@ -283,7 +289,8 @@ def test_graph_isolation(harness, policy):
         subs = {n for n, _ in sim.get_subscriber_names_and_types_by_node(a.get_name(), a.get_namespace())}
         pubs = {n for n, _ in sim.get_publisher_names_and_types_by_node(a.get_name(), a.get_namespace())}
         assert subs - infra == {topics.escort_topic(k, rel) for rel in topics.SCAN_TOPICS}, subs
-        assert pubs - infra == {topics.escort_topic(k, topics.CMD_VEL_STAMPED if a.stamped else topics.CMD_VEL)}
+        assert pubs - infra == {topics.escort_topic(k, topics.CMD_VEL_STAMPED if a.stamped else topics.CMD_VEL),
+                                topics.escort_topic(k, topics.ESCORT_EVENTS)}
         assert (subs | pubs) - infra <= own
         for other in range(3):
             if other != k:
@@ -367,36 +374,51 @@ def test_stamped_late_and_stale_answers_rejected(harness):
 # ====================================================================== join / leave
 
 
-def test_hung_escort_removed_by_watchdog_and_rejoins(harness, policy):
+def test_hung_escort_is_suspended_in_place_and_resumes(harness, policy):
+    """A hung escort (SIGSTOP) is suspended after escort_timeout: it stays where it is and idles,
+    the others go on; its next command resumes it at once, in place (no respawn). Suspended for
+    longer than escort_remove_timeout it leaves the world and rejoins, spawned anew, when it answers."""
     state = {"hung": False}
-    sim = make_sim(harness, wait_for_escorts=2, escort_timeout=0.4, step_timeout=2.0)
+    sim = make_sim(harness, wait_for_escorts=2, escort_timeout=0.4, step_timeout=0.3, escort_remove_timeout=1.5)
     make_agent(harness, 0, policy)
-    fake = FakeEscort(harness, 1, lambda n, st: None if state["hung"] else (0.0, 0.0))
+    fake = FakeEscort(harness, 1, lambda n, st: None if state["hung"] else (0.3, 0.0))
     assert spin_until(harness.ex, lambda: sim.started and sim.steps >= 10, 30.0)
-    episode = int(sim.env.episode_ids[0])
     state["hung"] = True
     t0 = time.monotonic()
-    assert spin_until(harness.ex, lambda: not sim.env.active[0, 1], 3.0)
-    dt_left = time.monotonic() - t0
-    assert dt_left < 1.0, f"hung escort removed after {dt_left:.2f} s"
-    left = [e for e in sim.event_log if e["kind"] == events.ESCORT_LEFT]
-    assert left and left[-1]["escort"] == 1 and left[-1]["reason"] == "timeout"
+    assert spin_until(harness.ex, lambda: sim.roster.get(1).state == "suspended", 3.0)
+    assert time.monotonic() - t0 < 1.0
+    sus = [e for e in sim.event_log if e["kind"] == events.ESCORT_SUSPENDED]
+    assert sus and sus[-1]["escort"] == 1 and sus[-1]["reason"] == "timeout"
+    pos = sim.env.state.escort_pos[0, 1].copy()
     steps = sim.steps
     assert spin_until(harness.ex, lambda: sim.steps >= steps + 10, 10.0), "the others did not go on"
-    assert sim.env.active[0, 0]
-    if int(sim.env.episode_ids[0]) == episode:
-        assert not [e for e in sim.event_log if e["kind"] == events.EPISODE_END]
-    # it comes back to life: its next answer makes it rejoin (a fresh spawn)
-    assert sim.links[1].state == "evicted"
+    assert sim.env.active[0, 1] and sim.env.active[0, 0]              # still in the world ...
+    assert np.allclose(sim.env.state.escort_pos[0, 1], pos, atol=1e-6)  # ... standing still
+    # alive again: its next command resumes it, where it was
+    state["hung"] = False
+    fake.pub.publish(convert.make_twist(0.0, 0.0))
+    assert spin_until(harness.ex, lambda: sim.roster.get(1).state == "active", 2.0)
+    assert [e["escort"] for e in sim.event_log if e["kind"] == events.ESCORT_RESUMED] == [1]
+    assert np.allclose(sim.env.state.escort_pos[0, 1], pos, atol=1e-6)
+    n = fake.n
+    assert spin_until(harness.ex, lambda: fake.n >= n + 5, 5.0)  # it gets triples and answers again
+    assert len([e for e in sim.event_log if e["kind"] == events.ESCORT_JOINED and e["escort"] == 1]) == 1
+    assert not [e for e in sim.event_log if e["kind"] == events.ESCORT_LEFT]
+    # hung for longer than escort_timeout + escort_remove_timeout: it leaves the world ...
+    state["hung"] = True
+    assert spin_until(harness.ex, lambda: not sim.env.active[0, 1], 5.0)
+    left = [e for e in sim.event_log if e["kind"] == events.ESCORT_LEFT]
+    assert left[-1]["escort"] == 1 and left[-1]["reason"] == "timeout" and sim.links[1].state == "evicted"
+    # ... and rejoins, spawned anew, when it answers again
     state["hung"] = False
     fake.pub.publish(convert.make_twist(0.0, 0.0))
     assert spin_until(harness.ex, lambda: bool(sim.env.active[0, 1]), 3.0)
-    joined = [e for e in sim.event_log if e["kind"] == events.ESCORT_JOINED and e["escort"] == 1]
-    assert len(joined) == 2
+    assert len([e for e in sim.event_log if e["kind"] == events.ESCORT_JOINED and e["escort"] == 1]) == 2
 
 
 def test_clean_leave_and_join_mid_episode(harness, policy):
     sim = make_sim(harness, wait_for_escorts=1, escort_timeout=5.0, **{"episode.max_steps": 400,
+                                                                       "payload.goal_distance": 20.0,
                                                                        "obstacles.count": 0})
     make_agent(harness, 0, policy)
     assert spin_until(harness.ex, lambda: sim.started and sim.steps >= 3, 30.0)
@@ -439,7 +461,7 @@ def test_realtime_mode_applies_latest_command(harness, policy):
 
 
 def test_events_are_valid_json(harness, policy):
-    sim = make_sim(harness, episodes=1, wait_for_escorts=1, **{"episode.max_steps": 10})
+    sim = make_sim(harness, episodes=1, wait_for_escorts=1, **short(10))
     make_agent(harness, 0, policy)
     tap = StateTap(harness, escorts=[0])
     assert spin_until(harness.ex, lambda: sim.finished, 30.0)
@@ -457,7 +479,7 @@ def test_record_parameter_writes_every_step(harness, policy, tmp_path):
     from escort_sim.ros.mcap_reader import open_recording
 
     path = tmp_path / "run.mcap"
-    sim = make_sim(harness, episodes=1, wait_for_escorts=2, record=str(path), **{"episode.max_steps": 15})
+    sim = make_sim(harness, episodes=1, wait_for_escorts=2, record=str(path), **short(15))
     for k in range(2):
         make_agent(harness, k, policy)
     assert spin_until(harness.ex, lambda: sim.finished, 30.0)
@@ -477,13 +499,113 @@ def test_record_parameter_writes_every_step(harness, policy, tmp_path):
 
 
 def test_duplicate_id_refused(harness, policy):
-    sim = make_sim(harness, wait_for_escorts=1, escort_timeout=5.0)
+    """A second escort node instance with a taken id is refused for real: none of its commands
+    drive the escort (while it shares the owner's topic nobody can tell whose a message is, so
+    the escort is suspended in place); it resumes, same position, when the duplicate is gone."""
+    sim = make_sim(harness, wait_for_escorts=1, escort_timeout=5.0, step_timeout=2.0)
     make_agent(harness, 0, policy)
     assert spin_until(harness.ex, lambda: sim.started and sim.steps >= 3, 30.0)
-    FakeEscort(harness, 0, lambda n, st: (3.0, 0.0), stamped=True)  # a second node claiming id 0
+    dup = FakeEscort(harness, 0, lambda n, st: (3.0, 0.0), stamped=True)  # a second node claiming id 0
     assert spin_until(harness.ex, lambda: any(e["kind"] == events.ESCORT_REFUSED for e in sim.event_log), 5.0)
     ev = next(e for e in sim.event_log if e["kind"] == events.ESCORT_REFUSED)
     assert ev["escort"] == 0 and "duplicate" in ev["reason"]
+    assert spin_until(harness.ex, lambda: sim.roster.get(0).state == "suspended", 3.0)
+    pos = sim.env.state.escort_pos[0, 0].copy()
+    dup.pub.publish(convert.make_twist_stamped(3.0, 0.0, convert.stamp_from_nanoseconds(sim.stamp_ns)))
     steps = sim.steps
     assert spin_until(harness.ex, lambda: sim.steps >= steps + 5, 10.0)  # the run goes on
+    assert np.allclose(sim.env.state.escort_pos[0, 0], pos, atol=1e-6)  # nobody drove it
+    assert sim.roster.get(0).rejected.get("ambiguous", 0) >= 1
+    harness.remove(dup.node)
+    assert spin_until(harness.ex, lambda: sim.roster.get(0).state == "active", 3.0)
+    assert [e["escort"] for e in sim.event_log if e["kind"] == events.ESCORT_RESUMED] == [0]
     assert sum(e["kind"] == events.ESCORT_REFUSED for e in sim.event_log) == 1
+    assert sum(e["kind"] == events.ESCORT_JOINED for e in sim.event_log) == 1
+
+
+def _foreign_node(h: Harness, name: str = "teleop"):
+    return h.add(rclpy.create_node(name, context=h.ctx))
+
+
+def test_plain_twist_teleop_cannot_drive_a_stamped_escort(harness, policy):
+    """The issue's hijack: any plain-Twist publisher on /escort_0/cmd_vel took escort 0 over. Its
+    node is not escort 0's, and escort 0 publishes on cmd_vel_stamped: every such command is
+    rejected (foreign, counted, in events) and escort 0 goes on with its own commands."""
+    from geometry_msgs.msg import Twist
+
+    sim = make_sim(harness, wait_for_escorts=1, escort_timeout=5.0)
+    agent = make_agent(harness, 0, policy)
+    assert spin_until(harness.ex, lambda: sim.started and sim.steps >= 3, 30.0)
+    node = _foreign_node(harness)
+    pub = node.create_publisher(Twist, topics.escort_topic(0, topics.CMD_VEL), qos.CMD_QOS)
+    triples = agent.triples
+    end = time.monotonic() + 3.0
+    while time.monotonic() < end:
+        pub.publish(convert.make_twist(3.0, 3.0))
+        harness.ex.spin_once(timeout_sec=0.002)
+    refused = [e for e in sim.event_log if e["kind"] == events.ESCORT_REFUSED]
+    assert refused and refused[0]["escort"] == 0 and "not an escort node (/teleop)" in refused[0]["reason"]
+    assert sim.roster.get(0).rejected.get("foreign", 0) > 50 and sim.roster.get(0).state == "active"
+    rej = [e for e in sim.event_log if e["kind"] == events.COMMAND_REJECTED and e["reason"] == "foreign"]
+    assert rej and rej[-1]["count"] >= len(rej)
+    assert agent.triples > triples + 5  # escort 0 kept answering and stepping
+    # the teleop's 3 m/s diagonal never reached the physics: escort 0 moves at its policy's speed
+    assert float(np.hypot(*sim.env.state.escort_vel[0, 0])) < 1.0
+
+
+def test_bare_publisher_on_an_unused_id_spawns_nothing(harness, policy):
+    """A Twist publisher of a node that is no escort node, on an id nobody uses: refused, never
+    a robot (it used to be added after join_timeout and throttle lockstep to its own rate)."""
+    from geometry_msgs.msg import Twist
+
+    sim = make_sim(harness, wait_for_escorts=1, join_timeout=0.5)
+    make_agent(harness, 0, policy)
+    assert spin_until(harness.ex, lambda: sim.started and sim.steps >= 3, 30.0)
+    node = _foreign_node(harness, "stray")
+    pub = node.create_publisher(Twist, topics.escort_topic(5, topics.CMD_VEL), qos.CMD_QOS)
+    end = time.monotonic() + 2.0
+    steps = sim.steps
+    while time.monotonic() < end:
+        pub.publish(convert.make_twist(0.1, 0.0))
+        spin_until(harness.ex, lambda: False, 0.2)  # a 5 Hz driver
+    assert not sim.env.active[0, 5] and sim.roster.get(5) is None
+    assert [e["escort"] for e in sim.event_log if e["kind"] == events.ESCORT_REFUSED] == [5]
+    assert sim.roster.foreign[5]["foreign"] >= 5
+    assert sim.steps - steps > 20, "lockstep was throttled by the stray publisher"
+
+
+def test_an_escort_over_its_command_budget_is_rate_limited(harness):
+    """An escort node that floods (20 commands per triple): beyond commands_per_step the extra
+    ones are rejected as 'rate' before any work; the run goes on. (With the entry points'
+    EventsExecutor: rclpy's SingleThreadedExecutor takes one sample per wake-up and leaves a
+    burst in the reader's queue, where KEEP_LAST drops it.)"""
+    from escort_sim.ros.runtime import make_executor
+
+    harness.ex = make_executor(harness.ctx)
+    sim = make_sim(harness, wait_for_escorts=1, commands_per_step=4)
+    fake = FakeEscort(harness, 0, lambda n, st: (0.1, 0.0), stamped=True)
+    orig = fake.reply
+
+    def flood(n, st):
+        for _ in range(19):
+            fake.pub.publish(convert.make_twist_stamped(0.1, 0.0, convert.stamp_from_nanoseconds(st)))
+        return orig(n, st)
+
+    fake.reply = flood
+    assert spin_until(harness.ex, lambda: sim.started and sim.steps >= 20, 30.0)
+    rej = sim.roster.get(0).rejected
+    assert rej.get("rate", 0) >= 10 * 15, rej
+    assert sim.summary()["rejected"][0]["rate"] == rej["rate"]
+
+
+def test_realtime_rejects_stamps_of_steps_not_published(harness):
+    def reply(n, st):
+        if n == 3:
+            return (2.0, 0.0, st + 50 * sim.dt_ns)  # a future step
+        return (0.2, 0.0)
+
+    sim = make_sim(harness, mode="realtime", rate=5.0, escort_timeout=2.0)
+    FakeEscort(harness, 0, reply, stamped=True)
+    assert spin_until(harness.ex, lambda: sim.roster.get(0) is not None and sim.steps >= 20
+                      and sim.roster.get(0).rejected.get("stale", 0) >= 1, 20.0)
+    assert float(np.abs(sim.env.state.escort_vel[0, 0]).max()) < 0.2 + 1e-4  # the 2 m/s was never applied

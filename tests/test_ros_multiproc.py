@@ -265,7 +265,7 @@ def test_launcher_runs_episodes_and_prints_summary(ros_subprocess_env, ros_domai
     env = ros_subprocess_env
     la = Proc("launch", [sys.executable, "-m", "escort_agent.ros.launcher", "--escorts", "2", "--obstacles", "5",
                          "--episodes", "2", "--policy", zero_policy, "--domain-id", str(ros_domain_id),
-                         "--localhost", "--set", "episode.max_steps=30"], env)
+                         "--localhost", "--set", "episode.max_steps=30", "--set", "payload.goal_distance=1.5"], env)
     try:
         la.p.wait(timeout=80)
     finally:

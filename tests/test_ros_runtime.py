@@ -39,7 +39,7 @@ def test_every_entry_point_starts_through_runtime_run(synth, monkeypatch):  # no
     """sim, agent, record and replay play all hand their --ros-args to runtime.run."""
     calls = []
 
-    def fake_run(prog, ros_argv, body, *, bad_input=()):
+    def fake_run(prog, ros_argv, body, *, bad_input=(), exit_process=False):
         calls.append((prog, list(ros_argv)))
         return 0
 

@@ -18,7 +18,7 @@ pytest.importorskip("tf2_msgs.msg", reason="tf2_msgs is built by ./setup.sh (scr
 
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 
-from escort_msgs_py import convert, tf, topics  # noqa: E402
+from escort_msgs_py import convert, qos, tf, topics  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 OFFICIAL_JAZZY_HASH = "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087"
@@ -41,9 +41,9 @@ def test_discovery_advertises_the_official_hash(ros_context):
 
     node = rclpy.create_node("tf_hash_probe", context=ros_context)
     try:
-        node.create_publisher(tf.TFMessage, tf.TF_TOPIC, tf.TF_QOS)
-        (info,) = node.get_publishers_info_by_topic(tf.TF_TOPIC)
-        assert info.topic_type == tf.TF_MESSAGE_TYPE
+        node.create_publisher(tf.TFMessage, topics.TF, qos.TF_QOS)
+        (info,) = node.get_publishers_info_by_topic(topics.TF)
+        assert info.topic_type == topics.TF_MESSAGE
         assert str(info.topic_type_hash) == OFFICIAL_JAZZY_HASH
     finally:
         node.destroy_node()
@@ -52,10 +52,10 @@ def test_discovery_advertises_the_official_hash(ros_context):
 def test_static_message():
     msg = tf.static_transforms_message(convert.stamp_from_nanoseconds(5))
     (t,) = msg.transforms
-    assert (t.header.frame_id, t.child_frame_id) == (topics.MAP_FRAME, tf.ODOM_FRAME)
+    assert (t.header.frame_id, t.child_frame_id) == (topics.MAP_FRAME, topics.ODOM_FRAME)
     d = tf.decode(deserialize_message(serialize_message(msg), tf.TFMessage))
-    assert d[tf.ODOM_FRAME].translation == (0.0, 0.0, 0.0) and d[tf.ODOM_FRAME].rotation == (0.0, 0.0, 0.0, 1.0)
-    assert d[tf.ODOM_FRAME].stamp_ns == 5
+    assert d[topics.ODOM_FRAME].translation == (0.0, 0.0, 0.0) and d[topics.ODOM_FRAME].rotation == (0.0, 0.0, 0.0, 1.0)
+    assert d[topics.ODOM_FRAME].stamp_ns == 5
 
 
 def test_transforms_round_trip_through_cdr():
@@ -73,7 +73,7 @@ def test_transforms_round_trip_through_cdr():
     assert set(d) == {"escort_0/base_link", "escort_3/base_link", "escort_7/base_link", "payload/base_link"}
     for k in (0, 3, 7):
         ft = d[topics.base_frame(k)]
-        assert ft.parent == tf.ODOM_FRAME
+        assert ft.parent == topics.ODOM_FRAME
         assert ft.translation == (float(pos[k, 0]), float(pos[k, 1]), 0.0)  # float32 -> float64 exact
         assert ft.rotation == (0.0, 0.0, 0.0, 1.0)
         assert ft.stamp_ns == 37 * 200_000_000
@@ -115,19 +115,19 @@ def test_tf_static_reaches_a_late_subscriber(ros_context):
     ex.add_node(pub_node)
     ex.add_node(sub_node)
     try:
-        static_pub = pub_node.create_publisher(tf.TFMessage, tf.TF_STATIC_TOPIC, tf.TF_STATIC_QOS)
-        tf_pub = pub_node.create_publisher(tf.TFMessage, tf.TF_TOPIC, tf.TF_QOS)
+        static_pub = pub_node.create_publisher(tf.TFMessage, topics.TF_STATIC, qos.TF_STATIC_QOS)
+        tf_pub = pub_node.create_publisher(tf.TFMessage, topics.TF, qos.TF_QOS)
         static_pub.publish(tf.static_transforms_message(0.0))
         got = {"static": [], "tf": []}
-        sub_node.create_subscription(tf.TFMessage, tf.TF_STATIC_TOPIC, got["static"].append, tf.TF_STATIC_QOS)
-        sub_node.create_subscription(tf.TFMessage, tf.TF_TOPIC, got["tf"].append, tf.TF_QOS)
+        sub_node.create_subscription(tf.TFMessage, topics.TF_STATIC, got["static"].append, qos.TF_STATIC_QOS)
+        sub_node.create_subscription(tf.TFMessage, topics.TF, got["tf"].append, qos.TF_QOS)
         deadline = time.monotonic() + 10.0
         while time.monotonic() < deadline and not (got["static"] and got["tf"]):
-            if sub_node.count_publishers(tf.TF_TOPIC):
+            if sub_node.count_publishers(topics.TF):
                 tf_pub.publish(tf.transforms_message(0.2, [[1.0, 2.0]], [True], [3.0, 4.0]))
             ex.spin_once(timeout_sec=0.05)
         assert got["static"], "the late subscriber never got /tf_static"
-        assert tf.decode(got["static"][0])[tf.ODOM_FRAME].parent == topics.MAP_FRAME
+        assert tf.decode(got["static"][0])[topics.ODOM_FRAME].parent == topics.MAP_FRAME
         assert got["tf"], "no /tf message arrived"
         assert tf.decode(got["tf"][0])["escort_0/base_link"].translation == (1.0, 2.0, 0.0)
     finally:

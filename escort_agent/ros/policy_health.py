@@ -11,14 +11,13 @@ never).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 from escort_msgs_py.events import thinned
 
 NONFINITE, OVERSPEED = "nonfinite", "overspeed"
-SPEED_TOLERANCE = 1e-3
-"""Relative slack on ``max_speed`` for float32 rounding of an output clipped onto the circle."""
+"""What is wrong with an output: the node classifies it with ``escort_msgs_py.convert.sanitize_velocity``
+(its ``nonfinite`` and ``clipped`` statuses; ``clipped`` allows float32 rounding on the circle)."""
 
 
 @dataclass(frozen=True)
@@ -36,22 +35,19 @@ GOOD = HealthCheck(None)
 
 @dataclass
 class PolicyHealth:
-    max_speed: float
     max_consecutive: int = 25
     counts: dict = field(default_factory=dict)  # reason -> count
     consecutive: int = 0
     outputs: int = 0
 
-    def check(self, vx: float, vy: float) -> HealthCheck:
-        """Classify one raw policy output ``(vx, vy)`` (m/s)."""
+    def check(self, reason: str | None) -> HealthCheck:
+        """Record one policy output: ``None`` if it was good, else NONFINITE or OVERSPEED."""
         self.outputs += 1
-        if not (math.isfinite(vx) and math.isfinite(vy)):
-            reason = NONFINITE
-        elif math.hypot(vx, vy) > self.max_speed * (1.0 + SPEED_TOLERANCE):
-            reason = OVERSPEED
-        else:
+        if reason is None:
             self.consecutive = 0
             return GOOD
+        if reason not in (NONFINITE, OVERSPEED):
+            raise ValueError(f"unknown policy fault {reason!r}; expected {NONFINITE} or {OVERSPEED}")
         n = self.counts[reason] = self.counts.get(reason, 0) + 1
         self.consecutive += 1
         return HealthCheck(reason, n, self.consecutive, first=n == 1, publish_event=thinned(n),

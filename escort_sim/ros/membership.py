@@ -56,7 +56,9 @@ and slack (``escort-agent`` sends one per triple)."""
 
 @dataclass(frozen=True)
 class Endpoint:
-    """One publisher on the graph: its gid and the fully qualified name of its node."""
+    """One publisher on the graph: its gid and the fully qualified name of its node ("" while
+    discovery does not know the node: it is neither refused nor a candidate until it does, but it
+    does share a topic)."""
 
     gid: bytes
     node: str
@@ -75,7 +77,6 @@ class Member:
     owner: frozenset = frozenset()            # gids of the owning instance's command publishers
     owner_topics: frozenset = frozenset()     # the command topics it publishes on
     retired: set = field(default_factory=set)  # gids of instances it replaced (dead or hung)
-    stale_sub_gids: set = field(default_factory=set)  # scan subscriptions of a replaced instance
     pending_since: float = 0.0
     ready: bool = False
     warned_unmatched: bool = False
@@ -199,7 +200,8 @@ class Roster:
                                        tuple((ep.node, _hex(ep.gid)) for ep in new)))
                 continue
             fqn = escort_node_fqn(k)
-            foreign = sorted({ep for ep in eps if ep.node != fqn and ep.gid not in refused}, key=lambda ep: ep.gid)
+            foreign = sorted({ep for ep in eps if ep.node not in (fqn, "") and ep.gid not in refused},
+                             key=lambda ep: ep.gid)
             for ep in foreign:
                 refused.add(ep.gid)
                 out.append(Refused(k, f"not an escort node ({ep.node})",
@@ -350,7 +352,6 @@ class Roster:
         m.suspended_since = None
         m.suspend_reason = ""
         m.joined_wall = now
-        m.stale_sub_gids = set()
 
     def left(self, k: int, *, destroy: bool) -> bool:
         """Record that ``k`` left the world; returns whether its robot was in it."""
@@ -366,10 +367,6 @@ class Roster:
         else:
             m.state = EVICTED
         return in_world
-
-    def retire_subscriptions(self, k: int, gids: Iterable[bytes]) -> None:
-        """The scan subscriptions of the instance a restart replaced: the new one must bring fresh ones."""
-        self.members[k].stale_sub_gids |= set(gids)
 
     def _suspend(self, m: Member, reason: str, now: float) -> None:
         m.state = SUSPENDED

@@ -52,18 +52,26 @@ SIM_NODE_PARAMS: dict[str, NodeParam] = {
                       " or ".join(MODES)),
     "rate": NodeParam(float, 1.0, "realtime: real-time factor (1.0 = one step per world.dt of "
                       "wall time, i.e. 5 Hz; 2.0 = twice as fast)", _pos, "a number > 0"),
-    "step_timeout": NodeParam(float, 1.0, "lockstep: seconds to wait for an escort's reply "
+    "step_timeout": NodeParam(float, 0.5, "lockstep: seconds to wait for an escort's reply "
                               "before it idles for that step", _pos, "a number > 0 (seconds)"),
-    "escort_timeout": NodeParam(float, 0.5, "watchdog: an escort that has not answered any scan "
-                                "for this long is removed (hung or dead)", _pos, "a number > 0 (seconds)"),
+    "escort_timeout": NodeParam(float, 0.5, "watchdog: an escort that has left a scan triple "
+                                "unanswered for this long is suspended (it stays in the world and "
+                                "idles; lockstep stops waiting for it); >= step_timeout in lockstep",
+                                _pos, "a number > 0 (seconds)"),
+    "escort_remove_timeout": NodeParam(float, 2.0, "seconds an escort may stay suspended before "
+                                       "it is taken out of the world (it rejoins, spawned anew, "
+                                       "when it answers again)", _pos, "a number > 0 (seconds)"),
+    "commands_per_step": NodeParam(int, 8, "rate limit: commands accepted per escort and step "
+                                   "(more are rejected as 'rate' before any other work)",
+                                   lambda v: 1 <= v <= 1000, "an integer in [1, 1000]"),
     "record": NodeParam(str, "", "MCAP path to record this run to (\"\" = no recording)"),
     "wait_for_escorts": NodeParam(int, 0, "hold the first episode until escorts 0..K-1 have "
                                   "joined, then spawn them in slot order exactly as EscortEnv does "
                                   "(lockstep parity runs, benchmarks); 0 = start at once",
                                   lambda v: v >= 0, "an integer >= 0"),
-    "join_timeout": NodeParam(float, 2.0, "seconds to wait for a new escort's scan "
-                              "subscriptions to match before it is added anyway", _pos,
-                              "a number > 0 (seconds)"),
+    "join_timeout": NodeParam(float, 2.0, "seconds after which an escort whose scan "
+                              "subscriptions have not matched is reported (once; it is never "
+                              "added without them)", _pos, "a number > 0 (seconds)"),
     "graph_period": NodeParam(float, 0.1, "seconds between polls of the ROS graph for escorts "
                               "joining and leaving", lambda v: _pos(v) and v <= 1.0,
                               "a number in (0, 1] (seconds)"),
@@ -73,7 +81,8 @@ SIM_NODE_PARAMS: dict[str, NodeParam] = {
     "steps": NodeParam(int, 0, "stop after this many control steps in total (0 = no limit; "
                        "benchmarks and smoke runs)", lambda v: v >= 0, "an integer >= 0"),
     "summary_file": NodeParam(str, "", "write the run summary (episodes, statistics, timings) as "
-                              "JSON to this file at exit (\"\" = don't)"),
+                              "JSON to this file at exit (\"\" = don't; its folder must exist "
+                              "and be writable, checked at start)"),
     "start_delay": NodeParam(float, 0.0, "seconds to wait before the first step (lets a viewer "
                              "or recorder connect)", lambda v: math.isfinite(v) and v >= 0,
                              "a number >= 0 (seconds)"),
@@ -89,6 +98,18 @@ AGENT_NODE_PARAMS: dict[str, NodeParam] = {
                          "echoing the scan stamp (exact step matching); false = plain Twist on cmd_vel"),
     "arch": NodeParam(str, "compact", "architecture of the 'untrained' policy",
                       lambda v: v in ("compact", "paper"), "compact or paper"),
+    "max_bad_outputs": NodeParam(int, 25, "stop (exit 1) after this many consecutive non-finite "
+                                 "or over-speed policy outputs (0 = never)", lambda v: v >= 0,
+                                 "an integer >= 0 (0 = never stop)"),
+    "sim_loss_timeout": NodeParam(float, 5.0, "seconds without scans and without the simulator "
+                                  "on the graph before the escort reports it lost", _pos,
+                                  "a number > 0 (seconds)"),
+    "exit_on_sim_loss": NodeParam(bool, False, "exit (status 1) when the simulator is lost "
+                                  "instead of waiting for it to come back"),
+    "id_check": NodeParam(float, 1.0, "seconds to listen, before publishing, for another node "
+                          "already sending this escort's commands (then exit 2: the id is taken; "
+                          "0 = no check)", lambda v: math.isfinite(v) and 0 <= v <= 30,
+                          "a number in [0, 30] (seconds)"),
 }
 
 # Parameters rclpy declares on every node itself.
@@ -188,6 +209,8 @@ class SimSettings:
     rate: float
     step_timeout: float
     escort_timeout: float
+    escort_remove_timeout: float
+    commands_per_step: int
     record: str
     wait_for_escorts: int
     join_timeout: float
@@ -211,8 +234,93 @@ def declare_sim_parameters(node, overrides: Mapping[str, Any] | None = None) -> 
     if vals["wait_for_escorts"] > cfg.escorts.max_count:
         raise ParamError(f"parameter wait_for_escorts={vals['wait_for_escorts']} is invalid: expected "
                          f"an integer in [0, escorts.max_count={cfg.escorts.max_count}]")
+    if vals["mode"] == "lockstep" and vals["escort_timeout"] < vals["step_timeout"]:
+        raise ParamError(f"parameter escort_timeout={vals['escort_timeout']!r} is invalid: expected >= "
+                         f"step_timeout={vals['step_timeout']!r} in lockstep (an escort slower than one "
+                         f"step must be idled for that step, not suspended before the step times out)")
+    check_writable_file("summary_file", vals["summary_file"])
     return SimSettings(cfg=cfg, **vals)
+
+
+def check_writable_file(name: str, path: str) -> None:
+    """ParamError unless ``path`` ("" = none) can be created or replaced: its folder exists and is
+    writable, and the path is not a folder. Checked at start, before a long run."""
+    import os
+
+    if not path:
+        return
+    folder = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(path):
+        raise ParamError(f"parameter {name}={path!r} is invalid: it is a folder; expected a file path")
+    if not os.path.isdir(folder):
+        raise ParamError(f"parameter {name}={path!r} is invalid: folder {folder!r} does not exist")
+    if not os.access(folder, os.W_OK) or (os.path.exists(path) and not os.access(path, os.W_OK)):
+        raise ParamError(f"parameter {name}={path!r} is invalid: not writable")
 
 
 def config_leaf_types() -> dict[str, type]:
     return leaf_types(SimConfig)
+
+
+# --------------------------------------------------------------------------- params-file sections
+
+TOOL_NODE_NAMES = ("escort_record", "escort_replay")
+
+
+def system_node_fqns(max_escorts: int = 64) -> list[str]:
+    """Every node name this system runs: the simulator, the tools, escorts 0..max_escorts-1."""
+    from escort_msgs_py import topics
+
+    return ([f"/{topics.SIM_NODE_NAME}"] + [f"/{n}" for n in TOOL_NODE_NAMES]
+            + [topics.escort_node_fqn(k) for k in range(max_escorts)])
+
+
+def _section_regex(section: str):
+    """rcl's node-name pattern of a params-file section: ``/**`` any namespaces, ``*`` one token."""
+    import re
+
+    key = section if section.startswith("/") else "/" + section
+    out = ""
+    for token in key.strip("/").split("/"):
+        if token == "**":
+            out += r"(?:/[^/]+)*"
+        else:
+            out += "/" + re.escape(token).replace(r"\*", "[^/]+")
+    return re.compile(out + "$")
+
+
+def params_files(ros_argv) -> list[str]:
+    """The ``--params-file`` arguments inside ``--ros-args ... --`` of ``ros_argv``."""
+    out, inside, it = [], False, iter(list(ros_argv))
+    for a in it:
+        if a == "--ros-args":
+            inside = True
+        elif a == "--":
+            inside = False
+        elif inside and a == "--params-file":
+            out.append(next(it, ""))
+    return out
+
+
+def check_params_file_sections(paths, extra_fqns=()) -> None:
+    """ParamError when a section of a params file names no node of this system (a misspelled
+    ``escort_simm:`` would otherwise be ignored silently: rcl applies a section only to the node
+    it names). ``extra_fqns``: node names given by remapping (``-r __node:=...``)."""
+    import yaml
+
+    known = system_node_fqns() + list(extra_fqns)
+    for path in paths:
+        try:
+            with open(path, encoding="utf-8") as fh:
+                data = yaml.safe_load(fh) or {}
+        except (OSError, yaml.YAMLError) as exc:
+            raise ParamError(f"cannot read params file {path!r}: {exc}") from None
+        if not isinstance(data, dict):
+            raise ParamError(f"params file {path!r}: expected a mapping of node names to sections")
+        for section in data:
+            if not any(_section_regex(str(section)).match(fqn) for fqn in known):
+                names = [f"/{n}" for n in ("escort_sim",) + TOOL_NODE_NAMES] + ["/escort_<k>/escort_<k>"]
+                raise ParamError(
+                    f"params file {path!r}: section {section!r} names no node of this system"
+                    f"{_suggest(str(section).lstrip('/'), [n.lstrip('/') for n in known[:3]])}; "
+                    f"expected one of {', '.join(names)} or a wildcard such as /** or /*/*")

@@ -15,19 +15,32 @@
 ``--ros-args`` (remappings, ``-p``, ``--params-file``, log levels: every entry point honours
 them), turns SIGINT and SIGTERM into :attr:`RosSession.stop` (rclpy's own handlers are off, so
 a node can finish its work -- close a recording, print a summary -- before shutting down),
-and at the end destroys the session's nodes and shuts rclpy down, whatever happened. Exit
-codes: the body's return value; :data:`EXIT_BAD_INPUT` (2) for malformed ``--ros-args``, a
+and at the end tears ROS down whatever happened, within a bound (:func:`bounded_teardown`): the
+executors are shut down, the nodes destroyed (their endpoints leave every other process's graph
+at once) and rclpy shut down, under a watchdog. Fast DDS 2.14 can deadlock in that teardown
+(``rcl_logging_fini`` destroying the /rosout publisher against the liveliness timer thread and a
+discovery thread; docs/ros.md); the watchdog then says so on stderr and ends the process with
+the exit code it was going to return, :data:`TEARDOWN_TIMEOUT_S` after the teardown began
+(faulthandler's C-level timer backs it up half a second later should the hang hold the GIL:
+exit code 1 and every thread's stack on stderr). With ``exit_process=True`` (an entry point
+running as its own process) the process then ends with ``os._exit`` after flushing stdout and
+stderr: Python's own finalisation of torch, numba and rclpy took another 1.5-2 s on two busy
+cores, nothing of which a finished node needs.
+
+Exit codes: the body's return value; :data:`EXIT_BAD_INPUT` (2) for malformed ``--ros-args``, a
 failing ``rclpy.init`` or an exception in ``bad_input`` (printed as one ``prog: error: ...`` line).
 """
 
 from __future__ import annotations
 
+import faulthandler
 import hashlib
 import os
 import signal
 import sys
 import tempfile
 import threading
+import time
 from typing import Any, Callable, MutableMapping, Sequence
 
 from escort_msgs_py.ros_env import ensure_ros_environment
@@ -36,6 +49,9 @@ EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT = 0, 1, 2
 
 SPIN_PERIOD_S = 0.05
 """Longest wait of one executor turn: how fast a stop request or ``until`` is noticed."""
+
+TEARDOWN_TIMEOUT_S = 2.0
+"""Longest ROS teardown (executors, nodes, rclpy shutdown) before the watchdog ends the process."""
 
 # --------------------------------------------------------------------------- DDS discovery
 
@@ -143,6 +159,7 @@ class RosSession:
         """Set by SIGINT/SIGTERM (or :meth:`request_stop`): the body should wind down."""
         self.signal: int | None = None
         self.nodes: list[Any] = []
+        self.executors: list[Any] = []
 
     def request_stop(self, sig: int | None = None, _frame: Any = None) -> None:
         if sig is not None and self.signal is None:
@@ -168,6 +185,7 @@ class RosSession:
         from rclpy.executors import ExternalShutdownException
 
         ex = make_executor()
+        self.executors.append(ex)
         for node in nodes:
             if node not in self.nodes:
                 self.add(node)
@@ -183,11 +201,16 @@ class RosSession:
         return "done" if until() else "shutdown"
 
 
-def destroy_nodes_and_shutdown(nodes: Sequence[Any]) -> None:
-    """End of a ROS entry point: destroy ``nodes`` and shut rclpy down, never raising (both may
-    already be gone after Ctrl-C or an external shutdown)."""
+def destroy_nodes_and_shutdown(nodes: Sequence[Any], executors: Sequence[Any] = ()) -> None:
+    """End of a ROS entry point: shut ``executors`` down, destroy ``nodes`` and shut rclpy down,
+    never raising (both may already be gone after Ctrl-C or an external shutdown)."""
     import rclpy
 
+    for ex in executors:
+        try:
+            ex.shutdown(timeout_sec=0.5)
+        except Exception:  # noqa: BLE001 - best effort at exit
+            pass
     for node in reversed(list(nodes)):
         try:
             node.destroy_node()
@@ -199,9 +222,57 @@ def destroy_nodes_and_shutdown(nodes: Sequence[Any]) -> None:
         pass
 
 
+def _flush_stdio() -> None:
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:  # noqa: BLE001 - a closed pipe must not stop the exit
+            pass
+
+
+def bounded_teardown(prog: str, teardown: Callable[[], None], rc: int, *,
+                     timeout_s: float = TEARDOWN_TIMEOUT_S, backstop: bool = True) -> float:
+    """Run ``teardown()``; if it has not returned after ``timeout_s``, flush, print one line and
+    ``os._exit(rc)`` from a watchdog thread. ``backstop``: also arm faulthandler's C-level timer
+    (``timeout_s + 0.5``; exit code 1 with every thread's stack), which fires even when the hang
+    holds the GIL. Returns the teardown's duration in seconds."""
+    done = threading.Event()
+    t0 = time.monotonic()
+
+    def watchdog() -> None:
+        if done.wait(timeout_s):
+            return
+        _flush_stdio()
+        try:
+            os.write(2, (f"{prog}: shutdown watchdog: the ROS teardown did not finish within {timeout_s:g} s "
+                         f"(a Fast DDS teardown deadlock); exiting with status {rc}\n").encode())
+        finally:
+            os._exit(rc)
+
+    threading.Thread(target=watchdog, name="shutdown-watchdog", daemon=True).start()
+    if backstop:
+        faulthandler.dump_traceback_later(timeout_s + 0.5, exit=True)
+    try:
+        teardown()
+    finally:
+        done.set()
+        if backstop:
+            faulthandler.cancel_dump_traceback_later()
+    return time.monotonic() - t0
+
+
+def exit_now(rc: int) -> None:
+    """End this process at once with ``rc`` after flushing stdout and stderr (no interpreter
+    finalisation: see the module docstring)."""
+    _flush_stdio()
+    os._exit(rc)
+
+
 def run(prog: str, ros_argv: Sequence[str], body: Callable[[RosSession], int], *,
-        bad_input: tuple[type[BaseException], ...] = ()) -> int:
-    """Run ``body(session)`` inside an initialised rclpy context (see the module docstring)."""
+        bad_input: tuple[type[BaseException], ...] = (), exit_process: bool = False) -> int:
+    """Run ``body(session)`` inside an initialised rclpy context (see the module docstring).
+    ``exit_process``: the caller is the process's entry point (``main`` without arguments): end
+    the process with the exit code after the teardown instead of returning it."""
     prepare_environment()
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -211,17 +282,29 @@ def run(prog: str, ros_argv: Sequence[str], body: Callable[[RosSession], int], *
         rclpy.init(args=list(ros_argv), signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: BLE001 - malformed --ros-args / params file
         print(f"{prog}: error: {str(exc).splitlines()[0] if str(exc) else exc!r}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return _finish(EXIT_BAD_INPUT, exit_process)
     session = RosSession(prog)
     old = {s: signal.signal(s, session.request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    rc = EXIT_FAILURE
     try:
-        return body(session)
+        rc = body(session)
     except bad_input as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        rc = EXIT_BAD_INPUT
     except (KeyboardInterrupt, ExternalShutdownException):
-        return EXIT_OK
+        rc = EXIT_OK
     finally:
+        # a second Ctrl-C during the teardown must not interrupt it half-way
+        for s in old:
+            signal.signal(s, signal.SIG_IGN)
+        bounded_teardown(prog, lambda: destroy_nodes_and_shutdown(session.nodes, session.executors), rc,
+                         backstop=exit_process)
         for s, h in old.items():
             signal.signal(s, h)
-        destroy_nodes_and_shutdown(session.nodes)
+    return _finish(rc, exit_process)
+
+
+def _finish(rc: int, exit_process: bool) -> int:
+    if exit_process:
+        exit_now(rc)
+    return rc

@@ -3,9 +3,12 @@
 Published every step (stamp = sim time of the step, ``convert.stamp_for_step``):
 
 * per active escort k, under ``/escort_<k>/``: ``scan/escorts``, ``scan/payload``,
-  ``scan/obstacles`` (one stamp per triple, frame ``escort_<k>/base_link``) and ``odom``;
-* ``/payload/odom``, ``/obstacles`` (PoseArray), ``/clock``; ``/escort_sim/markers`` (rate
-  limited, wall time) and ``/escort_sim/events`` (JSON, :mod:`escort_msgs_py.events`).
+  ``scan/obstacles`` (one stamp per triple, frame ``escort_<k>/base_link``) and ``odom``
+  (frame ``odom``; also for a suspended escort, which stays in the world);
+* ``/payload/odom``, ``/obstacles`` (PoseArray), ``/clock``, ``/tf`` (``odom -> escort_<k>/base_link``,
+  ``odom -> payload/base_link``; ``/tf_static`` ``map -> odom`` once, transient local);
+  ``/escort_sim/markers`` (rate limited, wall time) and ``/escort_sim/events`` (JSON,
+  :mod:`escort_msgs_py.events`; also the escorts' own ``policy_fault`` events, relayed).
 
 Sim time is ``g * dt`` for a global step counter ``g`` that never goes back. When a step ends an
 episode, its final state (the collision, the goal, the time limit) is published at ``g`` as
@@ -26,12 +29,15 @@ Modes (``mode`` parameter):
 * ``realtime``: a wall-clock timer at ``rate / world.dt`` Hz applies each escort's latest command
   (zero before its first).
 
-Escorts join by appearing in the ROS graph (a publisher on ``/escort_<k>/cmd_vel`` or
-``cmd_vel_stamped``, polled every ``graph_period``); the sim creates their scan publishers,
-waits until their scan subscriptions have matched, then adds them at the next step boundary.
-They leave when their publisher disappears from the graph (clean exit), or through the watchdog
-(no command for ``escort_timeout`` while it had scans to answer: dead or hung). Ids
->= ``escorts.max_count`` and duplicates are refused with an event and a warning.
+Escorts join by appearing in the ROS graph (a publisher of node ``/escort_<k>/escort_<k>`` on
+``/escort_<k>/cmd_vel`` or ``cmd_vel_stamped``, polled every ``graph_period``); the sim creates
+their scan publishers, waits until that instance's scan subscriptions have matched, then adds
+them at the next step boundary. Publishers of other nodes, ids >= ``escorts.max_count`` and
+second instances of an active id are refused with an event and a warning, and their commands are
+rejected (``foreign``). An escort silent for ``escort_timeout`` with a triple to answer is
+suspended in place (it idles, nobody waits for it) and resumes on its next command; after
+``escort_remove_timeout`` more it leaves the world. It leaves at once when its command publisher
+disappears from the graph (clean exit).
 
 The node only converts and calls: the lockstep matching is :class:`escort_sim.ros.lockstep.StepArbiter`,
 the join/leave decisions :class:`escort_sim.ros.membership.Roster` (both plain Python, tested
@@ -60,9 +66,12 @@ from escort_sim.env import EscortEnv
 from escort_sim.geometry import min_image_delta
 from escort_sim.metrics import EpisodeRecord
 from escort_sim.ros import runtime, sim_graph
-from escort_sim.ros.lockstep import StepArbiter, Verdict
-from escort_sim.ros.membership import ACTIVE, PENDING, Discovered, Left, Refused, Rejoin, Roster
-from escort_sim.ros.params import SIM_NODE_PARAMS, ParamError, SimSettings, declare_sim_parameters
+from escort_sim.ros.latency import LatencyHistogram
+from escort_sim.ros.lockstep import StepArbiter, Verdict, realtime_verdict
+from escort_sim.ros.membership import (ACTIVE, PENDING, SUSPENDED, Discovered, Left, Refused, Rejoin, Resume,
+                                       Roster, Source, Suspend)
+from escort_sim.ros.params import (SIM_NODE_PARAMS, ParamError, SimSettings, check_params_file_sections,
+                                   declare_sim_parameters, params_files)
 from escort_sim.ros.sim_publisher import SimPublisher
 from escort_sim.ros.summary import build_summary, print_summary, summary_text, write_summary_file
 
@@ -115,16 +124,19 @@ class EscortSimNode(Node):
         self.max_speed = float(cfg.escorts.max_speed)
         self.lockstep = s.mode == "lockstep"
         self.arbiter = StepArbiter(s.step_timeout, cfg.world.dt / s.rate)
-        self.roster = Roster(self.E, join_timeout_s=s.join_timeout, escort_timeout_s=s.escort_timeout)
+        self.roster = Roster(self.E, join_timeout_s=s.join_timeout, escort_timeout_s=s.escort_timeout,
+                             remove_after_s=s.escort_remove_timeout, commands_per_step=s.commands_per_step)
         self._actions = np.zeros((1, self.E, 2), np.float32)
         self._latest: dict[int, tuple[float, float]] = {}  # realtime: each escort's latest command
+        self._rt_stamp: dict[int, int] = {}  # realtime: the stamp of each escort's latest applied command
+        self._rt_max_age_ns = round(s.escort_timeout * NS)
         self.records: list[EpisodeRecord] = []
         self.finished = False
         self.stop_reason = ""
         self.g = 0  # global step counter; stamp = g * dt
         self.steps = 0  # env steps taken
         self.event_log: deque = deque(maxlen=10000)
-        self.latencies_ns: deque = deque(maxlen=200_000)
+        self.latency = LatencyHistogram()
         self._graph_due = False
         self.started = False
         self.start_wall = time.monotonic()
@@ -186,6 +198,7 @@ class EscortSimNode(Node):
     # ================================================================ the graph: join / leave
     def _make_cmd_subs(self, k: int) -> list:
         from rclpy.event_handler import SubscriptionEventCallbacks
+        from std_msgs.msg import String
 
         def on_matched(info):
             if info.current_count_change < 0:
@@ -195,12 +208,31 @@ class EscortSimNode(Node):
             cbs = SubscriptionEventCallbacks(matched=on_matched)
         except TypeError:  # pragma: no cover - older rclpy
             cbs = None
+        self.create_subscription(String, topics.escort_topic(k, topics.ESCORT_EVENTS),
+                                 lambda m, k=k: self._relay_event(k, m), qos.EVENTS_QOS)
         return [
             self.create_subscription(Twist, topics.escort_topic(k, topics.CMD_VEL),
-                                     lambda m, k=k: self._on_cmd(k, m, False), qos.CMD_QOS, event_callbacks=cbs),
+                                     lambda m, k=k: self._on_cmd(k, m, topics.CMD_VEL), qos.CMD_QOS,
+                                     event_callbacks=cbs),
             self.create_subscription(TwistStamped, topics.escort_topic(k, topics.CMD_VEL_STAMPED),
-                                     lambda m, k=k: self._on_cmd(k, m, True), qos.CMD_QOS, event_callbacks=cbs),
+                                     lambda m, k=k: self._on_cmd(k, m, topics.CMD_VEL_STAMPED), qos.CMD_QOS,
+                                     event_callbacks=cbs),
         ]
+
+    def _relay_event(self, k: int, msg) -> None:
+        """An escort node's own event (``policy_fault``): into the event stream and the recording."""
+        if self.roster.get(k) is None:
+            return
+        try:
+            ev = events.parse_event(msg)
+        except ValueError:
+            return
+        if ev.get("kind") != events.POLICY_FAULT or ev.get("escort") != k:
+            return
+        ev.pop("kind")
+        ev.pop("t", None)
+        ev.pop("step", None)
+        self.event(events.POLICY_FAULT, **ev)
 
     def _poll_graph(self) -> None:
         if self.finished:
@@ -209,9 +241,10 @@ class EscortSimNode(Node):
         seen = sim_graph.command_publishers(self)
         for decision in self.roster.graph(seen, time.monotonic()):
             self._carry_out(decision)
-        for k, by_topic in seen.items():
-            if k < self.E:
-                self.arbiter.set_plain(k, topics.CMD_VEL in by_topic)
+        for k in list(self.roster.members):
+            m = self.roster.get(k)
+            if m is not None:
+                self.arbiter.set_plain(k, topics.CMD_VEL in m.owner_topics)
 
     def _carry_out(self, d) -> None:
         log = self.get_logger()
@@ -219,23 +252,48 @@ class EscortSimNode(Node):
             self.out.add_escort(d.k)
             log.info(f"escort {d.k} discovered; waiting for its scan subscriptions")
         elif isinstance(d, Refused):
-            self.event(events.ESCORT_REFUSED, escort=d.k, reason=d.reason)
+            self.event(events.ESCORT_REFUSED, escort=d.k, reason=d.reason,
+                       publishers=[list(p) for p in d.publishers])
             log.warning(d.message)
         elif isinstance(d, Rejoin):
-            self.arbiter.reset(d.k)
-            log.info(f"escort {d.k}: {d.why}; rejoining")
+            self._rejoin(d)
+        elif isinstance(d, Suspend):
+            self._suspend(d.k, d.reason)
+        elif isinstance(d, Resume):
+            self._resume(d)
         elif isinstance(d, Left):
             self._remove(d.k, d.reason, destroy=d.destroy)
+
+    def _rejoin(self, d: Rejoin) -> None:
+        if d.new_instance and self.env.active[0, d.k]:
+            self._take_out(d.k, "replaced")  # the old instance's robot leaves; the new one is spawned
+        self.arbiter.reset(d.k)
+        self.get_logger().info(f"escort {d.k}: {d.why}; rejoining")
+
+    def _suspend(self, k: int, reason: str) -> None:
+        self._latest[k] = (0.0, 0.0)
+        self.event(events.ESCORT_SUSPENDED, escort=k, reason=reason)
+        what = ("silent for more than escort_timeout" if reason == "timeout" else
+                "another publisher shares its command topic, so its commands cannot be attributed")
+        self.get_logger().warning(f"escort {k} suspended ({what}): it idles in place")
+        if self.arbiter.remove(k):
+            self._maybe_advance()
+
+    def _resume(self, d: Resume) -> None:
+        self.arbiter.reset(d.k)
+        self._latest[d.k] = (0.0, 0.0)
+        self.event(events.ESCORT_RESUMED, escort=d.k, why=d.why)
+        self.get_logger().info(f"escort {d.k} resumed in place ({d.why})")
 
     def _ready(self, k: int) -> bool:
         m = self.roster.get(k)
         matched = m.ready or sim_graph.escort_matched(self, self._cmd_subs[k], self.out.scan_publishers(k),
-                                                      k, m.stale_sub_gids)
-        ready, forced = self.roster.ready(k, matched, time.monotonic())
-        if forced:
+                                                      k, m.owner)
+        ready, warn = self.roster.ready(k, matched, time.monotonic())
+        if warn:
             self.get_logger().warning(
-                f"escort {k}: its topics did not match within {self.settings.join_timeout:.1f} s; "
-                f"adding it anyway")
+                f"escort {k}: its scan subscriptions have not matched within {self.settings.join_timeout:.1f} s; "
+                f"it joins once they do")
         return ready
 
     def _add_ready(self) -> None:
@@ -264,59 +322,67 @@ class EscortSimNode(Node):
         self.out.marker_joined(k)
         self.get_logger().info(f"escort {k} joined at ({pos[0]:.2f}, {pos[1]:.2f})")
 
+    def _take_out(self, k: int, reason: str) -> None:
+        """Escort ``k``'s robot leaves the world (``escort_left``)."""
+        m = self.roster.get(k)
+        self.env.remove_escort(0, k)
+        self.out.marker_left(k)
+        self.event(events.ESCORT_LEFT, escort=k, reason=reason,
+                   active_s=round(time.monotonic() - m.joined_wall, 3) if m is not None else 0.0)
+        # (rclpy allows one severity per logging call site: two calls)
+        if reason == "shutdown":
+            self.get_logger().info(f"escort {k} left ({reason})")
+        else:
+            self.get_logger().warning(f"escort {k} left ({reason})")
+
     def _remove(self, k: int, reason: str, *, destroy: bool) -> None:
         m = self.roster.get(k)
         if m is None:
             return
-        if m.state == ACTIVE:
-            self.env.remove_escort(0, k)
-            self.out.marker_left(k)
-            self.event(events.ESCORT_LEFT, escort=k, reason=reason,
-                       active_s=round(time.monotonic() - m.joined_wall, 3))
-            # (rclpy allows one severity per logging call site: two calls)
-            if reason == "shutdown":
-                self.get_logger().info(f"escort {k} left ({reason})")
-            else:
-                self.get_logger().warning(f"escort {k} left ({reason})")
+        if self.env.active[0, k] and m.state in (ACTIVE, SUSPENDED):
+            self._take_out(k, reason)
+        self.roster.left(k, destroy=destroy)
         if destroy:
-            self.roster.left(k, destroy=True)
             self.out.remove_escort(k)
-        else:
-            # remember the dead instance's subscriptions: a restart must bring fresh ones
-            self.roster.left(k, destroy=False, stale_sub_gids=sim_graph.scan_subscriptions(self, k))
         if self.arbiter.remove(k):
             self._maybe_advance()
 
     # ================================================================ commands
-    def _on_cmd(self, k: int, msg, stamped: bool) -> None:
-        m = self.roster.get(k)
-        if m is None or self.finished:
+    def _on_cmd(self, k: int, msg, topic: str) -> None:
+        if self.finished:
             return
         now = time.monotonic()
+        check = self.roster.command(k, topic, now)
+        if check.source in (Source.FOREIGN, Source.AMBIGUOUS, Source.RATE):
+            self._reject(k, check.source.value, math.nan, math.nan, 0, record=False)
+            return
         recv_ns = time.time_ns()
         raw_vx, raw_vy = convert.twist_xy(msg)
-        vx, vy, status = convert.sanitize_velocity(raw_vx, raw_vy, self.max_speed)
-        if not stamped:
-            self.arbiter.set_plain(k, True)
-        if self.roster.command_received(k, now) is not None:
-            # Alive again (it was hung): rejoin; this late answer is not applied.
-            self.arbiter.reset(k)
-            self.get_logger().info(f"escort {k} is answering again; rejoining")
+        if check.wake is not None:
+            # Alive again (it was hung): back in the team; this answer to an old triple is not applied.
+            self._carry_out(check.wake)
             self._reject(k, "late", raw_vx, raw_vy, recv_ns)
             return
-        if m.state != ACTIVE:
+        if check.source == Source.PENDING:
             return  # not in the world yet (its first scans have not been sent)
+        stamped = topic == topics.CMD_VEL_STAMPED
+        vx, vy, status = convert.sanitize_velocity(raw_vx, raw_vy, self.max_speed)
         if status != convert.VELOCITY_OK:
             self._reject(k, status, raw_vx, raw_vy, recv_ns)
         applied = "applied" if status == convert.VELOCITY_OK else status
+        st = convert.nanoseconds_from_stamp(msg.header.stamp) if stamped else None
         if not self.lockstep:
+            if st is not None:
+                v = realtime_verdict(st, self.stamp_ns, self._rt_stamp.get(k), self._rt_max_age_ns)
+                if v != Verdict.ACCEPT:
+                    self._reject(k, v.value, raw_vx, raw_vy, recv_ns, answered=st / NS)
+                    return
+                self._rt_stamp[k] = st
+                self._note_latency(st, now)
             self._latest[k] = (vx, vy)
-            if stamped:
-                self._note_latency(convert.nanoseconds_from_stamp(msg.header.stamp), now)
             self._record_cmd(k, recv_ns, raw_vx, raw_vy, applied)
             return
         cur = self.stamp_ns
-        st = convert.nanoseconds_from_stamp(msg.header.stamp) if stamped else None
         d = self.arbiter.command(k, vx, vy, stamp_ns=st)
         if d.verdict == Verdict.ACCEPT:
             self._note_latency(cur, now)
@@ -330,13 +396,14 @@ class EscortSimNode(Node):
     def _note_latency(self, stamp_ns: int, now: float) -> None:
         t = self.out.published_at(stamp_ns)
         if t is not None:
-            self.latencies_ns.append(int((now - t) * NS))
+            self.latency.add(int((now - t) * NS))
 
     def _record_cmd(self, k, recv_ns, vx, vy, status) -> None:
         if self.recorder is not None:
             self.recorder.record_command(k, self.g, recv_ns, vx, vy, status)
 
-    def _reject(self, k: int, reason: str, vx: float, vy: float, recv_ns: int, **extra) -> None:
+    def _reject(self, k: int, reason: str, vx: float, vy: float, recv_ns: int, *, record: bool = True,
+                **extra) -> None:
         sanitized = reason in (convert.VELOCITY_NONFINITE, convert.VELOCITY_CLIPPED)
         r = self.roster.rejected(k, reason, warn_once=sanitized)
         if r.warn:
@@ -344,7 +411,7 @@ class EscortSimNode(Node):
                 f"faster than {self.max_speed} m/s (clipped)"
             self.get_logger().warning(f"escort {k}: command ({vx!r}, {vy!r}) is {what}; "
                                       f"further ones are counted, not logged")
-        if not sanitized:  # late / stale: logged as not applied
+        if record and not sanitized:  # late / stale: logged as not applied
             self._record_cmd(k, recv_ns, vx, vy, reason)
         if r.publish_event:
             fields = {"count": r.count}
@@ -429,13 +496,15 @@ class EscortSimNode(Node):
         ``with_scans=False``: the ground truth only (an episode's final state)."""
         now = time.monotonic()
         active = self.env.active[0]
-        escorts = [k for k in self.roster.in_state(ACTIVE) if active[k]]
-        self.out.publish_state(self.env, self.stamp_ns, escorts, with_scans=with_scans, now=now)
+        in_world = [k for k in self.roster.in_state(ACTIVE, SUSPENDED) if active[k]]
+        answering = [k for k in in_world if self.roster.get(k).state == ACTIVE] if with_scans else []
+        self.out.publish_state(self.env, self.stamp_ns, in_world, answering, now=now)
         if not with_scans:
             return
-        for k in escorts:
+        self.roster.new_step()
+        for k in answering:
             self.roster.triple_sent(k, now)
-        self.arbiter.step_published(self.stamp_ns, escorts, now)
+        self.arbiter.step_published(self.stamp_ns, answering, now)
 
     def _tick(self) -> None:
         if self.finished:
@@ -455,8 +524,8 @@ class EscortSimNode(Node):
                 return
             self._start()
             return
-        for left in self.roster.watchdog(now):
-            self._remove(left.k, left.reason, destroy=left.destroy)
+        for decision in self.roster.watchdog(now):
+            self._carry_out(decision)
             if self.finished:
                 return
         if not self.lockstep:
@@ -500,8 +569,8 @@ class EscortSimNode(Node):
         return build_summary(
             self.records, steps=self.steps, step_timeouts=self.step_timeouts, resends=self.resends,
             stop_reason=self.stop_reason, wall_s=time.monotonic() - self.start_wall, run_s=run_s,
-            latencies_ns=self.latencies_ns,
-            rejected={k: m.rejected for k, m in self.roster.members.items()},
+            latency=self.latency,
+            rejected={**self.roster.foreign, **{k: m.rejected for k, m in self.roster.members.items()}},
             env_rejected_actions=self.env.rejected_actions)
 
     def summary_text(self) -> str:
@@ -525,7 +594,12 @@ def main(args: Sequence[str] | None = None) -> int:
         print(f"escort-sim: error: unexpected arguments {rest}; parameters go after --ros-args "
               f"(e.g. escort-sim --ros-args -p obstacles.count:=30)", file=sys.stderr)
         return runtime.EXIT_BAD_INPUT
-    return runtime.run("escort-sim", ros_argv, _run_sim, bad_input=(ParamError,))
+    try:
+        check_params_file_sections(params_files(ros_argv))
+    except ParamError as exc:
+        print(f"escort-sim: error: {exc}", file=sys.stderr)
+        return runtime.EXIT_BAD_INPUT
+    return runtime.run("escort-sim", ros_argv, _run_sim, bad_input=(ParamError,), exit_process=args is None)
 
 
 def _run_sim(session: runtime.RosSession) -> int:

@@ -1,10 +1,17 @@
 """Everything the simulator publishes, recorded as it goes out (docs/ros.md, docs/recording.md).
 
 :class:`SimPublisher` owns the simulator node's publishers: the global ones (payload, obstacles,
-clock, events, markers) and, per escort, three scan publishers and an odometry publisher. With a
-recorder, each message is serialized once, published as bytes and written to the MCAP file at
-the step's sim time. It converts env state to messages (``escort_msgs_py.convert``) and nothing
-else: which escorts get a triple, and when, is decided by the node.
+clock, TF, events, markers) and, per escort, three scan publishers and an odometry publisher.
+With a recorder, each message is serialized once, published as bytes and written to the MCAP
+file at the step's sim time. It converts env state to messages (``escort_msgs_py.convert``,
+``escort_msgs_py.tf``) and nothing else: which escorts get a triple, and when, is decided by
+the node.
+
+TF (REP 105, :mod:`escort_msgs_py.tf`): ``/tf_static`` carries ``map -> odom`` once at start
+(transient local: a viewer or recorder that connects later still gets it); ``/tf`` carries
+``odom -> escort_<k>/base_link`` for every escort in the world and ``odom -> payload/base_link``
+every step, with the step's stamp (the scans' stamp, so a viewer places each scan exactly).
+Odometry is in ``odom``.
 """
 
 from __future__ import annotations
@@ -13,6 +20,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Iterable
 
+import numpy as np
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
@@ -20,7 +28,7 @@ from sensor_msgs.msg import LaserScan
 from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
-from escort_msgs_py import convert, events, qos, topics
+from escort_msgs_py import convert, events, qos, tf, topics
 
 PUB_WALL_KEEP = 32
 """Publication wall times kept for latency measurement (the most recent stamps)."""
@@ -48,6 +56,9 @@ class SimPublisher:
         self.obstacles = self._publisher(PoseArray, topics.OBSTACLES, qos.OBSTACLES_QOS)
         self.clock = self._publisher(Clock, topics.CLOCK, qos.CLOCK_QOS)
         self.events = self._publisher(String, topics.EVENTS, qos.EVENTS_QOS)
+        self.tf = self._publisher(tf.TFMessage, topics.TF, qos.TF_QOS)
+        self.tf_static = self._publisher(tf.TFMessage, topics.TF_STATIC, qos.TF_STATIC_QOS)
+        self.publish(self.tf_static, tf.static_transforms_message(0), 0)
         self.markers = self._publisher(MarkerArray, topics.MARKERS, qos.MARKERS_QOS) if markers else None
         self.escorts: dict[int, EscortPublishers] = {}
         self._pub_wall: dict[int, float] = {}
@@ -110,11 +121,11 @@ class SimPublisher:
         self._markers_deleted.add(k)
 
     # ------------------------------------------------------------------ a step
-    def publish_state(self, env, stamp_ns: int, escorts: Iterable[int], *, with_scans: bool,
+    def publish_state(self, env, stamp_ns: int, in_world: Iterable[int], answering: Iterable[int], *,
                       now: float) -> None:
-        """Publish env 0's state as step ``stamp_ns``: per escort in ``escorts`` its scan triple
-        (unless ``with_scans`` is False: an episode's final state) and odometry; the payload,
-        obstacles, clock and (rate limited) markers."""
+        """Publish env 0's state as step ``stamp_ns``: the scan triple of every escort in
+        ``answering`` (none for an episode's final state), odometry and TF of every escort in
+        ``in_world``, the payload, obstacles, clock and (rate limited) markers."""
         stamp = convert.stamp_from_nanoseconds(stamp_ns)
         state = env.state
         self._pub_wall[stamp_ns] = now
@@ -124,18 +135,22 @@ class SimPublisher:
         dt = self.cfg.world.dt
         rmax = self.cfg.lidar.max_range
         scans = env.scans[0]
-        for k in escorts:
+        for k in answering:
             pubs = self.escorts[k]
             frame = topics.base_frame(k)
-            if with_scans:
-                for c in range(len(topics.SCAN_TOPICS)):
-                    msg = convert.fill_scan(pubs.scan_msgs[c], scans[k, c], stamp, frame, range_max=rmax,
-                                            scan_time=dt)
-                    self.publish(pubs.scan[c], msg, stamp_ns)
-            self.publish(pubs.odom, convert.make_odometry(state.escort_pos[0, k], state.escort_vel[0, k],
-                                                          stamp, topics.MAP_FRAME, frame), stamp_ns)
+            for c in range(len(topics.SCAN_TOPICS)):
+                msg = convert.fill_scan(pubs.scan_msgs[c], scans[k, c], stamp, frame, range_max=rmax, scan_time=dt)
+                self.publish(pubs.scan[c], msg, stamp_ns)
+        shown = [k for k in in_world if k in self.escorts]
+        for k in shown:
+            self.publish(self.escorts[k].odom, convert.make_odometry(
+                state.escort_pos[0, k], state.escort_vel[0, k], stamp, topics.ODOM_FRAME, topics.base_frame(k)),
+                stamp_ns)
         self.publish(self.payload, convert.make_odometry(state.payload_pos[0], env.payload_vel[0], stamp,
-                                                         topics.MAP_FRAME, topics.PAYLOAD_FRAME), stamp_ns)
+                                                         topics.ODOM_FRAME, topics.PAYLOAD_FRAME), stamp_ns)
+        mask = np.zeros(state.escort_pos.shape[1], bool)
+        mask[shown] = True
+        self.publish(self.tf, tf.transforms_message(stamp, state.escort_pos[0], mask, state.payload_pos[0]), stamp_ns)
         self.publish(self.obstacles, convert.make_pose_array(state.obstacle_pos[0], stamp), stamp_ns)
         self.publish(self.clock, Clock(clock=stamp), stamp_ns)
         if self.markers is not None and now - self._last_markers_wall >= self.markers_period:

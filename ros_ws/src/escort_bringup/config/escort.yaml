@@ -70,15 +70,23 @@ escort_sim:
     # as fast)
     rate: 1.0
     # lockstep: seconds to wait for an escort's reply before it idles for that step
-    step_timeout: 1.0
-    # watchdog: an escort that has not answered any scan for this long is removed (hung or dead)
+    step_timeout: 0.5
+    # watchdog: an escort that has left a scan triple unanswered for this long is suspended (it
+    # stays in the world and idles; lockstep stops waiting for it); >= step_timeout in lockstep
     escort_timeout: 0.5
+    # seconds an escort may stay suspended before it is taken out of the world (it rejoins,
+    # spawned anew, when it answers again)
+    escort_remove_timeout: 2.0
+    # rate limit: commands accepted per escort and step (more are rejected as 'rate' before any
+    # other work)
+    commands_per_step: 8
     # MCAP path to record this run to ("" = no recording)
     record: ""
     # hold the first episode until escorts 0..K-1 have joined, then spawn them in slot order
     # exactly as EscortEnv does (lockstep parity runs, benchmarks); 0 = start at once
     wait_for_escorts: 0
-    # seconds to wait for a new escort's scan subscriptions to match before it is added anyway
+    # seconds after which an escort whose scan subscriptions have not matched is reported (once;
+    # it is never added without them)
     join_timeout: 2.0
     # seconds between polls of the ROS graph for escorts joining and leaving
     graph_period: 0.1
@@ -89,7 +97,7 @@ escort_sim:
     # stop after this many control steps in total (0 = no limit; benchmarks and smoke runs)
     steps: 0
     # write the run summary (episodes, statistics, timings) as JSON to this file at exit ("" =
-    # don't)
+    # don't; its folder must exist and be writable, checked at start)
     summary_file: ""
     # seconds to wait before the first step (lets a viewer or recorder connect)
     start_delay: 0.0
@@ -105,3 +113,14 @@ escort_sim:
     stamped: true
     # architecture of the 'untrained' policy
     arch: "compact"
+    # stop (exit 1) after this many consecutive non-finite or over-speed policy outputs (0 =
+    # never)
+    max_bad_outputs: 25
+    # seconds without scans and without the simulator on the graph before the escort reports it
+    # lost
+    sim_loss_timeout: 5.0
+    # exit (status 1) when the simulator is lost instead of waiting for it to come back
+    exit_on_sim_loss: false
+    # seconds to listen, before publishing, for another node already sending this escort's
+    # commands (then exit 2: the id is taken; 0 = no check)
+    id_check: 1.0
