@@ -58,21 +58,21 @@ class Proc:
         for line in self.p.stdout:
             self.lines.append((time.monotonic(), line.rstrip("\n")))
 
-    def first(self, text: str) -> float | None:
+    def first(self, text: str, after: float = 0.0) -> float | None:
         for t, line in list(self.lines):
-            if text in line:
+            if t >= after and text in line:
                 return t
         return None
 
-    def wait_line(self, text: str, timeout: float) -> float:
+    def wait_line(self, text: str, timeout: float, after: float = 0.0) -> float:
         end = time.monotonic() + timeout
         while time.monotonic() < end:
-            t = self.first(text)
+            t = self.first(text, after)
             if t is not None:
                 return t
             if self.p.poll() is not None:
                 time.sleep(0.2)
-                t = self.first(text)
+                t = self.first(text, after)
                 if t is not None:
                     return t
                 raise AssertionError(f"{self.name} exited ({self.p.returncode}) before printing {text!r}:\n"
@@ -165,34 +165,54 @@ def zero_policy(tmp_path):
     return write_zero_policy(str(tmp_path / "zero.pt"), SimConfig().replace(**QUIET))
 
 
-@pytest.mark.timeout(90)
+def _sim(env, **params) -> Proc:
+    return Proc("sim", [sys.executable, "-m", "escort_sim.ros.sim_node", "--ros-args"]
+                + _p({**QUIET, "mode": "lockstep", **params}), env)
+
+
+def _agent(env, k: int, policy: str, *extra: str, **params) -> Proc:
+    return Proc(f"escort_{k}", [sys.executable, "-m", "escort_agent.ros.agent_node", "--id", str(k), "--policy",
+                                policy, *extra, "--ros-args"] + _p({**QUIET, "use_sim_time": True, **params}), env)
+
+
+def _kill_all(procs, listener=None) -> None:
+    for pr in procs:
+        pr.kill(signal.SIGKILL)
+        try:
+            pr.p.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            pass
+    if listener is not None:
+        listener.close()
+
+
+@pytest.mark.timeout(120)
 def test_join_kill_restart(ros_subprocess_env, ros_domain_id, zero_policy):
-    """2 escorts, add a third, SIGKILL one, restart it: events, <= 1 s timings, the episode goes on."""
+    """2 escorts, add a third, SIGKILL one (suspended in place at once), restart it (the new
+    instance takes the id over and rejoins), stop another with SIGINT: events, <= 1 s timings,
+    the episode goes on."""
     env = ros_subprocess_env
-    py = sys.executable
     procs: list[Proc] = []
     listener = EventListener(ros_domain_id)
 
     def agent(k: int) -> Proc:
-        pr = Proc(f"escort_{k}", [py, "-m", "escort_agent.ros.agent_node", "--id", str(k), "--policy", zero_policy,
-                                  "--ros-args"] + _p({**QUIET, "use_sim_time": True}), env)
+        pr = _agent(env, k, zero_policy)
         procs.append(pr)
         return pr
 
     try:
-        sim = Proc("sim", [py, "-m", "escort_sim.ros.sim_node", "--ros-args"]
-                   + _p({**QUIET, "mode": "lockstep", "escort_timeout": 0.5}), env)
+        sim = _sim(env, escort_timeout=0.5, step_timeout=0.5)
         procs.append(sim)
         sim.wait_line("escort_sim: mode=lockstep", 40)
         listener.wait("episode_start", 20)
         a0, a1 = agent(0), agent(1)
         timings = {}
         for k, a in ((0, a0), (1, a1)):
-            ready = a.wait_line(f"escort {k} ready", 40)
+            ready = a.wait_line(f"escort {k} ready", 60)
             t, _ = listener.wait("escort_joined", 10, escort=k)
             timings[f"join_{k}"] = t - ready
         a2 = agent(2)
-        ready = a2.wait_line("escort 2 ready", 40)
+        ready = a2.wait_line("escort 2 ready", 60)
         t, _ = listener.wait("escort_joined", 10, escort=2)
         timings["join_2_mid_episode"] = t - ready
         time.sleep(0.5)
@@ -200,15 +220,15 @@ def test_join_kill_restart(ros_subprocess_env, ros_domain_id, zero_policy):
         t_kill = time.monotonic()
         a1.kill(signal.SIGKILL)
         a1.p.wait(timeout=5)
-        t_left, ev = listener.wait("escort_left", 5, after=t_kill, escort=1)
-        timings["leave_after_sigkill"] = t_left - t_kill
+        t_sus, ev = listener.wait("escort_suspended", 5, after=t_kill, escort=1)
+        timings["suspended_after_sigkill"] = t_sus - t_kill
         assert ev["reason"] == "timeout"
-        # the others go on
         steps_at_kill = ev["step"]
-        time.sleep(1.0)
+        t_left, ev = listener.wait("escort_left", 5, after=t_sus, escort=1)
+        assert ev["reason"] == "timeout"  # escort_remove_timeout (2 s) later: out of the world
         # restart it with the same id while the dead instance is still in the graph
         a1b = agent(1)
-        ready = a1b.wait_line("escort 1 ready", 40)
+        ready = a1b.wait_line("escort 1 ready", 60)
         t, ev_join = listener.wait("escort_joined", 10, after=t_left, escort=1)
         timings["rejoin_after_restart"] = t - ready
         assert ev_join["step"] > steps_at_kill
@@ -221,9 +241,9 @@ def test_join_kill_restart(ros_subprocess_env, ros_domain_id, zero_policy):
         timings["leave_after_sigint"] = t_left2 - t_int
         assert ev2["reason"] == "shutdown"
         assert a2.p.wait(timeout=10) == 0
-        # the one episode went on throughout: no episode_end, escort 0 never left
+        # the one episode went on throughout: no episode_end, escort 0 never left or paused
         assert not listener.find("episode_end"), listener.find("episode_end")
-        assert not listener.find("escort_left", escort=0)
+        assert not listener.find("escort_left", escort=0) and not listener.find("escort_suspended", escort=0)
         assert len(listener.find("episode_start")) == 1
         print("timings (s):", {k: round(v, 3) for k, v in timings.items()})
         for name, value in timings.items():
@@ -234,13 +254,127 @@ def test_join_kill_restart(ros_subprocess_env, ros_domain_id, zero_policy):
         for pr in (a0, a1b):
             assert pr.stop() == 0, pr.output()
     finally:
+        _kill_all(procs, listener)
+
+
+@pytest.mark.timeout(120)
+def test_sigstop_sigcont_resumes_in_place(ros_subprocess_env, ros_domain_id, zero_policy):
+    """A hung-then-resumed escort (SIGSTOP, SIGCONT) is suspended and resumes on its next answer:
+    within 1 s of SIGCONT, without the 2 s join fallback, without a respawn (no second
+    escort_joined), and without flapping (no second suspension once it runs again)."""
+    env = ros_subprocess_env
+    procs: list[Proc] = []
+    listener = EventListener(ros_domain_id)
+    try:
+        sim = _sim(env, wait_for_escorts=2)
+        procs.append(sim)
+        sim.wait_line("escort_sim: mode=lockstep", 40)
+        procs += [_agent(env, 0, zero_policy), _agent(env, 1, zero_policy)]
+        a1 = procs[-1]
+        listener.wait("escort_joined", 60, escort=1)
+        listener.wait("escort_joined", 10, escort=0)
+        time.sleep(1.0)
+        t_stop = time.monotonic()
+        a1.kill(signal.SIGSTOP)
+        listener.wait("escort_suspended", 5, after=t_stop, escort=1)
+        time.sleep(1.0)  # hung for ~1.5 s in all: shorter than escort_timeout + escort_remove_timeout
+        t_cont = time.monotonic()
+        a1.kill(signal.SIGCONT)
+        t_res, _ = listener.wait("escort_resumed", 5, after=t_cont, escort=1)
+        time.sleep(3.0)
+        assert t_res - t_cont <= 1.0, f"resumed {t_res - t_cont:.2f} s after SIGCONT"
+        assert len(listener.find("escort_joined", escort=1)) == 1, "respawned instead of resumed"
+        assert len(listener.find("escort_suspended", escort=1)) == 1, "it flapped"
+        assert not listener.find("escort_left", escort=1)
+        assert "adding it anyway" not in sim.output() and "did not match" not in sim.output()
+        print(f"resumed {t_res - t_cont:.3f} s after SIGCONT")
+    finally:
         for pr in procs:
-            pr.kill(signal.SIGKILL)
-            try:
-                pr.p.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                pass
-        listener.close()
+            pr.kill(signal.SIGCONT)
+        _kill_all(procs, listener)
+
+
+def _sleeper_policy(path: str) -> str:
+    """Passes the load probe (random inputs), then emits NaN as soon as its obstacle channel sees
+    nothing at all -- always, in the quiet world."""
+    from escort_agent.export import META_FILE, make_metadata, quiet_jit
+    from escort_sim.config import SimConfig
+
+    cfg = SimConfig().replace(**QUIET)
+    r = cfg.lidar.n_beams
+
+    class Sleeper(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.first_obstacle_beam = 2 * r
+
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:
+            x = obs if obs.dim() == 3 else obs.unsqueeze(0)
+            quiet = (x[:, -1, self.first_obstacle_beam:] >= 1.0).all(dim=-1)
+            out = torch.zeros(x.size(0), 2)
+            out[quiet] = float("nan")
+            return out if obs.dim() == 3 else out[0]
+
+    meta = make_metadata(cfg, "compact", trained=False, train_steps=0, extra={"note": "test: NaN sleeper"})
+    with quiet_jit():
+        torch.jit.save(torch.jit.script(Sleeper()), path, _extra_files={META_FILE: json.dumps(meta)})
+    return path
+
+
+@pytest.mark.timeout(120)
+def test_a_policy_that_turns_bad_is_loud_and_stops_the_escort(ros_subprocess_env, ros_domain_id, tmp_path):
+    """It passes the load probe, then outputs NaN: the escort logs the first, publishes
+    policy_fault events (relayed by the simulator) and exits with status 1 after max_bad_outputs."""
+    env = ros_subprocess_env
+    procs: list[Proc] = []
+    listener = EventListener(ros_domain_id)
+    try:
+        sim = _sim(env)
+        procs.append(sim)
+        sim.wait_line("escort_sim: mode=lockstep", 40)
+        a = _agent(env, 0, _sleeper_policy(str(tmp_path / "sleeper.pt")), max_bad_outputs=5)
+        procs.append(a)
+        assert a.p.wait(timeout=60) == 1, a.output()
+        out = a.output()
+        assert "policy output (nan, nan) is non-finite" in out
+        assert "the policy produced 5 bad outputs in a row (last: nonfinite" in out
+        _, ev = listener.wait("policy_fault", 10, escort=0, count=5)
+        assert ev["reason"] == "nonfinite" and ev["fatal"] is True and ev["consecutive"] == 5
+        assert len(listener.find("policy_fault", escort=0)) == 5
+    finally:
+        _kill_all(procs, listener)
+
+
+@pytest.mark.timeout(150)
+def test_escorts_notice_a_lost_simulator(ros_subprocess_env, ros_domain_id, zero_policy):
+    """The simulator stops: an escort with --exit-on-sim-loss says so and exits (status 1); one
+    without says so and waits, and joins the next simulator."""
+    env = ros_subprocess_env
+    procs: list[Proc] = []
+    listener = EventListener(ros_domain_id)
+    try:
+        sim = _sim(env)
+        procs.append(sim)
+        sim.wait_line("escort_sim: mode=lockstep", 40)
+        quitter = _agent(env, 0, zero_policy, "--exit-on-sim-loss", sim_loss_timeout=1.0)
+        waiter = _agent(env, 1, zero_policy, sim_loss_timeout=1.0)
+        procs += [quitter, waiter]
+        listener.wait("escort_joined", 60, escort=0)
+        listener.wait("escort_joined", 60, escort=1)
+        t_stop = time.monotonic()
+        assert sim.stop() == 0
+        assert quitter.p.wait(timeout=20) == 1, quitter.output()
+        assert time.monotonic() - t_stop < 10
+        assert "simulator lost" in quitter.output() and "exiting (--exit-on-sim-loss)" in quitter.output()
+        waiter.wait_line("simulator lost", 20)
+        assert waiter.p.poll() is None and "waiting for it to come back" in waiter.output()
+        t_new = time.monotonic()
+        sim2 = _sim(env)
+        procs.append(sim2)
+        listener.wait("escort_joined", 60, after=t_new, escort=1)
+        waiter.wait_line("simulator is back", 20)
+    finally:
+        _kill_all(procs, listener)
 
 
 def _alive(pid: int) -> bool:
@@ -304,6 +438,51 @@ def test_launcher_ctrl_c_stops_everything(ros_subprocess_env, ros_domain_id, zer
     assert rc == 0, la.output()
     assert not any(_alive(p) for p in pids.values()), "orphan processes left"
     assert "steps" in la.output()  # the sim's summary came through
+
+
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize("respawn", [False, True])
+def test_launcher_keeps_the_team_when_an_escort_dies(ros_subprocess_env, ros_domain_id, zero_policy, respawn):
+    """SIGKILL one escort of a running launch: the team goes on (the simulator suspends it and
+    takes it out); with --respawn the launcher restarts it and it rejoins <= 1 s after it is ready.
+    The launch's exit status says that a child died (1)."""
+    env = ros_subprocess_env
+    listener = EventListener(ros_domain_id)
+    argv = [sys.executable, "-m", "escort_agent.ros.launcher", "--escorts", "2", "--episodes", "0",
+            "--policy", zero_policy, "--domain-id", str(ros_domain_id), "--localhost"]
+    argv += sum((["--set", f"{k}={v}"] for k, v in QUIET.items()), []) + (["--respawn"] if respawn else [])
+    la = Proc("launch", argv, env)
+    try:
+        listener.wait("escort_joined", 90, escort=0)
+        listener.wait("escort_joined", 30, escort=1)
+        pid = _launch_pids(la.lines)["escort_1"]
+        t_kill = time.monotonic()
+        os.kill(pid, signal.SIGKILL)
+        listener.wait("escort_suspended", 10, after=t_kill, escort=1)
+        t_left, _ = listener.wait("escort_left", 10, after=t_kill, escort=1)
+        time.sleep(1.0)
+        assert la.p.poll() is None, "the launch stopped:\n" + la.output()
+        assert not listener.find("escort_left", escort=0) and not listener.find("escort_suspended", escort=0)
+        if respawn:
+            ready = la.wait_line("escort 1 ready", 60, after=t_kill)
+            t_join, _ = listener.wait("escort_joined", 10, after=t_left, escort=1)
+            print(f"respawned escort 1 rejoined {t_join - ready:.3f} s after it was ready")
+            assert t_join - ready <= 1.0
+            assert "respawning it in 1 s (1/5)" in la.output()
+        else:
+            assert "the team goes on without it" in la.output()
+            time.sleep(2.0)
+            assert la.p.poll() is None and "escort 1 joined" not in "\n".join(
+                line for t, line in la.lines if t > t_kill)
+        os.killpg(la.p.pid, signal.SIGINT)
+        rc = la.p.wait(timeout=30)
+    finally:
+        la.kill(signal.SIGKILL)
+        listener.close()
+    la._t.join(timeout=2)
+    assert rc == 1, la.output()
+    assert "escort_1 failed (exit signal SIGKILL)" in la.output()
+    assert not any(_alive(p) for p in _launch_pids(la.lines).values()), "orphan processes left"
 
 
 @pytest.mark.timeout(90)

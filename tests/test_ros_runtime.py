@@ -135,3 +135,36 @@ def test_escort_record_honours_ros_args(tmp_path, ros_domain_id):
             proc.kill()
             proc.wait()
         rclpy.try_shutdown(context=ctx)
+
+
+@pytest.mark.parametrize("hold_gil", [False, True])
+def test_a_hung_teardown_is_cut_short(hold_gil):
+    """The Fast DDS teardown deadlock, simulated: a teardown that never returns. The watchdog
+    ends the process with the exit code it was going to return, one line on stderr; when the hang
+    holds the GIL (a C call that never returns), faulthandler's C timer ends it half a second
+    later (exit code 1, every thread's stack)."""
+    import textwrap
+
+    script = textwrap.dedent(f"""
+        import ctypes, threading
+        from escort_sim.ros import runtime
+
+        def hang():
+            print("tearing down", flush=True)
+            if {hold_gil}:
+                ctypes.PyDLL(None).sleep(30)    # blocks in C, GIL held
+            else:
+                threading.Event().wait(30)      # blocks, GIL released
+        runtime.bounded_teardown("prog", hang, 0, timeout_s=1.0)
+        print("not reached", flush=True)
+    """)
+    t0 = time.monotonic()
+    p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=30)
+    took = time.monotonic() - t0
+    assert "tearing down" in p.stdout and "not reached" not in p.stdout
+    if hold_gil:
+        assert p.returncode == 1 and "Timeout (0:00:01.500000)!" in p.stderr, p.stderr
+    else:
+        assert p.returncode == 0, p.stderr
+        assert "prog: shutdown watchdog: the ROS teardown did not finish within 1 s" in p.stderr
+    assert took < 1.5 + 3.0, f"took {took:.1f} s (interpreter start included)"

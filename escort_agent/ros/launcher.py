@@ -14,10 +14,13 @@ stdout/stderr line is printed with a ``[sim]`` / ``[escort_k]`` prefix.
 
 Stopping: Ctrl-C (SIGINT) or SIGTERM -> SIGINT to every child group, then SIGTERM after
 ``--grace`` seconds, then SIGKILL. When the simulator finishes its episodes the escorts are
-stopped the same way. Exit status: 0 when every child exited cleanly; the failing child's
-status otherwise (2 for a configuration error such as a bad policy file; 1 for anything
-else, including a child killed by a signal it was not sent). The simulator's summary table
-is printed last, without a prefix.
+stopped the same way. An escort process that dies does not end the launch: the simulator
+suspends it and takes it out of the world, the team goes on, and with ``--respawn`` the launcher
+starts it again (``--max-respawns`` times at most), and it rejoins. A child that fails with a
+configuration error (status 2) stops everything. Exit status: 0 when no child died unexpectedly;
+2 if one failed with a configuration error (bad policy file, parameters); 1 otherwise (a crash,
+a signal it was not sent, respawned or not). The simulator's summary table is printed last,
+without a prefix.
 
 This launcher exists because the ROS 2 PyPI wheels have no ``ros2 launch``; users with a full
 ROS 2 install can also use ``ros_ws/src/escort_bringup/launch/escort.launch.py``.
@@ -74,6 +77,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--no-wait", action="store_true",
                     help="lockstep: start the first episode at once instead of waiting for the team")
     ap.add_argument("--grace", type=float, default=5.0, help="seconds between SIGINT, SIGTERM, SIGKILL")
+    ap.add_argument("--respawn", action="store_true",
+                    help="restart an escort process that dies (not one that fails with a configuration "
+                         "error, status 2); without it the team goes on without the escort")
+    ap.add_argument("--max-respawns", type=int, default=5, help="with --respawn: restarts per escort")
     ap.add_argument("--sim-arg", action="append", default=[], metavar="NAME:=VALUE",
                     help="extra ROS parameter for the simulator only")
     return ap
@@ -226,7 +233,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.episodes < 0:
         print("escort-launch: error: --episodes must be >= 0 (0 = forever)", file=sys.stderr)
         return 2
+    if args.max_respawns < 0:
+        print("escort-launch: error: --max-respawns must be >= 0", file=sys.stderr)
+        return 2
     try:
+        if args.params_file:
+            from escort_sim.ros.params import check_params_file_sections
+
+            check_params_file_sections([args.params_file])
         cfg = launch_config(args)
     except ConfigError as exc:
         print(f"escort-launch: error: {exc}", file=sys.stderr)
@@ -288,7 +302,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         except ValueError as exc:
             print(f"escort-launch: error: {exc}", file=sys.stderr)
             return 2
-        launcher = Launcher(children, env, grace=args.grace)
+        launcher = Launcher(children, env, grace=args.grace, respawn=args.respawn,
+                            max_respawns=args.max_respawns)
         old = {s: signal.signal(s, launcher.request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
             dom = env.get("ROS_DOMAIN_ID", "inherited/0")

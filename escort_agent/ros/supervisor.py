@@ -1,6 +1,12 @@
 """Process supervision for ``escort-launch``: start children in their own process groups, prefix
 their output lines, stop them with SIGINT -> SIGTERM -> SIGKILL, and collect exit statuses.
 
+The launch lives as long as the simulator (the first child, ``sim``). A child that exits with
+status 2 (a configuration error: every restart would fail the same way) stops the launch; any
+other child that dies is reported and the team goes on without it, or, with ``respawn``, it is
+started again after ``respawn_delay`` (at most ``max_respawns`` times per child). The exit status
+is 0 only if no child died unexpectedly.
+
 Each child runs in a new process group with ``PR_SET_PDEATHSIG`` (SIGTERM when the launcher
 dies, Linux), so even a SIGKILLed launcher leaves no orphans. Lines between the simulator's
 summary markers (:data:`escort_sim.ros.summary.SUMMARY_BEGIN` / ``SUMMARY_END``) are kept apart
@@ -44,14 +50,21 @@ class Child:
     signalled: bool = False  # we asked it to stop
     summary: list[str] = field(default_factory=list)
     started: float = 0.0
+    respawns: int = 0
+    reported: bool = False         # its unexpected exit has been logged
+    respawn_at: float | None = None
 
 
 class Launcher:
     def __init__(self, children: list[Child], env: dict[str, str], *, grace: float = 5.0,
-                 out: IO[str] | None = None) -> None:
+                 out: IO[str] | None = None, respawn: bool = False, max_respawns: int = 5,
+                 respawn_delay: float = 1.0) -> None:
         self.children = children
         self.env = env
         self.grace = grace
+        self.respawn = respawn
+        self.max_respawns = max_respawns
+        self.respawn_delay = respawn_delay
         self.out = out or sys.stdout
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -82,13 +95,20 @@ class Launcher:
     # ---------------------------------------------------------------- lifecycle
     def start(self) -> None:
         for child in self.children:
-            child.proc = subprocess.Popen(
-                child.argv, env=self.env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                stderr=subprocess.STDOUT, text=True, bufsize=1, preexec_fn=_child_preexec)
-            child.started = time.monotonic()
-            self.log("launch", f"started {child.name} (pid {child.proc.pid})")
-            child.reader = threading.Thread(target=self._pump, args=(child,), daemon=True)
-            child.reader.start()
+            self._spawn(child)
+
+    def _spawn(self, child: Child) -> None:
+        if child.reader is not None:
+            child.reader.join(timeout=2.0)  # the previous instance's output is drained
+        child.proc = subprocess.Popen(
+            child.argv, env=self.env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, text=True, bufsize=1, preexec_fn=_child_preexec)
+        child.started = time.monotonic()
+        child.signalled = child.reported = False
+        child.respawn_at = None
+        self.log("launch", f"started {child.name} (pid {child.proc.pid})")
+        child.reader = threading.Thread(target=self._pump, args=(child,), daemon=True)
+        child.reader.start()
 
     def request_stop(self, *_a) -> None:
         self._stop.set()
@@ -135,23 +155,51 @@ class Launcher:
     def _record_exit(self, child: Child) -> None:
         rc = child.proc.returncode
         ok = rc == 0 or (child.signalled and rc in (-signal.SIGINT, -signal.SIGTERM, 130, 143))
-        if not ok:
+        if not ok and not child.reported:
             self.failed.append((child.name, rc))
 
+    @staticmethod
+    def _status(rc: int) -> str:
+        return f"signal {signal.Signals(-rc).name}" if rc < 0 else f"status {rc}"
+
+    def _died(self, child: Child, now: float) -> bool:
+        """A child other than the simulator exited unexpectedly: log it and decide. Returns True
+        if the launch must stop (a configuration error)."""
+        rc = child.proc.returncode
+        child.reported = True
+        self.failed.append((child.name, rc))
+        if rc == 2:
+            self.log("launch", f"{child.name} exited with status 2 (a configuration error); stopping the launch")
+            return True
+        if self.respawn and child.respawns < self.max_respawns:
+            child.respawns += 1
+            child.respawn_at = now + self.respawn_delay
+            self.log("launch", f"{child.name} exited ({self._status(rc)}); respawning it in "
+                               f"{self.respawn_delay:g} s ({child.respawns}/{self.max_respawns}); the team goes on")
+        else:
+            why = "" if not self.respawn else f" (respawned {child.respawns} times already)"
+            self.log("launch", f"{child.name} exited ({self._status(rc)}){why}; the team goes on without it")
+        return False
+
     def run(self, sim_name: str = "sim") -> int:
-        """Run until the simulator finishes, a child fails, or a stop is requested."""
+        """Run until the simulator finishes, a child fails with a configuration error, or a stop
+        is requested; escorts that die are reported and (``respawn``) started again."""
         self.start()
         sim = next(c for c in self.children if c.name == sim_name)
-        reported: set[str] = set()
         while not self._stop.is_set():
             if sim.proc.poll() is not None:
                 break
-            failed = [c for c in self.children
-                      if c.name not in reported and c.proc.poll() is not None and c.proc.returncode != 0]
-            if failed:
-                for c in failed:
-                    reported.add(c.name)
-                    self.log("launch", f"{c.name} exited with status {c.proc.returncode}; stopping the launch")
+            now = time.monotonic()
+            stop = False
+            for c in self.children:
+                if c is sim or c.proc.poll() is None:
+                    continue
+                if c.respawn_at is not None:
+                    if now >= c.respawn_at:
+                        self._spawn(c)
+                elif not c.reported and c.proc.returncode != 0:
+                    stop = self._died(c, now) or stop
+            if stop:
                 break
             self._stop.wait(0.05)
         if self._stop.is_set():
@@ -160,7 +208,7 @@ class Launcher:
         for c in self.children:
             self._record_exit(c)
         for name, rc in self.failed:
-            self.log("launch", f"{name} failed (exit status {rc})")
+            self.log("launch", f"{name} failed (exit {self._status(rc)})")
         if sim.summary:
             with self._lock:
                 self.out.write("\n".join(sim.summary) + "\n")
