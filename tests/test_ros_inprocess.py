@@ -609,3 +609,85 @@ def test_realtime_rejects_stamps_of_steps_not_published(harness):
     assert spin_until(harness.ex, lambda: sim.roster.get(0) is not None and sim.steps >= 20
                       and sim.roster.get(0).rejected.get("stale", 0) >= 1, 20.0)
     assert float(np.abs(sim.env.state.escort_vel[0, 0]).max()) < 0.2 + 1e-4  # the 2 m/s was never applied
+
+
+# ====================================================================== TF
+
+
+def test_tf_places_every_active_escort_at_its_scan_stamp(harness, policy):
+    """/tf_static: map -> odom once (transient local: a subscriber created after start gets it);
+    /tf every step with the scans' stamp: odom -> escort_k/base_link for each escort in the world
+    and odom -> payload/base_link, at the odometry's positions (odometry in frame odom, REP 105)."""
+    from escort_msgs_py import tf
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import LaserScan
+
+    sim = make_sim(harness, wait_for_escorts=2, episodes=1, **short(30))
+    for k in range(2):
+        make_agent(harness, k, policy)
+    tap = StateTap(harness, escorts=[0, 1])
+    node = harness.add(rclpy.create_node("tf_listener", context=harness.ctx))
+    got = {"tf": [], "scan": {}, "odom_frames": set()}
+    node.create_subscription(tf.TFMessage, topics.TF, got["tf"].append, qos.TF_QOS)
+    node.create_subscription(LaserScan, topics.escort_topic(1, topics.SCAN_PAYLOAD),
+                             lambda m: got["scan"].setdefault(convert.nanoseconds_from_stamp(m.header.stamp), m),
+                             qos.SCAN_QOS)
+    node.create_subscription(Odometry, topics.escort_topic(0, topics.ODOM),
+                             lambda m: got["odom_frames"].add((m.header.frame_id, m.child_frame_id)), qos.ODOM_QOS)
+    assert spin_until(harness.ex, lambda: sim.finished, 60.0)
+    spin_until(harness.ex, lambda: len(got["tf"]) >= sim.steps + 1, 5.0)
+    # a late subscriber still gets the static transform
+    late = harness.add(rclpy.create_node("late_tf", context=harness.ctx))
+    static = []
+    late.create_subscription(tf.TFMessage, topics.TF_STATIC, static.append, qos.TF_STATIC_QOS)
+    assert spin_until(harness.ex, lambda: static, 5.0)
+    (root,) = tf.decode(static[0]).values()
+    assert (root.parent, root.child, root.translation) == (topics.MAP_FRAME, topics.ODOM_FRAME, (0.0, 0.0, 0.0))
+    assert got["odom_frames"] == {(topics.ODOM_FRAME, topics.base_frame(0))}
+    assert len(got["tf"]) == sim.steps + 1  # the reset state, then every step (the last: final state)
+    for msg in got["tf"]:
+        frames = tf.decode(msg)
+        stamps = {ft.stamp_ns for ft in frames.values()}
+        assert len(stamps) == 1
+        (stamp,) = stamps
+        assert set(frames) == {topics.base_frame(0), topics.base_frame(1), topics.PAYLOAD_FRAME}
+        assert all(ft.parent == topics.ODOM_FRAME and ft.rotation == (0.0, 0.0, 0.0, 1.0) for ft in frames.values())
+        for k in range(2):
+            assert np.allclose(frames[topics.base_frame(k)].translation[:2], tap.escort[k][stamp], atol=1e-5)
+        assert np.allclose(frames[topics.PAYLOAD_FRAME].translation[:2], tap.payload[stamp], atol=1e-5)
+    # every scan has a transform with its exact stamp in its own frame
+    tf_stamps = {next(iter(tf.decode(m).values())).stamp_ns for m in got["tf"]}
+    assert got["scan"] and set(got["scan"]) <= tf_stamps
+    assert {m.header.frame_id for m in got["scan"].values()} == {topics.base_frame(1)}
+
+
+def test_recording_holds_tf_and_tf_static(harness, policy, tmp_path):
+    """record:=PATH: /tf at every published state, /tf_static once with its transient-local QoS in
+    offered_qos_profiles; both decode; the recorded transforms are the recorded odometry."""
+    from escort_msgs_py import tf
+    from escort_sim.ros.mcap_qos import qos_from_yaml
+    from escort_sim.ros.mcap_reader import open_recording
+    from rclpy.qos import DurabilityPolicy
+
+    path = tmp_path / "tf.mcap"
+    sim = make_sim(harness, episodes=1, wait_for_escorts=1, record=str(path), **short(15))
+    make_agent(harness, 0, policy)
+    assert spin_until(harness.ex, lambda: sim.finished, 30.0)
+    sim.close()
+    rec = open_recording(str(path))
+    assert rec.topics[topics.TF].type_name == topics.TF_MESSAGE == rec.topics[topics.TF_STATIC].type_name
+    assert rec.topics[topics.TF].count == rec.topics[topics.PAYLOAD_ODOM].count == sim.steps + 1
+    assert rec.topics[topics.TF_STATIC].count == 1
+    (offer,) = qos_from_yaml(rec.topics[topics.TF_STATIC].metadata["offered_qos_profiles"])
+    assert offer.durability == DurabilityPolicy.TRANSIENT_LOCAL and offer.depth == 1
+    assert rec.topics[topics.TF].metadata["topic_type_hash"] == tf.TF_MESSAGE_TYPE_HASH
+    odom = {convert.nanoseconds_from_stamp(m.header.stamp): convert.odometry_xy(m)[0]
+            for _t, m, _l, _p in rec.iter_decoded([topics.escort_topic(0, topics.ODOM)])}
+    n = 0
+    for _t, m, _l, _p in rec.iter_decoded([topics.TF]):
+        ft = tf.decode(m)[topics.base_frame(0)]
+        assert np.allclose(ft.translation[:2], odom[ft.stamp_ns], atol=1e-6)
+        n += 1
+    assert n == sim.steps + 1
+    (_t, static, _l, _p), = rec.iter_decoded([topics.TF_STATIC])
+    assert tf.decode(static)[topics.ODOM_FRAME].parent == topics.MAP_FRAME

@@ -500,3 +500,17 @@ def test_launcher_fails_when_a_child_fails(ros_subprocess_env, ros_domain_id, ze
     assert "obstacles.count" in la.output()
     pids = _launch_pids(la.lines)
     assert not any(_alive(p) for p in pids.values())
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_sigint_stops_of_an_escort_in_a_running_team_are_quick(ros_domain_id):
+    """bench/sigint_stops.py with 10 stops: every escort exits 0 within 3 s of SIGINT, none hangs,
+    the team runs on (the issue's acceptance run is 100 stops: docs/ros.md, shutdown)."""
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "bench", "sigint_stops.py"), "--stops", "10",
+                        "--hang", "15", "--domain-id", str(ros_domain_id)], cwd=ROOT, capture_output=True, text=True, timeout=580)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    summary = json.loads(r.stdout[r.stdout.index("{"):])
+    assert summary["stops"] == 10 and summary["hangs"] == 0 and summary["lingered"] == 0
+    assert summary["exit_s_max"] < 3.0
+

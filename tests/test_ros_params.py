@@ -7,6 +7,7 @@ import ast
 import os
 import subprocess
 import sys
+import time
 import xml.etree.ElementTree as ET
 
 import pytest
@@ -167,6 +168,31 @@ def test_sim_cli_bad_parameters_exit_2():
 
 @pytest.mark.ros
 @pytest.mark.multiproc
+def test_sim_refuses_bad_runs_at_start(tmp_path):
+    """An unwritable summary_file, a params-file section for no node of ours, a physically broken
+    world, a goal beyond the time limit and escort_timeout < step_timeout: exit 2 at start, before
+    any step (they used to fail at exit with status 0, or run silently)."""
+    typo = tmp_path / "typo.yaml"
+    typo.write_text("escort_simm:\n  ros__parameters:\n    episodes: 3\n")
+    cases = [
+        (["-p", "summary_file:=/nonexistent/x.json"], "summary_file='/nonexistent/x.json' is invalid: folder"),
+        (["-p", f"summary_file:={tmp_path}"], "is a folder"),
+        (["--params-file", str(typo)], "section 'escort_simm' names no node of this system (did you mean escort_sim?)"),
+        (["-p", "payload.speed:=0.1"], "payload.speed=0.1 is invalid: expected >= 0.2 m/s"),
+        (["-p", "escorts.max_speed:=1000000.0"], "escorts.max_speed=1000000.0 is invalid"),
+        (["-p", "escort_timeout:=0.2", "-p", "step_timeout:=1.0"], "escort_timeout=0.2 is invalid: expected >= step_timeout"),
+    ]
+    for args, fragment in cases:
+        t0 = time.monotonic()
+        r = _run(["escort_sim.ros.sim_node", "--ros-args", *args])
+        assert r.returncode == 2, (args, r.stdout[-2000:], r.stderr[-2000:])
+        assert fragment in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
+        assert "escort_sim: mode=" not in r.stderr + r.stdout  # refused before the node ran
+        assert time.monotonic() - t0 < 60
+
+
+@pytest.mark.ros
+@pytest.mark.multiproc
 def test_agent_cli_bad_policy_exit_2(tmp_path):
     from escort_agent.export import export_untrained
 
@@ -256,7 +282,7 @@ def test_supervisor_prefixes_lines_and_prints_the_summary_last():
     assert text.rstrip().endswith("the table")
 
 
-def test_launcher_rejects_bad_options(capsys):
+def test_launcher_rejects_bad_options(capsys, tmp_path):
     from escort_agent.ros import launcher
 
     assert launcher.main(["--set", "obstacles.cnt=3"]) == 2
@@ -264,6 +290,14 @@ def test_launcher_rejects_bad_options(capsys):
     assert launcher.main(["--policy", "/nonexistent.pt"]) == 2
     assert launcher.main(["--episodes", "-1"]) == 2
     assert launcher.main(["--domain-id", "999"]) == 2
+    assert launcher.main(["--max-respawns", "-1"]) == 2
+    capsys.readouterr()
+    assert launcher.main(["--set", "payload.speed=0.1"]) == 2
+    assert "every episode would time out" in capsys.readouterr().err
+    typo = tmp_path / "typo.yaml"
+    typo.write_text("/escort_sim:\n  ros__parameters: {}\nescort_simm:\n  ros__parameters:\n    seed: 3\n")
+    assert launcher.main(["--params-file", str(typo)]) == 2
+    assert "section 'escort_simm' names no node of this system" in capsys.readouterr().err
 
 
 def test_dds_profile(tmp_path):

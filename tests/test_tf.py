@@ -167,3 +167,21 @@ def test_build_script_fails_clearly(tmp_path):
     assert "building the ROS interface package broken_msgs" in res.stderr
     assert "deliberately broken" in res.stderr  # the log's tail is shown
     assert (tmp_path / "build" / "broken_msgs-build.log").is_file()
+
+
+def test_transforms_builder_equals_transforms_message():
+    """The simulator's per-step builder reuses its messages: every fill decodes exactly as a
+    freshly built transforms_message, whatever the previous fill held."""
+    rng = np.random.default_rng(1)
+    b = tf.TransformsBuilder(5)
+    for i in range(6):
+        pos = (rng.random((5, 2)) * 50).astype(np.float32)
+        active = rng.random(5) < 0.6
+        payload = (rng.random(2) * 50).astype(np.float32)
+        got = b.fill(convert.stamp_from_nanoseconds(i * 200_000_000), pos, active, payload)
+        want = tf.transforms_message(convert.stamp_from_nanoseconds(i * 200_000_000), pos, active, payload)
+        assert tf.decode(deserialize_message(serialize_message(got), tf.TFMessage)) == tf.decode(want)
+    with pytest.raises(ValueError, match="shape"):
+        b.fill(0, np.zeros((4, 2)), np.ones(4, bool), np.zeros(2))
+    with pytest.raises(ValueError, match="finite"):
+        b.fill(0, np.full((5, 2), np.nan), np.ones(5, bool), np.zeros(2))

@@ -159,7 +159,10 @@ class RosSession:
         """Set by SIGINT/SIGTERM (or :meth:`request_stop`): the body should wind down."""
         self.signal: int | None = None
         self.nodes: list[Any] = []
-        self.executors: list[Any] = []
+        self.executor: Any = None
+        """The session's one executor (:func:`make_executor`), created by the first :meth:`spin`:
+        a node stays in it across spins (a node in two EventsExecutors leaks: the idle one keeps
+        queueing its events)."""
 
     def request_stop(self, sig: int | None = None, _frame: Any = None) -> None:
         if sig is not None and self.signal is None:
@@ -184,12 +187,14 @@ class RosSession:
         import rclpy
         from rclpy.executors import ExternalShutdownException
 
-        ex = make_executor()
-        self.executors.append(ex)
+        if self.executor is None:
+            self.executor = make_executor()
+        ex = self.executor
         for node in nodes:
             if node not in self.nodes:
                 self.add(node)
-            ex.add_node(node)
+            if node not in ex.get_nodes():
+                ex.add_node(node)
         try:
             while not self.stop.is_set() and not until() and rclpy.ok():
                 ex.spin_once(timeout_sec=period)
@@ -297,8 +302,8 @@ def run(prog: str, ros_argv: Sequence[str], body: Callable[[RosSession], int], *
         # a second Ctrl-C during the teardown must not interrupt it half-way
         for s in old:
             signal.signal(s, signal.SIG_IGN)
-        bounded_teardown(prog, lambda: destroy_nodes_and_shutdown(session.nodes, session.executors), rc,
-                         backstop=exit_process)
+        bounded_teardown(prog, lambda: destroy_nodes_and_shutdown(
+            session.nodes, [session.executor] if session.executor is not None else []), rc, backstop=exit_process)
         for s, h in old.items():
             signal.signal(s, h)
     return _finish(rc, exit_process)

@@ -57,6 +57,7 @@ class SimPublisher:
         self.clock = self._publisher(Clock, topics.CLOCK, qos.CLOCK_QOS)
         self.events = self._publisher(String, topics.EVENTS, qos.EVENTS_QOS)
         self.tf = self._publisher(tf.TFMessage, topics.TF, qos.TF_QOS)
+        self._tf_msg = tf.TransformsBuilder(cfg.escorts.max_count)
         self.tf_static = self._publisher(tf.TFMessage, topics.TF_STATIC, qos.TF_STATIC_QOS)
         self.publish(self.tf_static, tf.static_transforms_message(0), 0)
         self.markers = self._publisher(MarkerArray, topics.MARKERS, qos.MARKERS_QOS) if markers else None
@@ -150,7 +151,7 @@ class SimPublisher:
                                                          topics.ODOM_FRAME, topics.PAYLOAD_FRAME), stamp_ns)
         mask = np.zeros(state.escort_pos.shape[1], bool)
         mask[shown] = True
-        self.publish(self.tf, tf.transforms_message(stamp, state.escort_pos[0], mask, state.payload_pos[0]), stamp_ns)
+        self.publish(self.tf, self._tf_msg.fill(stamp, state.escort_pos[0], mask, state.payload_pos[0]), stamp_ns)
         self.publish(self.obstacles, convert.make_pose_array(state.obstacle_pos[0], stamp), stamp_ns)
         self.publish(self.clock, Clock(clock=stamp), stamp_ns)
         if self.markers is not None and now - self._last_markers_wall >= self.markers_period:
