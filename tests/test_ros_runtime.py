@@ -84,6 +84,25 @@ def test_run_prepares_the_process_and_cleans_up(monkeypatch, isolated_ros_env):
     assert signal.getsignal(signal.SIGTERM) is before and not rclpy.ok()
 
 
+def test_a_session_spins_its_nodes_in_one_executor(isolated_ros_env):
+    """escort-agent spins twice (the id check, then the run): the node must stay in one executor.
+    In two EventsExecutors the idle one kept queueing its events: +3 MB/min in a soak."""
+    seen = {}
+
+    def body(session):
+        node = session.add(rclpy.create_node("spin_twice"))
+        for _ in range(2):
+            t0 = time.monotonic()
+            session.spin(node, until=lambda: time.monotonic() - t0 > 0.2)
+            seen.setdefault("executors", []).append(session.executor)
+        seen["nodes"] = list(session.executor.get_nodes())
+        return 0
+
+    assert runtime.run("probe", ["probe"], body) == 0
+    first, second = seen["executors"]
+    assert first is second and len(seen["nodes"]) == 1
+
+
 def test_run_turns_bad_input_into_exit_2(capsys, isolated_ros_env):
     class Bad(Exception):
         pass
