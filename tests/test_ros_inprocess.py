@@ -527,6 +527,27 @@ def _foreign_node(h: Harness, name: str = "teleop"):
     return h.add(rclpy.create_node(name, context=h.ctx))
 
 
+def test_an_escort_starting_on_a_taken_id_hears_the_owner(harness, policy):
+    """Before it publishes anything, a starting escort listens ``id_check`` on its command topics:
+    silence -> nothing heard (it starts); another node driving the id -> heard (escort-agent then
+    exits 2 with IdTaken) and this escort has created no command publisher."""
+    from geometry_msgs.msg import TwistStamped
+
+    def spin_for(seconds: float) -> None:
+        spin_until(harness.ex, lambda: False, seconds)
+
+    free = make_agent(harness, 1, policy, start=False)
+    assert free.listen_for_owner(spin_for) == {}
+    owner = _foreign_node(harness, "escort_0_owner")
+    pub = owner.create_publisher(TwistStamped, topics.escort_topic(0, topics.CMD_VEL_STAMPED), qos.CMD_QOS)
+    owner.create_timer(0.05, lambda: pub.publish(convert.make_twist_stamped(0.1, 0.0,
+                                                                              convert.stamp_from_nanoseconds(0))))
+    late = make_agent(harness, 0, policy, start=False)
+    heard = late.listen_for_owner(spin_for)
+    assert set(heard) == {topics.CMD_VEL_STAMPED} and heard[topics.CMD_VEL_STAMPED] >= 3, heard
+    assert late._pub is None and late.count_publishers(topics.escort_topic(0, topics.CMD_VEL_STAMPED)) == 1
+
+
 def test_plain_twist_teleop_cannot_drive_a_stamped_escort(harness, policy):
     """The issue's hijack: any plain-Twist publisher on /escort_0/cmd_vel took escort 0 over. Its
     node is not escort 0's, and escort 0 publishes on cmd_vel_stamped: every such command is
