@@ -338,22 +338,56 @@ def check_init(sim: SimConfig, tc: TrainConfig) -> None:
 
 
 def warm_start(model, path: str) -> dict:
-    """Copy a checkpoint's weights into ``model`` (``train.init``); every actor tensor must fit."""
-    import torch
-
+    """Copy weights into ``model`` (``train.init``) from a training checkpoint (``checkpoint.pt``:
+    actor and critic) or from an exported policy (a TorchScript ``*.pt`` from ``models/``: the
+    actor only; the critic then starts fresh or as a copy of the actor's trunk -- give it a
+    ``critic_warmup_steps``). Every actor tensor must fit."""
     from .model import load_weights_from
 
+    state, source, samples = _init_state(path)
+    report = load_weights_from(model, state)
+    missing = [k for k in report["fresh"] if k.startswith("actor_") or (k == "log_std" and source == "checkpoint")]
+    if missing:
+        raise ConfigError(f"train.init={path!r} does not fit this network: actor tensors {missing[:4]} "
+                          f"differ (expected a checkpoint or policy of the same arch and observation size)")
+    report.update(path=str(path), source=source, source_samples=samples)
+    return report
+
+
+def _init_state(path: str) -> tuple[dict, str, int]:
+    """``(state dict in the model's names, 'checkpoint' | 'policy', samples it was trained on)``."""
+    import torch
+
+    try:
+        with _quiet_jit():
+            scripted = torch.jit.load(path, map_location="cpu")
+    except Exception:
+        scripted = None
+    if scripted is not None:  # an exported policy: ExportedPolicy.actor = ActorMean(encoder, head)
+        names = {"actor.encoder.": "actor_encoder.", "actor.head.": "actor_head."}
+        state = {}
+        for k, v in scripted.state_dict().items():
+            for a, b in names.items():
+                if k.startswith(a):
+                    state[b + k[len(a):]] = v
+        meta = {}
+        try:
+            from .policy import load_policy
+
+            meta = load_policy(path).meta
+        except Exception:
+            pass
+        return state, "policy", int(meta.get("train_steps", 0) or 0)
     state = torch.load(path, weights_only=False, map_location="cpu")
     if not isinstance(state, dict):
         raise ConfigError(f"train.init={path!r} is not a checkpoint (expected a dict of tensors)")
-    report = load_weights_from(model, state["model"] if "model" in state else state)
-    missing = [k for k in report["fresh"] if k.startswith(("actor_", "log_std"))]
-    if missing:
-        raise ConfigError(f"train.init={path!r} does not fit this network: actor tensors {missing[:4]} "
-                          f"differ (expected a checkpoint of the same arch and observation size)")
-    report["path"] = str(path)
-    report["source_samples"] = int(state.get("global_step", 0))
-    return report
+    return (state["model"] if "model" in state else state), "checkpoint", int(state.get("global_step", 0))
+
+
+def _quiet_jit():
+    from .export import quiet_jit
+
+    return quiet_jit()
 
 
 class Reference:

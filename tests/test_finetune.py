@@ -307,3 +307,21 @@ def test_prepared_path_equals_the_raw_path():
             assert torch.equal(m.value(obs), m.value_prepared(x))
             assert torch.equal(m.actor_module()(obs), m.actor_module().prepared(x))
     assert build_model("compact").input_shape == (9, 128)
+
+
+def test_warm_start_from_an_exported_policy_copies_the_actor(tmp_path):
+    from escort_agent.export import export_policy
+    from escort_agent.policy import load_policy
+
+    torch.manual_seed(0)
+    src = build_model("compact", cfg=SMALL)
+    export_policy(src, tmp_path / "p.pt", cfg=SMALL, arch="compact", trained=True, train_steps=1234)
+    dst = build_model("compact", cfg=SMALL, separate_critic=True)
+    rep = train.warm_start(dst, str(tmp_path / "p.pt"))
+    assert rep["source"] == "policy" and rep["source_samples"] == 1234
+    assert any(k.startswith("critic_head.") for k in rep["fresh"])  # no critic in a policy file
+    obs = np.random.default_rng(0).random((4,) + src.obs_shape, dtype=np.float32)
+    want = load_policy(tmp_path / "p.pt", SMALL).act(obs)
+    with torch.no_grad():
+        got = dst.act_deterministic(torch.from_numpy(obs)).numpy()
+    np.testing.assert_allclose(got, want, atol=1e-6)
