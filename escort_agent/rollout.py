@@ -18,7 +18,8 @@ from torch import Tensor
 
 from escort_sim.metrics import EpisodeRecord
 
-from .ppo import compute_gae, episode_flags, next_values_from
+from .model import clip_norm, gaussian_log_prob
+from .ppo import RunningNorm, compute_gae, episode_flags, next_values_from
 
 
 @dataclass
@@ -167,3 +168,105 @@ def flat(buf: RolloutBuffer) -> dict[str, Optional[Tensor]]:
         v = getattr(buf, f.name)
         out[f.name] = None if v is None else v.reshape((T * N,) + tuple(v.shape[2:]))
     return out
+
+
+# --------------------------------------------------------------------------- behaviours
+
+class SampleBehaviour:
+    """PPO's behaviour: ``a ~ N(mean, std)`` (unclipped; the env clips the norm), fp32 log-prob."""
+
+    def __init__(self, model, gen: torch.Generator, bf16: bool, to_real: Callable[[Tensor], Tensor]) -> None:
+        self.model, self.gen, self.bf16, self.to_real = model, gen, bf16, to_real
+
+    def __call__(self, x: Tensor, idx: Tensor, extra: Optional[Tensor]) -> Decision:
+        N = x.shape[0]
+        act, logp, val = torch.zeros((N, 2)), torch.zeros(N), torch.zeros(N)
+        if idx.numel():
+            with torch.no_grad():
+                with _autocast(self.bf16):
+                    mean, log_std, v = self.model.forward_prepared(x[idx], None if extra is None else extra[idx])
+                mean = mean.float()
+                a = mean + torch.exp(log_std) * torch.randn(mean.shape, generator=self.gen)
+                act[idx], logp[idx] = a, gaussian_log_prob(a, mean, log_std)
+                val[idx] = self.to_real(v.float())
+        return Decision(executed=act, stored=act, logp=logp, value=val)
+
+
+class DaggerBehaviour:
+    """DAgger: execute the teacher's action with probability ``beta``, else the student's mean;
+    the stored label is always the teacher's action at the visited state."""
+
+    def __init__(self, model, teacher, collector: Collector, beta: float, gen: torch.Generator, bf16: bool,
+                 to_real: Callable[[Tensor], Tensor]) -> None:
+        self.model, self.teacher, self.collector = model, teacher, collector
+        self.beta, self.gen, self.bf16, self.to_real = beta, gen, bf16, to_real
+
+    def __call__(self, x: Tensor, idx: Tensor, extra: Optional[Tensor]) -> Decision:
+        N = x.shape[0]
+        label = torch.from_numpy(self.teacher(self.collector.obs_np, self.collector.env).reshape(N, 2))
+        student, val = torch.zeros((N, 2)), torch.zeros(N)
+        if idx.numel():
+            with torch.no_grad():
+                with _autocast(self.bf16):
+                    mean, _, v = self.model.forward_prepared(x[idx], None if extra is None else extra[idx])
+                student[idx] = clip_norm(mean.float(), self.model.max_speed)
+                val[idx] = self.to_real(v.float())
+        use_teacher = (torch.rand(N, generator=self.gen) < self.beta)[:, None]
+        return Decision(executed=torch.where(use_teacher, label, student), stored=label,
+                        logp=torch.zeros(N), value=val)
+
+
+def make_teacher(name: str):
+    """The privileged controller that DAgger distils (``train.teacher``), or None."""
+    if not name:
+        return None
+    from escort_sim.baselines import Interceptor, StaticFormation
+
+    return Interceptor() if name == "interceptor" else StaticFormation()
+
+
+def _autocast(enabled: bool):
+    return torch.autocast("cpu", dtype=torch.bfloat16, enabled=enabled)
+
+
+class LocalRollouts:
+    """Rollouts in this process: an env, the learner's own model, a behaviour per phase.
+
+    ``collect(buf, phase, beta)`` -> ``(samples, episodes, V(last obs))``; ``timing`` is the
+    last collect's env/inference split. :class:`escort_agent.ray_rollouts.RayRollouts` has the
+    same interface with the envs in Ray actors.
+    """
+
+    def __init__(self, env, model, *, teacher: str, central_critic: bool, gen: torch.Generator, bf16: bool,
+                 ret_norm: Optional[RunningNorm]) -> None:
+        from escort_sim.privileged import global_state
+
+        self.model, self.gen, self.bf16, self.ret_norm = model, gen, bf16, ret_norm
+        self.teacher = make_teacher(teacher)
+        self.collector = Collector(env, model.prepare, features=global_state if central_critic else None)
+        self.N = self.collector.N
+
+    @property
+    def timing(self) -> dict:
+        return self.collector.timing
+
+    def to_real(self, v: Tensor) -> Tensor:
+        """Critic output -> return units (identity unless the critic learns normalised returns)."""
+        return v if self.ret_norm is None else self.ret_norm.denormalize(v)
+
+    def value(self, x: Tensor, extra: Optional[Tensor]) -> Tensor:
+        with torch.no_grad(), _autocast(self.bf16):
+            return self.to_real(self.model.value_prepared(x, extra).float())
+
+    def collect(self, buf: RolloutBuffer, phase: str, beta: float) -> tuple[int, list[EpisodeRecord], Tensor]:
+        if phase == "distill":
+            if self.teacher is None:
+                raise ValueError("the distill phase needs a teacher (train.teacher)")
+            behaviour: Behaviour = DaggerBehaviour(self.model, self.teacher, self.collector, beta, self.gen,
+                                                   self.bf16, self.to_real)
+        else:
+            behaviour = SampleBehaviour(self.model, self.gen, self.bf16, self.to_real)
+        return self.collector.collect(buf, behaviour, self.value)
+
+    def close(self) -> None:
+        pass

@@ -6,6 +6,7 @@ team reward, and rows end where an escort leaves (bootstrapped) or its episode e
     escort-train --escorts 3 --obstacles 50 --total-steps 2000000 --out runs/e3
     escort-train --escorts 1-6 --obstacles 50 --total-steps 3000000 --out runs/var
     escort-train --out runs/e3 --resume
+    escort-train --escorts 3 --out runs/e3 --ray            # rollouts in Ray actors (--ray auto: a cluster)
 
 Outputs in ``--out``: ``config.json`` (resolved sim + train config), TensorBoard logs,
 ``checkpoint.pt`` (for ``--resume``), ``evals.jsonl`` (held-out evaluations), ``policy.pt``
@@ -68,6 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fine-tune: start from this checkpoint's weights (train.init), fresh optimizer")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a sim key (obstacles.count=30) or a train key (train.lr=1e-4)")
+    p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="collect rollouts in Ray actors (train.ray_workers of them): alone, start a local "
+                        "Ray instance; 'auto' or HOST:PORT joins a cluster started with 'ray start --head'")
     p.add_argument("--no-progress", action="store_true")
     return p
 
@@ -116,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ValueError, OSError, KeyError) as exc:
         print(f"escort-train: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    result = train_ppo(sim, train, out, resume=args.resume, progress=not args.no_progress)
+    result = train_ppo(sim, train, out, resume=args.resume, progress=not args.no_progress, ray_address=args.ray)
     print(json.dumps(result))
     return 0
 
@@ -124,18 +128,20 @@ def main(argv: list[str] | None = None) -> int:
 # --------------------------------------------------------------------------- training loop
 
 def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = False,
-              progress: bool = True) -> dict:
+              progress: bool = True, ray_address: Optional[str] = None) -> dict:
     """Train; returns a summary dict (final held-out evaluation included). Read top to bottom:
     setup, then per update: phase and schedules -> collect a rollout -> GAE -> one update ->
-    logs, held-out evaluation, checkpoint."""
+    logs, held-out evaluation, checkpoint. ``ray_address`` (not None) collects the rollouts in
+    Ray actors (``escort_agent.ray_rollouts``): ``"local"`` starts a Ray instance on this
+    machine, ``"auto"`` or ``HOST:PORT`` joins a running cluster (``ray start --head``)."""
     import numba
     import torch
 
     from escort_sim.env import EscortEnv
-    from escort_sim.privileged import feature_dim, global_state
+    from escort_sim.privileged import feature_dim
 
     from .ppo import RunningNorm, explained_variance
-    from .rollout import Collector, RolloutBuffer, advantages, flat
+    from .rollout import LocalRollouts, RolloutBuffer, advantages, flat
     from .updates import PPOCoefs, distill_update, ppo_update
 
     # ---------------------------------------------------------------- setup
@@ -167,23 +173,20 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
     elif tc.init:
         run.init_report = warm_start(model, tc.init)
 
-    def to_real(v: torch.Tensor) -> torch.Tensor:
-        """Critic output -> return units (identity unless norm_value)."""
-        return v if ret_norm is None else ret_norm.denormalize(v)
-
     def autocast():
         return torch.autocast("cpu", dtype=torch.bfloat16, enabled=tc.bf16)
 
-    def value_fn(x: torch.Tensor, extra: Optional[torch.Tensor]) -> torch.Tensor:
-        with torch.no_grad(), autocast():
-            return to_real(model.value_prepared(x, extra).float())
-
     # a resumed run continues the episode stream where it stopped (seed offset by the update)
-    env = EscortEnv(sim, tc.num_envs, seed=tc.seed + 7919 * run.update)
-    collector = Collector(env, model.prepare, features=global_state if tc.central_critic else None)
-    T, N = tc.rollout_steps, collector.N
-    buf = RolloutBuffer.allocate(T, N, model.input_shape, extra_dim)
-    teacher = make_teacher(tc.teacher)
+    env_seed = tc.seed + 7919 * run.update
+    if ray_address is None:
+        rollouts = LocalRollouts(EscortEnv(sim, tc.num_envs, seed=env_seed), model, teacher=tc.teacher,
+                                 central_critic=tc.central_critic, gen=gen, bf16=tc.bf16, ret_norm=ret_norm)
+    else:
+        from .ray_rollouts import RayRollouts
+
+        rollouts = RayRollouts(sim, tc, model, env_seed, ret_norm, address=ray_address)
+    buf = RolloutBuffer.allocate(tc.rollout_steps, rollouts.N, model.input_shape, extra_dim)
+    teacher = tc.teacher or None
     writer = _tensorboard(out)
     bar = None
     if progress:
@@ -220,11 +223,7 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
 
         # collect
         t0 = time.perf_counter()
-        if phase == "distill":
-            behaviour = DaggerBehaviour(model, teacher, collector, tc.dagger_beta(step), gen, autocast, to_real)
-        else:
-            behaviour = SampleBehaviour(model, gen, autocast, to_real)
-        samples, episodes, last_v = collector.collect(buf, behaviour, value_fn)
+        samples, episodes, last_v = rollouts.collect(buf, phase, tc.dagger_beta(step))
         run.global_step += samples
         recent = (recent + episodes)[-200:]
         gae = advantages(buf, last_v, tc.gamma, tc.gae_lambda)
@@ -245,8 +244,8 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
         run.update += 1
         t2 = time.perf_counter()
         for k in ("env_s", "policy_s"):
-            timing[k] += collector.timing[k]
-        timing["buffer_gae_s"] += (t1 - t0) - collector.timing["env_s"] - collector.timing["policy_s"]
+            timing[k] += rollouts.timing[k]
+        timing["buffer_gae_s"] += (t1 - t0) - rollouts.timing["env_s"] - rollouts.timing["policy_s"]
         timing["update_s"] += t2 - t1
 
         # logs
@@ -259,7 +258,7 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
         if writer is not None:
             _log_update(writer, run.global_step, last_stats, recent, model, opt,
                         {"sps": sps, "collect_s": t1 - t0, "update_s": t2 - t1,
-                         "env_s": collector.timing["env_s"], "policy_s": collector.timing["policy_s"]})
+                         "env_s": rollouts.timing["env_s"], "policy_s": rollouts.timing["policy_s"]})
         if bar is not None:
             bar.update(min(run.global_step, tc.total_steps) - bar.n)
             bar.set_postfix(phase=phase, sps=f"{sps:.0f}", success=f"{succ:.2f}",
@@ -276,6 +275,7 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
             _checkpoint(out / "checkpoint.pt", model, opt, run, gen, ret_norm, ref, time.perf_counter() - t_start)
 
     # ---------------------------------------------------------------- the end
+    rollouts.close()
     if bar is not None:
         bar.close()
     final = _record_eval(evaluate(model, sim, tc, autocast), run.global_step, time.perf_counter() - t_start,
@@ -422,67 +422,6 @@ class Reference:
             for s in range(0, x.shape[0], chunk):
                 outs.append(self.actor.prepared(x[s:s + chunk]).float())
         return torch.cat(outs) if outs else torch.zeros((0, 2))
-
-
-class SampleBehaviour:
-    """PPO's behaviour: ``a ~ N(mean, std)`` (unclipped; the env clips the norm), fp32 log-prob."""
-
-    def __init__(self, model, gen, autocast, to_real) -> None:
-        self.model, self.gen, self.autocast, self.to_real = model, gen, autocast, to_real
-
-    def __call__(self, x, idx, extra):
-        import torch
-
-        from .model import gaussian_log_prob
-        from .rollout import Decision
-
-        N = x.shape[0]
-        act, logp, val = torch.zeros((N, 2)), torch.zeros(N), torch.zeros(N)
-        if idx.numel():
-            with torch.no_grad():
-                with self.autocast():
-                    mean, log_std, v = self.model.forward_prepared(x[idx], None if extra is None else extra[idx])
-                mean = mean.float()
-                a = mean + torch.exp(log_std) * torch.randn(mean.shape, generator=self.gen)
-                act[idx], logp[idx] = a, gaussian_log_prob(a, mean, log_std)
-                val[idx] = self.to_real(v.float())
-        return Decision(executed=act, stored=act, logp=logp, value=val)
-
-
-class DaggerBehaviour:
-    """DAgger: execute the teacher's action with probability ``beta``, else the student's mean;
-    the stored label is always the teacher's action at the visited state."""
-
-    def __init__(self, model, teacher, collector, beta: float, gen, autocast, to_real) -> None:
-        self.model, self.teacher, self.collector = model, teacher, collector
-        self.beta, self.gen, self.autocast, self.to_real = beta, gen, autocast, to_real
-
-    def __call__(self, x, idx, extra):
-        import torch
-
-        from .model import clip_norm
-        from .rollout import Decision
-
-        N = x.shape[0]
-        label = torch.from_numpy(self.teacher(self.collector.obs_np, self.collector.env).reshape(N, 2))
-        student, val = torch.zeros((N, 2)), torch.zeros(N)
-        if idx.numel():
-            with torch.no_grad():
-                with self.autocast():
-                    mean, _, v = self.model.forward_prepared(x[idx], None if extra is None else extra[idx])
-                student[idx] = clip_norm(mean.float(), self.model.max_speed)
-                val[idx] = self.to_real(v.float())
-        use_teacher = (torch.rand(N, generator=self.gen) < self.beta)[:, None]
-        return Decision(executed=torch.where(use_teacher, label, student), stored=label,
-                        logp=torch.zeros(N), value=val)
-
-
-def make_teacher(name: str):
-    if not name:
-        return None
-    from escort_sim.baselines import Interceptor, StaticFormation
-
-    return Interceptor() if name == "interceptor" else StaticFormation()
 
 
 def make_batch(buf, gae, ret_norm, ref: Optional[Reference], autocast, flat):

@@ -84,6 +84,8 @@ class TrainConfig:
     (escort_agent.model.load_weights_from); optimizer and counters start fresh."""
     max_wall_s: float = 0.0
     """Stop after this much wall time (0 = no limit): for equal-wall-time comparisons."""
+    ray_workers: int = 2
+    """Rollout actors with ``escort-train --ray`` (each owns num_envs / ray_workers envs)."""
 
     def __post_init__(self) -> None:
         checks = [
@@ -106,6 +108,7 @@ class TrainConfig:
             (not (self.separate_critic and self.arch == "paper"), "separate_critic",
              "false with arch='paper' (its critic is always separate)"),
             (self.max_wall_s >= 0, "max_wall_s", ">= 0"),
+            (1 <= self.ray_workers <= self.num_envs, "ray_workers", "1 .. num_envs"),
         ]
         for ok, key, expected in checks:
             if not ok:
