@@ -114,3 +114,28 @@ def test_realtime_stamps_must_answer_a_recent_published_step():
     assert realtime_verdict(cur - 6 * DT, cur, None, age) == Verdict.LATE         # too old
     assert realtime_verdict(cur - DT, cur, cur - DT, age) == Verdict.LATE         # not newer than applied
     assert realtime_verdict(2**62, cur, None, age) == Verdict.STALE
+
+
+def test_an_answer_to_a_resent_triple_after_the_step_advanced_is_a_duplicate():
+    """On busy cores the answers sit unread while the triple is re-sent (0.1 s): each escort then
+    answers the step twice, and its second answer arrives after the step advanced. That is the
+    answer it already gave (ignored), not a late one (it used to be rejected as ``late``: one per
+    escort and step in tests/test_ros_inprocess.py::test_sim_and_three_agents_run_episodes)."""
+    a = _arbiter()
+    a.step_published(1 * DT, [0, 1], now=0.0)
+    assert a.tick(0.11).resend == (0, 1)  # neither answer has been read yet
+    assert a.command(0, 0.5, 0.0, stamp_ns=1 * DT).verdict == Verdict.ACCEPT
+    assert a.command(1, 0.0, 0.5, stamp_ns=1 * DT).complete
+    a.step_published(2 * DT, [0, 1], now=0.12)
+    for k in (0, 1):  # the answers to the re-sent triple of step 1
+        d = a.command(k, 9.0, 9.0, stamp_ns=1 * DT)
+        assert d.verdict == Verdict.DUPLICATE and not d.complete
+    assert a.replies == {}
+    # an answer to a step that went on without it is still late
+    a.step_published(3 * DT, [0, 1], now=0.2)
+    a.command(1, 0.0, 0.0, stamp_ns=3 * DT)
+    assert a.tick(1.3).timed_out == (0,)
+    a.step_published(4 * DT, [0, 1], now=1.3)
+    assert a.command(0, 0.0, 0.0, stamp_ns=3 * DT).verdict == Verdict.LATE
+    a.reset(0)  # rejoined: its old answers count for nothing
+    assert a.command(0, 0.0, 0.0, stamp_ns=1 * DT).verdict == Verdict.LATE

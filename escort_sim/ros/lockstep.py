@@ -10,8 +10,9 @@ triple, idle the missing escorts, reject a command as ``late`` or ``stale``.
 Matching, per escort ``k`` and the current step (stamp ``cur``):
 
 * stamped (``TwistStamped`` echoing the triple's stamp): stamp ``cur`` and ``k`` still owes
-  the step -> accepted; ``cur`` again after acceptance -> a duplicate (ignored); an older stamp
-  -> ``late``; any other -> ``stale``;
+  the step -> accepted; the stamp of ``k``'s last accepted answer again (its answer to a re-sent
+  triple, which may arrive after the step advanced) -> a duplicate (ignored); another older
+  stamp (a step that went on without ``k``'s answer) -> ``late``; any other -> ``stale``;
 * plain (``Twist``): a reply owed from a timed-out step is consumed first (``late``); else the
   step's answer if ``k`` still owes it; else ``stale``.
 
@@ -86,6 +87,7 @@ class StepArbiter:
         self._step = _Step(stamp_ns=0, published=0.0, expected=frozenset())
         self._last_step = 0.0
         self._owed: dict[int, int] = {}
+        self._accepted: dict[int, int] = {}  # escort -> stamp of its last accepted (stamped) answer
         self._plain: set[int] = set()
         self.step_timeouts = 0
         self.resends = 0
@@ -111,6 +113,7 @@ class StepArbiter:
     def reset(self, k: int) -> None:
         """Escort ``k`` (re)joined: it owes nothing."""
         self._owed.pop(k, None)
+        self._accepted.pop(k, None)
 
     def owed(self, k: int) -> int:
         """Late replies escort ``k`` still owes (plain Twist only)."""
@@ -122,8 +125,9 @@ class StepArbiter:
         if stamp_ns is not None:
             cur = step.stamp_ns
             if stamp_ns == cur and k in step.expected and k not in step.replies:
+                self._accepted[k] = stamp_ns
                 return self._accept(k, vx, vy)
-            if stamp_ns == cur and k in step.replies:
+            if (stamp_ns == cur and k in step.replies) or stamp_ns == self._accepted.get(k):
                 return CommandDecision(Verdict.DUPLICATE)
             return CommandDecision(Verdict.LATE if stamp_ns < cur else Verdict.STALE, answered_ns=stamp_ns)
         if self._owed.get(k, 0) > 0:
