@@ -131,11 +131,22 @@ def test_an_answer_to_a_resent_triple_after_the_step_advanced_is_a_duplicate():
         d = a.command(k, 9.0, 9.0, stamp_ns=1 * DT)
         assert d.verdict == Verdict.DUPLICATE and not d.complete
     assert a.replies == {}
-    # an answer to a step that went on without it is still late
-    a.step_published(3 * DT, [0, 1], now=0.2)
+    # one re-send, one echo: a further answer naming step 1 is late
+    assert a.command(0, 9.0, 9.0, stamp_ns=1 * DT).verdict == Verdict.LATE
+    # step 2 was never re-sent: an answer echoing it after step 3 went out is late
+    assert a.command(0, 0.0, 0.0, stamp_ns=2 * DT).verdict == Verdict.ACCEPT
+    assert a.command(1, 0.0, 0.0, stamp_ns=2 * DT).complete
+    a.step_published(3 * DT, [0, 1], now=0.15)
+    assert a.command(0, 0.0, 0.0, stamp_ns=2 * DT).verdict == Verdict.LATE
+    # an answer to a step that went on without it is late
     a.command(1, 0.0, 0.0, stamp_ns=3 * DT)
     assert a.tick(1.3).timed_out == (0,)
     a.step_published(4 * DT, [0, 1], now=1.3)
     assert a.command(0, 0.0, 0.0, stamp_ns=3 * DT).verdict == Verdict.LATE
-    a.reset(0)  # rejoined: its old answers count for nothing
-    assert a.command(0, 0.0, 0.0, stamp_ns=1 * DT).verdict == Verdict.LATE
+    # rejoined: its old answers count for nothing
+    a.step_published(5 * DT, [0], now=1.4)
+    assert a.tick(1.51).resend == (0,)
+    assert a.command(0, 0.0, 0.0, stamp_ns=5 * DT).complete
+    a.step_published(6 * DT, [0], now=1.6)
+    a.reset(0)
+    assert a.command(0, 0.0, 0.0, stamp_ns=5 * DT).verdict == Verdict.LATE

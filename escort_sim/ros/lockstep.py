@@ -10,9 +10,10 @@ triple, idle the missing escorts, reject a command as ``late`` or ``stale``.
 Matching, per escort ``k`` and the current step (stamp ``cur``):
 
 * stamped (``TwistStamped`` echoing the triple's stamp): stamp ``cur`` and ``k`` still owes
-  the step -> accepted; the stamp of ``k``'s last accepted answer again (its answer to a re-sent
-  triple, which may arrive after the step advanced) -> a duplicate (ignored); another older
-  stamp (a step that went on without ``k``'s answer) -> ``late``; any other -> ``stale``;
+  the step -> accepted; ``cur`` again after acceptance -> a duplicate (ignored); the stamp of
+  ``k``'s last accepted answer after the step advanced -> a duplicate as many times as that
+  triple had been re-sent to ``k`` (its answers to the re-sent triples), else ``late``; any other
+  older stamp -> ``late``; any other -> ``stale``;
 * plain (``Twist``): a reply owed from a timed-out step is consumed first (``late``); else the
   step's answer if ``k`` still owes it; else ``stale``.
 
@@ -88,6 +89,7 @@ class StepArbiter:
         self._last_step = 0.0
         self._owed: dict[int, int] = {}
         self._accepted: dict[int, int] = {}  # escort -> stamp of its last accepted (stamped) answer
+        self._echoes: dict[int, int] = {}  # escort -> answers to re-sent triples of that step still due
         self._plain: set[int] = set()
         self.step_timeouts = 0
         self.resends = 0
@@ -114,6 +116,7 @@ class StepArbiter:
         """Escort ``k`` (re)joined: it owes nothing."""
         self._owed.pop(k, None)
         self._accepted.pop(k, None)
+        self._echoes.pop(k, None)
 
     def owed(self, k: int) -> int:
         """Late replies escort ``k`` still owes (plain Twist only)."""
@@ -125,9 +128,13 @@ class StepArbiter:
         if stamp_ns is not None:
             cur = step.stamp_ns
             if stamp_ns == cur and k in step.expected and k not in step.replies:
-                self._accepted[k] = stamp_ns
+                self._accepted[k], self._echoes[k] = stamp_ns, step.resends.get(k, 0)
                 return self._accept(k, vx, vy)
-            if (stamp_ns == cur and k in step.replies) or stamp_ns == self._accepted.get(k):
+            if stamp_ns == cur and k in step.replies:
+                return CommandDecision(Verdict.DUPLICATE)
+            if stamp_ns == self._accepted.get(k) and self._echoes.get(k, 0) > 0:
+                # its answer to a re-sent triple, read after the step advanced: already applied
+                self._echoes[k] -= 1
                 return CommandDecision(Verdict.DUPLICATE)
             return CommandDecision(Verdict.LATE if stamp_ns < cur else Verdict.STALE, answered_ns=stamp_ns)
         if self._owed.get(k, 0) > 0:
