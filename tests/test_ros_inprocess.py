@@ -201,7 +201,10 @@ class StateTap:
 
 
 def test_sim_and_three_agents_run_episodes(harness, policy):
-    sim = make_sim(harness, episodes=2, wait_for_escorts=3)
+    # 5 s timeouts: on two cores starved by higher-priority training runs (load average 8) four
+    # nodes in one process missed the 0.5 s step timeout 19 times in 75 steps; this test is about
+    # exact matching, not speed
+    sim = make_sim(harness, episodes=2, wait_for_escorts=3, step_timeout=5.0, escort_timeout=5.0)
     agents = [make_agent(harness, k, policy) for k in range(3)]
     tap = StateTap(harness)
     assert spin_until(harness.ex, lambda: sim.finished, 60.0), "two short episodes did not finish in 60 s"
