@@ -39,7 +39,7 @@ def test_every_entry_point_starts_through_runtime_run(synth, monkeypatch):  # no
     """sim, agent, record and replay play all hand their --ros-args to runtime.run."""
     calls = []
 
-    def fake_run(prog, ros_argv, body, *, bad_input=()):
+    def fake_run(prog, ros_argv, body, *, bad_input=(), exit_process=False):
         calls.append((prog, list(ros_argv)))
         return 0
 
@@ -82,6 +82,25 @@ def test_run_prepares_the_process_and_cleans_up(monkeypatch, isolated_ros_env):
     assert seen["node"] == "/probe_ns/runtime_probe"  # --ros-args reached rclpy.init
     assert (seen["reason"], seen["signal"]) == ("signal", "SIGTERM")
     assert signal.getsignal(signal.SIGTERM) is before and not rclpy.ok()
+
+
+def test_a_session_spins_its_nodes_in_one_executor(isolated_ros_env):
+    """escort-agent spins twice (the id check, then the run): the node must stay in one executor.
+    In two EventsExecutors the idle one kept queueing its events: +3 MB/min in a soak."""
+    seen = {}
+
+    def body(session):
+        node = session.add(rclpy.create_node("spin_twice"))
+        for _ in range(2):
+            t0 = time.monotonic()
+            session.spin(node, until=lambda: time.monotonic() - t0 > 0.2)
+            seen.setdefault("executors", []).append(session.executor)
+        seen["nodes"] = list(session.executor.get_nodes())
+        return 0
+
+    assert runtime.run("probe", ["probe"], body) == 0
+    first, second = seen["executors"]
+    assert first is second and len(seen["nodes"]) == 1
 
 
 def test_run_turns_bad_input_into_exit_2(capsys, isolated_ros_env):
@@ -135,3 +154,36 @@ def test_escort_record_honours_ros_args(tmp_path, ros_domain_id):
             proc.kill()
             proc.wait()
         rclpy.try_shutdown(context=ctx)
+
+
+@pytest.mark.parametrize("hold_gil", [False, True])
+def test_a_hung_teardown_is_cut_short(hold_gil):
+    """The Fast DDS teardown deadlock, simulated: a teardown that never returns. The watchdog
+    ends the process with the exit code it was going to return, one line on stderr; when the hang
+    holds the GIL (a C call that never returns), faulthandler's C timer ends it half a second
+    later (exit code 1, every thread's stack)."""
+    import textwrap
+
+    script = textwrap.dedent(f"""
+        import ctypes, threading
+        from escort_sim.ros import runtime
+
+        def hang():
+            print("tearing down", flush=True)
+            if {hold_gil}:
+                ctypes.PyDLL(None).sleep(30)    # blocks in C, GIL held
+            else:
+                threading.Event().wait(30)      # blocks, GIL released
+        runtime.bounded_teardown("prog", hang, 0, timeout_s=1.0)
+        print("not reached", flush=True)
+    """)
+    t0 = time.monotonic()
+    p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=30)
+    took = time.monotonic() - t0
+    assert "tearing down" in p.stdout and "not reached" not in p.stdout
+    if hold_gil:
+        assert p.returncode == 1 and "Timeout (0:00:01.500000)!" in p.stderr, p.stderr
+    else:
+        assert p.returncode == 0, p.stderr
+        assert "prog: shutdown watchdog: the ROS teardown did not finish within 1 s" in p.stderr
+    assert took < 1.5 + 3.0, f"took {took:.1f} s (interpreter start included)"

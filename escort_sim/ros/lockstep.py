@@ -10,10 +10,16 @@ triple, idle the missing escorts, reject a command as ``late`` or ``stale``.
 Matching, per escort ``k`` and the current step (stamp ``cur``):
 
 * stamped (``TwistStamped`` echoing the triple's stamp): stamp ``cur`` and ``k`` still owes
-  the step -> accepted; ``cur`` again after acceptance -> a duplicate (ignored); an older stamp
-  -> ``late``; any other -> ``stale``;
+  the step -> accepted; ``cur`` again after acceptance -> a duplicate (ignored); the stamp of
+  ``k``'s last accepted answer after the step advanced -> a duplicate as many times as that
+  triple had been re-sent to ``k`` (its answers to the re-sent triples), else ``late``; any other
+  older stamp -> ``late``; any other -> ``stale``;
 * plain (``Twist``): a reply owed from a timed-out step is consumed first (``late``); else the
   step's answer if ``k`` still owes it; else ``stale``.
+
+Real-time mode (no barrier) applies each escort's latest command; a stamped one must answer a
+published step, newer than the last one applied and at most ``max_age_ns`` old
+(:func:`realtime_verdict`).
 
 A step is complete when every escort it was published to has answered; :meth:`tick` re-sends
 an unanswered triple after ``resend_after_s`` x 1, 2, 3 and, after ``step_timeout_s``, times
@@ -82,6 +88,8 @@ class StepArbiter:
         self._step = _Step(stamp_ns=0, published=0.0, expected=frozenset())
         self._last_step = 0.0
         self._owed: dict[int, int] = {}
+        self._accepted: dict[int, int] = {}  # escort -> stamp of its last accepted (stamped) answer
+        self._echoes: dict[int, int] = {}  # escort -> answers to re-sent triples of that step still due
         self._plain: set[int] = set()
         self.step_timeouts = 0
         self.resends = 0
@@ -107,6 +115,8 @@ class StepArbiter:
     def reset(self, k: int) -> None:
         """Escort ``k`` (re)joined: it owes nothing."""
         self._owed.pop(k, None)
+        self._accepted.pop(k, None)
+        self._echoes.pop(k, None)
 
     def owed(self, k: int) -> int:
         """Late replies escort ``k`` still owes (plain Twist only)."""
@@ -118,8 +128,13 @@ class StepArbiter:
         if stamp_ns is not None:
             cur = step.stamp_ns
             if stamp_ns == cur and k in step.expected and k not in step.replies:
+                self._accepted[k], self._echoes[k] = stamp_ns, step.resends.get(k, 0)
                 return self._accept(k, vx, vy)
             if stamp_ns == cur and k in step.replies:
+                return CommandDecision(Verdict.DUPLICATE)
+            if stamp_ns == self._accepted.get(k) and self._echoes.get(k, 0) > 0:
+                # its answer to a re-sent triple, read after the step advanced: already applied
+                self._echoes[k] -= 1
                 return CommandDecision(Verdict.DUPLICATE)
             return CommandDecision(Verdict.LATE if stamp_ns < cur else Verdict.STALE, answered_ns=stamp_ns)
         if self._owed.get(k, 0) > 0:
@@ -182,3 +197,15 @@ class StepArbiter:
     def _accept(self, k: int, vx: float, vy: float) -> CommandDecision:
         self._step.replies[k] = (float(vx), float(vy))
         return CommandDecision(Verdict.ACCEPT, complete=self.complete)
+
+
+def realtime_verdict(stamp_ns: int, current_ns: int, last_applied_ns: int | None, max_age_ns: int) -> Verdict:
+    """Real-time mode, a stamped command answering step ``stamp_ns`` while step ``current_ns`` is
+    the latest published: ACCEPT if it is no newer than ``current_ns``, newer than the last one
+    applied for this escort and at most ``max_age_ns`` old; LATE if older; STALE if it names a
+    step not published yet."""
+    if stamp_ns > current_ns:
+        return Verdict.STALE
+    if (last_applied_ns is not None and stamp_ns <= last_applied_ns) or current_ns - stamp_ns > max_age_ns:
+        return Verdict.LATE
+    return Verdict.ACCEPT
