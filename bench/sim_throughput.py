@@ -50,7 +50,7 @@ from escort_sim import social_force  # noqa: E402
 from escort_sim.baselines import StaticFormation  # noqa: E402
 from escort_sim.config import SimConfig  # noqa: E402
 from escort_sim.env import EscortEnv  # noqa: E402
-from escort_sim.geometry import wrap_coord  # noqa: E402
+from escort_sim.geometry import min_image_delta, wrap_coord  # noqa: E402
 from escort_sim.social_force import grid_dims, obstacle_accel_into  # noqa: E402
 
 N_ESCORTS = 3
@@ -193,8 +193,7 @@ class Crowd:
         np.add.at(counts, (cx, cy), 1)
         neigh = sum(np.roll(np.roll(counts, dx, 0), dy, 1) for dx in (-1, 0, 1) for dy in (-1, 0, 1))
         cand = int((counts * neigh).sum()) - self.N if n >= 3 else self.N * (self.N - 1)
-        d = self.pos[:, None, :] - self.pos[None, :, :]
-        d = (d + self.world / 2) % self.world - self.world / 2
+        d = min_image_delta(self.pos[:, None, :] - self.pos[None, :, :], self.world)
         within = int(((d ** 2).sum(-1) < cut * cut).sum()) - self.N
         return cand, within
 

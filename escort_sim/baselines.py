@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from .geometry import clip_speed, min_image
+from .geometry import clip_speed, min_image, min_image_delta
 
 
 @dataclass(frozen=True)
@@ -144,7 +144,7 @@ def static_formation_reference(payload_pos, payload_vel, escort_pos, active, *, 
     ks = [k for k in range(E) if active[k]]
     if not ks:
         return out
-    d = {k: (escort_pos[k] - payload_pos + world / 2) % world - world / 2 for k in ks}
+    d = {k: min_image_delta(np.asarray(escort_pos[k], np.float64) - payload_pos, world) for k in ks}
     ang = {k: math.atan2(d[k][1], d[k][0]) for k in ks}
     order = sorted(ks, key=lambda k: ang[k])
     K = len(order)

@@ -1,6 +1,7 @@
 """EscortEnv: the thin stateful shell around the pure kernels.
 
-It owns the state arrays, the per-episode seeding, auto-reset bookkeeping and input
+It owns the state arrays (:class:`escort_sim.state.EnvState`, also ``env.state``), the
+per-episode seeding, auto-reset bookkeeping (:class:`~escort_sim.state.Schedule`) and input
 validation; all physics, sensing and resets happen in :mod:`escort_sim.kernels` in one numba
 call per step. Shapes (batch first, float32): B envs, E = escorts.max_count slots,
 N obstacles, H history, R beams, C = 3 R.
@@ -11,7 +12,6 @@ Returned arrays (obs, reward, flags, info arrays) are views of internal buffers 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
@@ -19,29 +19,9 @@ import numpy as np
 from . import kernels
 from .config import SimConfig
 from .metrics import EpisodeRecord, Outcome
+from .state import EnvState, Schedule, new_outputs, new_state
 
-
-@dataclass(frozen=True)
-class EnvState:
-    """Views of the simulation state (do not write through them)."""
-
-    payload_pos: np.ndarray  # (B, 2)
-    payload_start: np.ndarray  # (B, 2)
-    payload_dir: np.ndarray  # (B, 2) unit
-    payload_radius: np.ndarray  # (B,)
-    goal: np.ndarray  # (B, 2)
-    escort_pos: np.ndarray  # (B, E, 2)
-    escort_vel: np.ndarray  # (B, E, 2)
-    active: np.ndarray  # (B, E) bool
-    obstacle_pos: np.ndarray  # (B, N, 2)
-    obstacle_vel: np.ndarray  # (B, N, 2)
-    obstacle_dir: np.ndarray  # (B, N, 2) desired direction, unit
-    obstacle_v0: np.ndarray  # (B, N) desired speed
-    step: np.ndarray  # (B,) int32
-    breach_steps: np.ndarray  # (B,) int32
-    outcome: np.ndarray  # (B,) int8 (escort_sim.metrics.Outcome)
-    episode_return: np.ndarray  # (B,) float32
-    # the payload's velocity needs the config's speed: EscortEnv.payload_vel
+__all__ = ["EscortEnv", "EnvState"]
 
 
 class EscortEnv:
@@ -67,38 +47,19 @@ class EscortEnv:
         E, N = cfg.escorts.max_count, cfg.obstacles.count
         H, R = cfg.lidar.history, cfg.lidar.n_beams
         self.max_escorts, self.num_obstacles, self.obs_shape = E, N, (H, 3 * R)
-        f32 = np.float32
-        self._S = (
-            np.zeros((B, 2), f32), np.zeros((B, 2), f32), np.zeros((B, 2), f32), np.zeros(B, f32),
-            np.zeros((B, 2), f32), np.zeros((B, E, 2), f32), np.zeros((B, E, 2), f32),
-            np.zeros((B, E), np.bool_), np.zeros((B, N, 2), f32), np.zeros((B, N, 2), f32),
-            np.zeros((B, N, 2), f32), np.zeros((B, N), f32), np.zeros(B, np.int32),
-            np.zeros(B, np.int32), np.zeros(B, np.int8), np.zeros(B, f32), np.zeros(B, np.uint64),
-            np.zeros((B, E, H, 3 * R), f32), np.full((B, E, 3, R), np.inf, f32),
-            np.zeros((B, E), np.bool_),
-        )
-        S = self._S
-        self.state = EnvState(S[0], S[1], S[2], S[3], S[4], S[5], S[6], S[7], S[8], S[9], S[10],
-                              S[11], S[12], S[13], S[14], S[15])
-        self.obs, self.scans, self.active = S[17], S[18], S[7]
+        self.state: EnvState = new_state(B, E, N, H, R)
+        """The simulation state (the kernels' own arrays: copy what you keep)."""
+        self.obs, self.scans, self.active = self.state.obs, self.state.scans, self.state.active
         self.episode_ids = np.arange(B, dtype=np.int64)
         self.idle = np.zeros(B, np.bool_)
-        self._team = np.zeros((B, E), np.bool_)
+        team = np.zeros((B, E), np.bool_)
         if self.spawn_escorts:
-            self._team[:, : cfg.escorts.count] = True
-        # step outputs
-        self._reward = np.zeros(B, f32)
-        self._terminated = np.zeros(B, np.bool_)
-        self._truncated = np.zeros(B, np.bool_)
-        self._done = np.zeros(B, np.bool_)
-        self._final_obs = np.zeros((B, E, H, 3 * R), f32)
-        self._final_active = np.zeros((B, E), np.bool_)
-        self._left = np.zeros((B, E), np.bool_)
-        self._ep_outcome = np.zeros(B, np.int8)
-        self._ep_length = np.zeros(B, np.int32)
-        self._ep_breach = np.zeros(B, np.int32)
-        self._ep_return = np.zeros(B, f32)
-        self._ep_escorts = np.zeros(B, np.int32)
+            team[:, : cfg.escorts.count] = True
+        self._sched = Schedule(seed=np.uint64(self.seed),
+                               num_episodes=-1 if self.num_episodes is None else self.num_episodes,
+                               auto_reset=self.auto_reset, respawn_team=not self.spawn_escorts,
+                               episode_ids=self.episode_ids, idle=self.idle, team=team)
+        self._out = new_outputs(B, E, H, R)
         self.rejected_actions = 0
         """Count of escort actions that were non-finite and replaced by zero."""
         self._needs_reset = True
@@ -111,8 +72,7 @@ class EscortEnv:
         self.idle[:] = False
         if self.num_episodes is not None:
             self.idle[:] = self.episode_ids >= self.num_episodes
-        kernels.reset_kernel(~self.idle, self._team, np.uint64(self.seed), self.episode_ids,
-                             self._S, self.params)
+        kernels.reset_kernel(~self.idle, self.state, self.params, self._sched)
         self._needs_reset = False
         return self.obs
 
@@ -120,13 +80,13 @@ class EscortEnv:
         """Restart the current episode of one env, spawning exactly ``slots`` in slot order
         from the episode RNG (the ROS simulator uses this to match the vectorised env)."""
         b = self._check_env(env_index)
-        team = np.zeros_like(self._team)
+        team = np.zeros_like(self._sched.team)
         for slot in slots:
             team[b, self._check_slot(slot)] = True
         mask = np.zeros(self.num_envs, np.bool_)
         mask[b] = True
         self.idle[b] = False
-        kernels.reset_kernel(mask, team, np.uint64(self.seed), self.episode_ids, self._S, self.params)
+        kernels.reset_kernel(mask, self.state, self.params, self._sched._replace(team=team))
         self._needs_reset = False
         return self.obs
 
@@ -140,11 +100,11 @@ class EscortEnv:
             self.idle[b] = True
             return False
         self.episode_ids[b] = nxt
-        team = self._team.copy() if self.spawn_escorts else self.active.copy()
+        team = self._sched.team.copy() if self.spawn_escorts else self.active.copy()
         mask = np.zeros(self.num_envs, np.bool_)
         mask[b] = True
         self.idle[b] = False
-        kernels.reset_kernel(mask, team, np.uint64(self.seed), self.episode_ids, self._S, self.params)
+        kernels.reset_kernel(mask, self.state, self.params, self._sched._replace(team=team))
         return True
 
     def step(self, actions: np.ndarray):
@@ -169,27 +129,23 @@ class EscortEnv:
             a[~np.isfinite(a)] = 0.0
             a[bad] = 0.0
         prev_ids = self.episode_ids.copy()
-        kernels.step_kernel(
-            a, ~self.idle, self.auto_reset, np.uint64(self.seed), self.episode_ids,
-            -1 if self.num_episodes is None else self.num_episodes, self._team, not self.spawn_escorts,
-            self._S, self.params, self._reward, self._terminated, self._truncated, self._done,
-            self.idle, self._final_obs, self._final_active, self._left, self._ep_outcome,
-            self._ep_length, self._ep_breach, self._ep_return, self._ep_escorts)
+        kernels.step_kernel(a, self.state, self.params, self._sched, self._out)
+        out = self._out
         episodes = []
-        for b in np.flatnonzero(self._done):
-            code = Outcome(int(self._ep_outcome[b]))
+        for b in np.flatnonzero(out.done):
+            code = Outcome(int(out.ep_outcome[b]))
             episodes.append(EpisodeRecord(
                 episode_id=int(prev_ids[b]), success=code is Outcome.GOAL, outcome=code.label,
-                length=int(self._ep_length[b]),
-                breach_time=100.0 * int(self._ep_breach[b]) / int(self._ep_length[b]),
-                return_=float(self._ep_return[b]), n_escorts=int(self._ep_escorts[b])))
-        if not self.auto_reset and self._done.any():
-            self.idle |= self._done
+                length=int(out.ep_length[b]),
+                breach_time=100.0 * int(out.ep_breach[b]) / int(out.ep_length[b]),
+                return_=float(out.ep_return[b]), n_escorts=int(out.ep_escorts[b])))
+        if not self.auto_reset and out.done.any():
+            self.idle |= out.done
         info = {
-            "done": self._done, "final_obs": self._final_obs, "final_active": self._final_active,
-            "left": self._left, "episodes": episodes, "episode_ids": prev_ids,
+            "done": out.done, "final_obs": out.final_obs, "final_active": out.final_active,
+            "left": out.left, "episodes": episodes, "episode_ids": prev_ids,
         }
-        return self.obs, self._reward, self._terminated, self._truncated, info
+        return self.obs, out.reward, out.terminated, out.truncated, info
 
     # ------------------------------------------------------------------ team changes
     def add_escort(self, env_index: int, slot: int) -> bool:
@@ -198,10 +154,9 @@ class EscortEnv:
         b, k = self._check_env(env_index), self._check_slot(slot)
         if self.active[b, k]:
             return False
-        S, P = self._S, self.params
-        kernels.spawn_escort(b, k, S[0], S[5], S[6], S[7], S[8], S[16], P)
-        S[19][b, k] = True
-        kernels.sense_one(b, k, S, P)
+        kernels.spawn_escort(b, k, self.state, self.params)
+        self.state.fresh[b, k] = True
+        kernels.sense_one(b, k, self.state, self.params)
         return True
 
     def remove_escort(self, env_index: int, slot: int) -> bool:
@@ -209,7 +164,7 @@ class EscortEnv:
         b, k = self._check_env(env_index), self._check_slot(slot)
         if not self.active[b, k]:
             return False
-        kernels.clear_slot(b, k, self._S)
+        kernels.clear_slot(b, k, self.state)
         return True
 
     # ------------------------------------------------------------------ helpers

@@ -1,6 +1,8 @@
-"""Torus geometry: wrapping and nearest periodic image (numba-compiled, callable from kernels).
+"""Torus geometry: wrapping and nearest periodic image, the one definition of each.
 
-The plain-Python behaviour is the same function body (run with NUMBA_DISABLE_JIT=1).
+Scalar functions are numba-compiled (callable from kernels; plain Python with
+NUMBA_DISABLE_JIT=1); ``wrap_positions`` and ``min_image_delta`` are their numpy twins for
+arrays (tests, references, tools).
 """
 
 from __future__ import annotations
@@ -37,6 +39,14 @@ def min_image(d, size):
 
 
 @nb.njit(cache=True, inline="always")
+def dist2(ax, ay, bx, by, size):
+    """Squared nearest-image distance between points (ax, ay) and (bx, by)."""
+    dx = min_image(ax - bx, size)
+    dy = min_image(ay - by, size)
+    return dx * dx + dy * dy
+
+
+@nb.njit(cache=True, inline="always")
 def clip_speed(vx, vy, vmax):
     """(vx, vy) with its norm clipped to vmax, direction kept (compute in float64 so squaring a
     huge float32 component cannot overflow)."""
@@ -54,6 +64,7 @@ def wrap_positions(xy: np.ndarray, size: float) -> np.ndarray:
 
 
 def min_image_delta(d: np.ndarray, size: float) -> np.ndarray:
-    """Vectorised nearest-image difference (any shape)."""
+    """Vectorised nearest-image difference (any shape): the numpy twin of :func:`min_image`
+    (they differ only at exactly +-size/2, where both images are equally near)."""
     d = np.asarray(d)
     return d - size * np.round(d / size)

@@ -15,7 +15,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from escort_sim import kernels, rng
+from escort_sim import rng, spawn
 from escort_sim.baselines import StaticFormation
 from escort_sim.config import SimConfig
 from escort_sim.env import EscortEnv
@@ -85,7 +85,7 @@ def test_spawn_rules_hold_for_many_episodes():
 
 def test_numba_episode_seed_matches_python():
     for seed, ep in [(0, 0), (1, 5), (2**40 + 3, 123456)]:
-        assert kernels.episode_seed(np.uint64(seed), np.int64(ep)) == rng.episode_state(seed, ep)
+        assert spawn.episode_seed(np.uint64(seed), np.int64(ep)) == rng.episode_state(seed, ep)
 
 
 # --------------------------------------------------------------------------- termination causes
