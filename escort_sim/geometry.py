@@ -15,8 +15,21 @@ import numpy as np
 
 @nb.njit(cache=True, inline="always")
 def wrap_coord(x, size):
-    """Map a coordinate into [0, size); robust to float32 rounding at the upper edge."""
-    y = x % size
+    """Map a coordinate into [0, size); robust to float32 rounding at the upper edge.
+
+    Equal to Python's ``x % size`` (then the edge fix) for every x, but one period either side
+    of the world, where every kernel's coordinates are, costs an add instead of an ``fmod``:
+    there ``fmod`` is exact (x, x - size by Sterbenz's lemma) and Python's sign rule adds size
+    to a negative remainder, exactly the branches below; ``+ 0.0`` maps -0.0 to +0.0 as ``%``
+    does. Tested bit-equal to ``%`` (tests/test_geometry.py)."""
+    if 0.0 <= x < size:
+        y = x + 0.0
+    elif size <= x < 2.0 * size:
+        y = x - size
+    elif -size <= x < 0.0:
+        y = x + size
+    else:
+        y = x % size
     if y >= size:  # x % size can round up to size for tiny negative x in float32
         y = 0.0 * size
     return y
