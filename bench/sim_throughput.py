@@ -51,7 +51,7 @@ from escort_sim.baselines import StaticFormation  # noqa: E402
 from escort_sim.config import SimConfig  # noqa: E402
 from escort_sim.env import EscortEnv  # noqa: E402
 from escort_sim.geometry import min_image_delta, wrap_coord  # noqa: E402
-from escort_sim.social_force import grid_dims, obstacle_accel_into  # noqa: E402
+from escort_sim.social_force import grid_dims, new_force_grid, obstacle_accel_into  # noqa: E402
 
 N_ESCORTS = 3
 TARGET_VMAS = 100.0
@@ -104,13 +104,13 @@ class OursFull:
 
 @nb.njit(cache=True)
 def crowd_steps(n_steps, pos, vel, e_des, v_des, src_pos, src_vel, src_valid, tau, V0, sigma, dt_e,
-                cutoff, cos_phi, out_weight, world, cell_head, cell_next, acc, h, vmax):
+                cutoff, cos_phi, out_weight, world, grid, acc, h, vmax):
     """``n_steps`` crowd sub-steps of one env: social force + the integration of physics_period
     (no fluctuation: its default std is 0)."""
     N = pos.shape[0]
     for _ in range(n_steps):
         obstacle_accel_into(pos, vel, e_des, v_des, src_pos, src_vel, src_valid, tau, V0, sigma, dt_e,
-                            cutoff, cos_phi, out_weight, world, cell_head, cell_next, acc)
+                            cutoff, cos_phi, out_weight, world, grid, acc)
         for j in range(N):
             wx = vel[j, 0] + h * acc[j, 0]
             wy = vel[j, 1] + h * acc[j, 1]
@@ -126,10 +126,10 @@ def crowd_steps(n_steps, pos, vel, e_des, v_des, src_pos, src_vel, src_valid, ta
 
 @nb.njit(cache=True)
 def accel_calls(n_calls, pos, vel, e_des, v_des, src_pos, src_vel, src_valid, tau, V0, sigma, dt_e,
-                cutoff, cos_phi, out_weight, world, cell_head, cell_next, acc):
+                cutoff, cos_phi, out_weight, world, grid, acc):
     for _ in range(n_calls):
         obstacle_accel_into(pos, vel, e_des, v_des, src_pos, src_vel, src_valid, tau, V0, sigma, dt_e,
-                            cutoff, cos_phi, out_weight, world, cell_head, cell_next, acc)
+                            cutoff, cos_phi, out_weight, world, grid, acc)
 
 
 class Crowd:
@@ -153,8 +153,7 @@ class Crowd:
         self.src_valid[:E] = True  # payload exerts no force by default
         self.par = social_force.params_from_config(o, self.world)
         n = grid_dims(self.world, o.cutoff)
-        self.cell_head = np.empty(n * n, np.int32)
-        self.cell_next = np.empty(max(N, 1), np.int32)
+        self.grid = new_force_grid(N, n)
         self.acc = np.zeros((N, 2), np.float32)
         self.h = cfg.world.dt / cfg.world.substeps
         self.vmax = o.max_speed
@@ -163,7 +162,7 @@ class Crowd:
 
     def _args(self):
         return (self.pos, self.vel, self.e_des, self.v_des, self.src_pos, self.src_vel, self.src_valid,
-                *self.par, self.cell_head, self.cell_next, self.acc)
+                *self.par, self.grid, self.acc)
 
     def steps(self, k: int) -> None:
         crowd_steps(k, *self._args(), self.h, self.vmax)

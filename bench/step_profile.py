@@ -71,18 +71,19 @@ def t_step_one(reps, actions, S, P, run, out):
 
 @nb.njit(cache=True)
 def t_physics(reps, actions, S, S0, P, scratch):
+    """physics_period of every env from the snapshot S0 (restored before each call)."""
     sink = 0
     for _ in range(reps):
         for b in range(actions.shape[0]):
             _restore(S, S0, b)
-            sink += physics.physics_period(b, actions, S, P, *scratch)
+            sink += physics.physics_period(b, actions, S, P, scratch)
     return sink
 
 
 @nb.njit(cache=True)
 def t_social_force(reps, S, P, scratch):
     """obstacle_accel_into once per sub-step with the escorts as sources (as physics_period)."""
-    acc, src_pos, src_vel, src_valid, cell_head, cell_next = scratch
+    acc, src_pos, src_vel, src_valid, grid = scratch
     E = S.escort_pos.shape[1]
     sink = 0.0
     for _ in range(reps):
@@ -97,7 +98,7 @@ def t_social_force(reps, S, P, scratch):
             for s in range(P.substeps):
                 obstacle_accel_into(S.obstacle_pos[b], S.obstacle_vel[b], S.obstacle_dir[b], S.obstacle_v0[b],
                                     src_pos, src_vel, src_valid, P.tau, P.V0, P.sigma, P.dt_e, P.cutoff,
-                                    P.cos_phi, P.out_weight, P.world, cell_head, cell_next, acc)
+                                    P.cos_phi, P.out_weight, P.world, grid, acc)
                 sink += acc[0, 0]
     return sink
 
@@ -143,21 +144,15 @@ def t_observe(reps, S, P):
 
 @nb.njit(cache=True)
 def t_scratch(reps, S, P):
-    """The per-env scratch set-up of one step: step_one's arrays + sensing's."""
+    """The per-env scratch set-up of one step: physics' and sensing's."""
     E = S.escort_pos.shape[1]
     N = S.obstacle_pos.shape[1]
     sink = 0.0
     for _ in range(reps):
         for b in range(S.step.shape[0]):
-            acc = np.zeros((N, 2), np.float32)
-            src_pos = np.zeros((E + 1, 2), np.float32)
-            src_vel = np.zeros((E + 1, 2), np.float32)
-            src_valid = np.zeros(E + 1, np.bool_)
-            cell_head = np.empty(P.n_cells * P.n_cells, np.int32)
-            cell_next = np.empty(max(N, 1), np.int32)
+            ph = physics.new_physics_scratch(E, N, P)
             sc = sensing.scan_scratch(S, P)
-            sink += acc.shape[0] + src_pos[0, 0] + src_vel[0, 0] + src_valid[0] + cell_head.shape[0] \
-                + cell_next.shape[0] + sc[1][0]
+            sink += ph.acc.shape[0] + ph.grid.pts.shape[0] + sc[1][0]
     return sink
 
 
@@ -173,9 +168,7 @@ def _copy(nt):
 
 
 def _scratch(env):
-    E, N, P = env.max_escorts, env.num_obstacles, env.params
-    return (np.zeros((N, 2), np.float32), np.zeros((E + 1, 2), np.float32), np.zeros((E + 1, 2), np.float32),
-            np.zeros(E + 1, np.bool_), np.empty(P.n_cells * P.n_cells, np.int32), np.empty(max(N, 1), np.int32))
+    return physics.new_physics_scratch(env.max_escorts, env.num_obstacles, env.params)
 
 
 def profile(B: int, N: int, escorts: int, max_count: int, rounds: int, min_time: float, seed: int = 0) -> dict:

@@ -53,9 +53,15 @@ def min_image(d, size):
 
 @nb.njit(cache=True, inline="always")
 def dist2(ax, ay, bx, by, size):
-    """Squared nearest-image distance between points (ax, ay) and (bx, by)."""
-    dx = min_image(ax - bx, size)
-    dy = min_image(ay - by, size)
+    """Squared nearest-image distance between points (ax, ay) and (bx, by): bit-equal to
+    ``min_image(ax - bx)**2 + min_image(ay - by)**2`` for differences up to 1.5 size (the range
+    min_image handles), as min(|d|, size - |d|) has the same magnitude as min_image(d) (IEEE
+    a - b == -(b - a)); written without the sign branches, which mispredict for points spread
+    over the torus (tested bit-equal)."""
+    dx = abs(ax - bx)
+    dy = abs(ay - by)
+    dx = min(dx, size - dx)
+    dy = min(dy, size - dy)
     return dx * dx + dy * dy
 
 

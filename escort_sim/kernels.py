@@ -28,7 +28,7 @@ import numpy as np
 
 from .config import SimConfig
 from .metrics import Outcome
-from .physics import cordon_penalty, physics_period
+from .physics import cordon_penalty, new_physics_scratch, physics_period
 from .rng import uniform
 from .sensing import sense_env, sense_one
 from .social_force import grid_dims
@@ -157,13 +157,7 @@ def step_one(b, actions, S, P, run, out):
         out.left[b, k] = False
     if run.idle[b]:
         return
-    acc = np.zeros((N, 2), np.float32)
-    src_pos = np.zeros((E + 1, 2), np.float32)
-    src_vel = np.zeros((E + 1, 2), np.float32)
-    src_valid = np.zeros(E + 1, np.bool_)
-    cell_head = np.empty(P.n_cells * P.n_cells, np.int32)
-    cell_next = np.empty(max(N, 1), np.int32)
-    code = physics_period(b, actions, S, P, acc, src_pos, src_vel, src_valid, cell_head, cell_next)
+    code = physics_period(b, actions, S, P, new_physics_scratch(E, N, P))
     S.step[b] += 1
     r = P.r_step
     pen, inside = cordon_penalty(b, S, P)

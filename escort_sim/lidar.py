@@ -33,7 +33,7 @@ import numbers
 import numba as nb
 import numpy as np
 
-from .geometry import min_image, min_image_delta
+from .geometry import dist2, min_image, min_image_delta
 
 __all__ = ["scan", "scan_into", "scan_reference"]
 
@@ -81,17 +81,19 @@ def scan_into(ox, oy, centers, radii, valid, n_beams, max_range, world_size, out
         if not valid[k]:
             continue
         r = np.float64(radii[k])
-        dx = min_image(np.float64(centers[k, 0]) - x0, wsize)
-        dy = min_image(np.float64(centers[k, 1]) - y0, wsize)
-        d2 = dx * dx + dy * dy
+        cx = np.float64(centers[k, 0])
+        cy = np.float64(centers[k, 1])
+        d2 = dist2(cx, cy, x0, y0, wsize)  # = dx * dx + dy * dy below, to the bit
+        reach = rmax + r
+        if d2 > reach * reach:  # nearest boundary point beyond max_range (so the origin is outside)
+            continue
         c = d2 - r * r
         if c <= 0.0:  # origin inside or on this disc: every beam reads 0
             for i in range(n):
                 out[i] = 0.0
             return
-        reach = rmax + r
-        if d2 > reach * reach:  # nearest boundary point beyond max_range
-            continue
+        dx = min_image(cx - x0, wsize)
+        dy = min_image(cy - y0, wsize)
         # lower (clockwise) tangent direction: the bearing rotated by -asin(r/d), without trig
         inv_d2 = 1.0 / d2
         ch = math.sqrt(c)  # d * cos(half)

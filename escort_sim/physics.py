@@ -10,6 +10,7 @@ checked after every sub-step and the first one ends the period.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
@@ -17,7 +18,28 @@ import numpy as np
 from .geometry import clip_speed, dist2, wrap_coord
 from .metrics import Outcome
 from .rng import normal
-from .social_force import obstacle_accel_into
+from .social_force import ForceGrid, new_force_grid, obstacle_accel_into
+
+
+class PhysicsScratch(NamedTuple):
+    """Per-env scratch of :func:`physics_period` (overwritten; one per concurrent env)."""
+
+    acc: np.ndarray
+    """(N, 2) float32 obstacle accelerations of the current sub-step."""
+    src_pos: np.ndarray
+    """(E + 1, 2) float32 repulsion sources: the escort slots, then the payload."""
+    src_vel: np.ndarray
+    """(E + 1, 2) float32 their velocities."""
+    src_valid: np.ndarray
+    """(E + 1,) bool: active escorts (+ the payload when it exerts a social force)."""
+    grid: ForceGrid
+    """The social force's cell grid."""
+
+
+@nb.njit(cache=True)
+def new_physics_scratch(E, N, P):
+    return PhysicsScratch(np.zeros((N, 2), np.float32), np.zeros((E + 1, 2), np.float32),
+                          np.zeros((E + 1, 2), np.float32), np.zeros(E + 1, np.bool_), new_force_grid(N, P.n_cells))
 
 
 @nb.njit(cache=True, inline="always")
@@ -57,9 +79,10 @@ def collision(b, S, P, pr):
 
 
 @nb.njit(cache=True)
-def physics_period(b, actions, S, P, acc, src_pos, src_vel, src_valid, cell_head, cell_next):
+def physics_period(b, actions, S, P, scratch):
     """Advance env b by one control period; returns the collision :class:`Outcome` (RUNNING if
-    none). actions (B, E, 2) float32; the rest is per-env scratch (see ``kernels.step_one``)."""
+    none). actions (B, E, 2) float32; scratch a :class:`PhysicsScratch` (:func:`new_physics_scratch`)."""
+    acc, src_pos, src_vel, src_valid = scratch.acc, scratch.src_pos, scratch.src_vel, scratch.src_valid
     payload_pos, payload_dir = S.payload_pos, S.payload_dir
     escort_pos, escort_vel, active = S.escort_pos, S.escort_vel, S.active
     obstacle_pos, obstacle_vel, rng = S.obstacle_pos, S.obstacle_vel, S.rng
@@ -97,7 +120,7 @@ def physics_period(b, actions, S, P, acc, src_pos, src_vel, src_valid, cell_head
         if N > 0:
             obstacle_accel_into(obstacle_pos[b], obstacle_vel[b], S.obstacle_dir[b], S.obstacle_v0[b],
                                 src_pos, src_vel, src_valid, P.tau, P.V0, P.sigma, P.dt_e, P.cutoff,
-                                P.cos_phi, P.out_weight, P.world, cell_head, cell_next, acc)
+                                P.cos_phi, P.out_weight, P.world, scratch.grid, acc)
         for j in range(N):
             wx = obstacle_vel[b, j, 0] + h * acc[j, 0]
             wy = obstacle_vel[b, j, 1] + h * acc[j, 1]

@@ -25,8 +25,13 @@ Two implementations:
 
 * :func:`obstacle_accel_into` -- numba kernel, float32 in/out, float64 arithmetic inside,
   sequential (the env step kernel calls it inside its own ``prange`` over envs). Obstacle pairs
-  are found with a linked-list cell grid (3x3 neighbouring cells with wrap), so the cost is
-  linear in N at fixed density.
+  are found with a cell grid (3x3 neighbouring cells of side >= cutoff, with wrap), so the cost
+  is linear in N at fixed density. The grid is a counting sort of the obstacles by cell
+  (:class:`ForceGrid`): the three cells of a neighbouring column are one contiguous run, each
+  obstacle's ellipse step is computed once per call, and the candidates within the cutoff are
+  gathered without branches before their forces are summed. The summation order (cells in
+  3x3 order, descending obstacle index within a cell) is fixed, so results are reproducible
+  to the bit.
 * :func:`obstacle_accel_reference` -- plain float64 numpy, all pairs, written for clarity; the
   tests compare the kernel against it.
 """
@@ -34,11 +39,12 @@ Two implementations:
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
 
-from escort_sim.geometry import min_image, min_image_delta
+from escort_sim.geometry import min_image, min_image_delta, wrap_coord
 
 EPS_DIST = 1e-9
 """Distances (|r|, |r - s|, b) below this many metres count as coincident: zero force."""
@@ -54,8 +60,7 @@ def grid_dims(world_size, cutoff):
     """Cells per side of the obstacle grid: ``max(1, floor(world_size / cutoff))``, capped at
     :data:`MAX_CELLS`, so that every cell is ``world_size / n_cells >= cutoff`` wide.
 
-    The caller allocates the kernel's scratch once from it:
-    ``cell_head = np.empty(n_cells * n_cells, np.int32)``, ``cell_next = np.empty(N, np.int32)``.
+    The caller allocates the kernel's scratch once from it (:func:`new_force_grid`).
     """
     if not (cutoff > 0.0) or not (world_size > 0.0):
         return 1
@@ -70,6 +75,40 @@ def grid_dims(world_size, cutoff):
     if n < 1:
         n = 1
     return n
+
+
+class ForceGrid(NamedTuple):
+    """Scratch of :func:`obstacle_accel_into` for N obstacles in an n x n grid (overwritten by
+    every call; one per concurrently running call). Build it with :func:`new_force_grid`."""
+
+    cell_start: np.ndarray
+    """(n*n + 1,) int32: obstacles of cell c are at sorted positions cell_start[c]:cell_start[c+1]."""
+    cell_fill: np.ndarray
+    """(n*n,) int32 fill pointers of the counting sort."""
+    cell_x: np.ndarray
+    """(N,) int32 column of each obstacle."""
+    cell_y: np.ndarray
+    """(N,) int32 row of each obstacle."""
+    rank: np.ndarray
+    """(N,) int32 sorted position of each obstacle."""
+    order: np.ndarray
+    """(N,) int32 obstacle at each sorted position (the inverse of rank)."""
+    pts: np.ndarray
+    """(N, 4) float64 per sorted position: x, y and the ellipse step s = dt_e |w| e."""
+    near: np.ndarray
+    """(N, 3) float64 candidates of one obstacle within the cutoff: r (2) and sorted position."""
+    src_acc: np.ndarray
+    """(N, 2) float64 repulsion of each obstacle from the sources (escorts, payload)."""
+
+
+@nb.njit(cache=True)
+def new_force_grid(n_obstacles, n_cells):
+    """Scratch for :func:`obstacle_accel_into` with up to ``n_obstacles`` obstacles in a grid of
+    ``n_cells = grid_dims(world_size, cutoff)`` cells per side (callable from kernels)."""
+    m = max(n_obstacles, 1)
+    return ForceGrid(np.empty(n_cells * n_cells + 1, np.int32), np.empty(n_cells * n_cells, np.int32),
+                     np.empty(m, np.int32), np.empty(m, np.int32), np.empty(m, np.int32), np.empty(m, np.int32),
+                     np.empty((m, 4), np.float64), np.empty((m, 3), np.float64), np.empty((m, 2), np.float64))
 
 
 def params_from_config(cfg, world_size: float) -> tuple:
@@ -114,8 +153,11 @@ def _view_weight(ex, ey, fx, fy, cos_phi, out_weight):
     """HM95 vision weight: 1 if the direction towards the source (-f) lies in the cone."""
     if cos_phi <= -1.0:  # a 360 degree cone sees everything (avoid rounding at e = f/|f|)
         return 1.0
+    a = -(ex * fx + ey * fy)
+    if cos_phi <= 0.0 and a >= 0.0:  # the test below holds: |f| cos_phi <= 0 <= a (saves the sqrt)
+        return 1.0
     fn = math.sqrt(fx * fx + fy * fy)
-    if -(ex * fx + ey * fy) >= fn * cos_phi:
+    if a >= fn * cos_phi:
         return 1.0
     return out_weight
 
@@ -147,24 +189,151 @@ def _obstacle_repulsion(xi, yi, ex, ey, j, pos, vel, e_des, V0, sigma, dt_e, cut
     return wgt * fx, wgt * fy
 
 
+@nb.njit(cache=True, inline="always")
+def _wrap_cell(c, n):
+    """Cell index c in [-1, n] wrapped into [0, n)."""
+    if c < 0:
+        return c + n
+    if c >= n:
+        return c - n
+    return c
+
+
+@nb.njit(cache=True)
+def _sort_into_cells(pos, vel, e_des, dt_e, cell_w, n, grid):
+    """Counting sort of the obstacles by cell c = cx * n + cy, descending index within a cell;
+    fills grid.pts (position and ellipse step, float64) in that order."""
+    start, fill, cell_x, cell_y, rank, pts = (grid.cell_start, grid.cell_fill, grid.cell_x, grid.cell_y,
+                                              grid.rank, grid.pts)
+    n_obs = pos.shape[0]
+    for c in range(n * n + 1):
+        start[c] = 0
+    for j in range(n_obs):
+        cx = _cell_index(np.float64(pos[j, 0]), cell_w, n)
+        cy = _cell_index(np.float64(pos[j, 1]), cell_w, n)
+        cell_x[j] = cx
+        cell_y[j] = cy
+        start[cx * n + cy + 1] += 1
+    for c in range(n * n):
+        start[c + 1] += start[c]
+        fill[c] = start[c]
+    for j in range(n_obs - 1, -1, -1):
+        c = cell_x[j] * n + cell_y[j]
+        p = fill[c]
+        fill[c] = p + 1
+        rank[j] = p
+        grid.order[p] = j
+        wx = np.float64(vel[j, 0])
+        wy = np.float64(vel[j, 1])
+        step = dt_e * math.sqrt(wx * wx + wy * wy)  # an obstacle's step: its speed along its desired direction
+        pts[p, 0] = np.float64(pos[j, 0])
+        pts[p, 1] = np.float64(pos[j, 1])
+        pts[p, 2] = step * np.float64(e_des[j, 0])
+        pts[p, 3] = step * np.float64(e_des[j, 1])
+
+
+@nb.njit(cache=True, inline="always")
+def _gather_near(lo, hi, skip, xi, yi, pts, cut2, world_size, near, m):
+    """Append the sorted positions lo..hi-1 (but ``skip``) closer than the cutoff to near[m:]
+    with their nearest-image r = x_i - x_p; branch-free (the count advances by the test)."""
+    for p in range(lo, hi):
+        rx = min_image(xi - pts[p, 0], world_size)
+        ry = min_image(yi - pts[p, 1], world_size)
+        near[m, 0] = rx
+        near[m, 1] = ry
+        near[m, 2] = p
+        m += (rx * rx + ry * ry < cut2) & (p != skip)
+    return m
+
+
+@nb.njit(cache=True, inline="always")
+def _source_forces_one(xi, yi, ex, ey, src_pos, src_vel, src_valid, V0, sigma, dt_e, cut2, cos_phi, out_weight,
+                       world_size):
+    """Weighted repulsion on one obstacle from every valid source, summed in source order."""
+    ax = 0.0
+    ay = 0.0
+    for k in range(src_pos.shape[0]):
+        if not src_valid[k]:
+            continue
+        rx = min_image(xi - np.float64(src_pos[k, 0]), world_size)
+        ry = min_image(yi - np.float64(src_pos[k, 1]), world_size)
+        if rx * rx + ry * ry >= cut2:
+            continue
+        fx, fy = _pair_force(rx, ry, dt_e * np.float64(src_vel[k, 0]), dt_e * np.float64(src_vel[k, 1]), V0, sigma)
+        wgt = _view_weight(ex, ey, fx, fy, cos_phi, out_weight)
+        ax += wgt * fx
+        ay += wgt * fy
+    return ax, ay
+
+
+_CELL_EDGE_TOL = 1e-9
+"""A source this close (in cells) to a cell boundary is checked against every obstacle: there
+the rounding of x / cell_width could put a neighbour within the cutoff two cells away."""
+
+
+@nb.njit(cache=True)
+def _source_forces_grid(pos, e_des, src_pos, src_vel, src_valid, V0, sigma, dt_e, cut2, cos_phi, out_weight,
+                        world_size, n, grid):
+    """grid.src_acc[i] = the repulsion on obstacle i from the valid sources, the same sums as
+    :func:`_source_forces_one` (each obstacle gets its terms in source order from 0.0), but each
+    source only visits the obstacles of its 3x3 cells (grid sorted by :func:`_sort_into_cells`)."""
+    n_obs = pos.shape[0]
+    acc, start, order, pts = grid.src_acc, grid.cell_start, grid.order, grid.pts
+    for i in range(n_obs):
+        acc[i, 0] = 0.0
+        acc[i, 1] = 0.0
+    cell_w = world_size / n
+    for k in range(src_pos.shape[0]):
+        if not src_valid[k]:
+            continue
+        skx = np.float64(src_pos[k, 0])
+        sky = np.float64(src_pos[k, 1])
+        sx = dt_e * np.float64(src_vel[k, 0])
+        sy = dt_e * np.float64(src_vel[k, 1])
+        ux = wrap_coord(skx, world_size) / cell_w
+        uy = wrap_coord(sky, world_size) / cell_w
+        fx_ = ux - math.floor(ux)
+        fy_ = uy - math.floor(uy)
+        if min(fx_, 1.0 - fx_, fy_, 1.0 - fy_) < _CELL_EDGE_TOL:
+            lo_p, hi_p, runs = 0, n_obs, 1  # next to a boundary: every obstacle
+        else:
+            lo_p, hi_p, runs = 0, 0, 9
+        cx = _cell_index(wrap_coord(skx, world_size), cell_w, n)
+        cy = _cell_index(wrap_coord(sky, world_size), cell_w, n)
+        for r in range(runs):
+            if runs == 9:
+                c = _wrap_cell(cx + r // 3 - 1, n) * n + _wrap_cell(cy + r % 3 - 1, n)
+                lo_p = start[c]
+                hi_p = start[c + 1]
+            for p in range(lo_p, hi_p):
+                rx = min_image(pts[p, 0] - skx, world_size)
+                ry = min_image(pts[p, 1] - sky, world_size)
+                if rx * rx + ry * ry >= cut2:
+                    continue
+                i = order[p]
+                fx, fy = _pair_force(rx, ry, sx, sy, V0, sigma)
+                wgt = _view_weight(np.float64(e_des[i, 0]), np.float64(e_des[i, 1]), fx, fy, cos_phi, out_weight)
+                acc[i, 0] += wgt * fx
+                acc[i, 1] += wgt * fy
+
+
 @nb.njit(cache=True)
 def obstacle_accel_into(pos, vel, e_des, v_des, src_pos, src_vel, src_valid,
                         tau, V0, sigma, dt_e, cutoff, cos_phi, out_weight, world_size,
-                        cell_head, cell_next, out):
+                        grid, out):
     """dw/dt (without fluctuation) of N obstacles into ``out`` (N, 2) float32.
 
     pos, vel, e_des: (N, 2) float32 obstacle positions (in [0, world_size)), velocities w and
     unit desired directions e; v_des: (N,) desired speeds v0. src_pos, src_vel: (M, 2) float32
     escort/payload positions and velocities, src_valid: (M,) bool (invalid slots are ignored).
-    Scalars in :func:`params_from_config` order. cell_head: int32 scratch of at least
-    ``grid_dims(world_size, cutoff) ** 2`` entries, cell_next: int32 scratch of at least N
-    (overwritten; one pair per concurrently running call). With smaller scratch, or fewer than
-    3 cells per side, obstacle pairs are summed over all pairs instead (same result, O(N^2)).
+    Scalars in :func:`params_from_config` order. grid: a :class:`ForceGrid` for at least N
+    obstacles and this world and cutoff (:func:`new_force_grid`; overwritten, one per
+    concurrently running call). With a smaller grid, or fewer than 3 cells per side, obstacle
+    pairs are summed over all pairs instead (the same forces up to rounding, O(N^2)).
 
     Sequential on purpose: the caller runs it inside its own ``prange`` over envs.
     """
     n_obs = pos.shape[0]
-    n_src = src_pos.shape[0]
     cut2 = cutoff * cutoff
     inv_tau = 1.0 / tau
 
@@ -176,34 +345,29 @@ def obstacle_accel_into(pos, vel, e_des, v_des, src_pos, src_vel, src_valid,
     if not (cutoff > 0.0) or n_obs == 0:
         return
 
-    for i in range(n_obs):
-        xi = np.float64(pos[i, 0])
-        yi = np.float64(pos[i, 1])
-        ex = np.float64(e_des[i, 0])
-        ey = np.float64(e_des[i, 1])
-        ax = 0.0
-        ay = 0.0
-        for k in range(n_src):
-            if not src_valid[k]:
-                continue
-            rx = min_image(xi - np.float64(src_pos[k, 0]), world_size)
-            ry = min_image(yi - np.float64(src_pos[k, 1]), world_size)
-            if rx * rx + ry * ry >= cut2:
-                continue
-            sx = dt_e * np.float64(src_vel[k, 0])
-            sy = dt_e * np.float64(src_vel[k, 1])
-            fx, fy = _pair_force(rx, ry, sx, sy, V0, sigma)
-            wgt = _view_weight(ex, ey, fx, fy, cos_phi, out_weight)
-            ax += wgt * fx
-            ay += wgt * fy
-        out[i, 0] += ax
-        out[i, 1] += ay
+    n = grid_dims(world_size, cutoff)
+    use_grid = (n >= 3 and grid.cell_start.shape[0] >= n * n + 1 and grid.cell_fill.shape[0] >= n * n
+                and min(grid.cell_x.shape[0], grid.cell_y.shape[0], grid.rank.shape[0], grid.order.shape[0],
+                        grid.pts.shape[0], grid.near.shape[0], grid.src_acc.shape[0]) >= n_obs)
+
+    # sources (escorts, payload): per obstacle, summed in source order, added before the others
+    if use_grid:
+        _sort_into_cells(pos, vel, e_des, dt_e, world_size / n, n, grid)
+        _source_forces_grid(pos, e_des, src_pos, src_vel, src_valid, V0, sigma, dt_e, cut2, cos_phi, out_weight,
+                            world_size, n, grid)
+        for i in range(n_obs):
+            out[i, 0] += grid.src_acc[i, 0]
+            out[i, 1] += grid.src_acc[i, 1]
+    else:
+        for i in range(n_obs):
+            ax, ay = _source_forces_one(np.float64(pos[i, 0]), np.float64(pos[i, 1]), np.float64(e_des[i, 0]),
+                                        np.float64(e_des[i, 1]), src_pos, src_vel, src_valid, V0, sigma, dt_e,
+                                        cut2, cos_phi, out_weight, world_size)
+            out[i, 0] += ax
+            out[i, 1] += ay
 
     if n_obs < 2:
         return
-
-    n = grid_dims(world_size, cutoff)
-    use_grid = n >= 3 and cell_head.shape[0] >= n * n and cell_next.shape[0] >= n_obs
 
     if not use_grid:
         for i in range(n_obs):
@@ -224,38 +388,33 @@ def obstacle_accel_into(pos, vel, e_des, v_des, src_pos, src_vel, src_valid,
             out[i, 1] += ay
         return
 
-    # linked-list cell grid: cell_head[c] = first obstacle in cell c, cell_next[j] = next one
-    cell_w = world_size / n
-    for c in range(n * n):
-        cell_head[c] = -1
-    for j in range(n_obs):
-        cx = _cell_index(np.float64(pos[j, 0]), cell_w, n)
-        cy = _cell_index(np.float64(pos[j, 1]), cell_w, n)
-        c = cx * n + cy
-        cell_next[j] = cell_head[c]
-        cell_head[c] = j
-
+    start, pts, near = grid.cell_start, grid.pts, grid.near
     for i in range(n_obs):
         xi = np.float64(pos[i, 0])
         yi = np.float64(pos[i, 1])
         ex = np.float64(e_des[i, 0])
         ey = np.float64(e_des[i, 1])
-        cx = _cell_index(xi, cell_w, n)
-        cy = _cell_index(yi, cell_w, n)
+        cy = grid.cell_y[i]
+        me = grid.rank[i]
+        # candidates within the cutoff, in the fixed order: columns cx-1, cx, cx+1, each from
+        # row cy-1 to cy+1 (one contiguous run unless the column wraps in y)
+        m = 0
+        for ox in range(-1, 2):
+            row = _wrap_cell(grid.cell_x[i] + ox, n) * n
+            if cy >= 1 and cy + 1 < n:
+                m = _gather_near(start[row + cy - 1], start[row + cy + 2], me, xi, yi, pts, cut2, world_size, near, m)
+            else:
+                for oy in range(-1, 2):
+                    c = row + _wrap_cell(cy + oy, n)
+                    m = _gather_near(start[c], start[c + 1], me, xi, yi, pts, cut2, world_size, near, m)
         ax = 0.0
         ay = 0.0
-        for ox in range(-1, 2):
-            gx = (cx + ox + n) % n
-            for oy in range(-1, 2):
-                gy = (cy + oy + n) % n
-                j = cell_head[gx * n + gy]
-                while j >= 0:
-                    if j != i:
-                        fx, fy = _obstacle_repulsion(xi, yi, ex, ey, j, pos, vel, e_des, V0, sigma, dt_e,
-                                                     cut2, cos_phi, out_weight, world_size)
-                        ax += fx
-                        ay += fy
-                    j = cell_next[j]
+        for q in range(m):
+            p = int(near[q, 2])
+            fx, fy = _pair_force(near[q, 0], near[q, 1], pts[p, 2], pts[p, 3], V0, sigma)
+            wgt = _view_weight(ex, ey, fx, fy, cos_phi, out_weight)
+            ax += wgt * fx
+            ay += wgt * fy
         out[i, 0] += ax
         out[i, 1] += ay
 

@@ -65,6 +65,33 @@ def test_wrap_coord_is_bit_equal_to_python_mod(size):
     assert np.array_equal(fast32.view(np.int64), ref32.view(np.int64))
 
 
+@nb.njit
+def _dist2_by_min_image(ax, ay, bx, by, size):
+    dx = min_image(ax - bx, size)
+    dy = min_image(ay - by, size)
+    return dx * dx + dy * dy
+
+
+@nb.njit
+def _both_dist2(a, b, size, out):
+    for i in range(a.shape[0]):
+        out[i, 0] = dist2(a[i, 0], a[i, 1], b[i, 0], b[i, 1], size)
+        out[i, 1] = _dist2_by_min_image(a[i, 0], a[i, 1], b[i, 0], b[i, 1], size)
+
+
+@pytest.mark.parametrize("size", [50.0, 37.3, 1.0])
+def test_dist2_is_bit_equal_to_the_min_image_form(size):
+    rng = np.random.default_rng(2)
+    a = np.concatenate([rng.uniform(0, size, (20000, 2)), rng.uniform(-0.5 * size, size, (5000, 2)),
+                        np.array([[0.0, 0.0], [size, size], [0.5 * size, 0.0], [0.0, 0.5 * size]])])
+    b = np.concatenate([rng.uniform(0, size, (20000, 2)), rng.uniform(0, size, (5000, 2)),
+                        np.array([[0.5 * size, 0.5 * size], [0.0, 0.0], [0.0, 0.5 * size], [0.5 * size, size]])])
+    for cast in (np.float64, np.float32):
+        out = np.empty((len(a), 2))
+        _both_dist2(a.astype(cast), b.astype(cast), size, out)
+        assert np.array_equal(out[:, 0].view(np.int64), out[:, 1].view(np.int64))
+
+
 def test_min_image_and_dist2_agree_with_the_vectorised_twin():
     rng = np.random.default_rng(1)
     a = rng.uniform(0, 50, (500, 2))

@@ -14,9 +14,20 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import numba as nb
+
 from escort_sim.config import ObstacleConfig
+from escort_sim.geometry import min_image
 from escort_sim.social_force import (
+    _cell_index,
+    _obstacle_repulsion,
+    _pair_force,
+    _sort_into_cells,
+    _source_forces_grid,
+    _source_forces_one,
+    _view_weight,
     grid_dims,
+    new_force_grid,
     obstacle_accel_into,
     obstacle_accel_reference,
     params_from_config,
@@ -40,12 +51,11 @@ def run_both(pos, vel, e_des, v_des, src_pos=(), src_vel=(), src_valid=(), *, ta
     src_valid = np.asarray(src_valid, bool).reshape(-1)
     n = pos.shape[0]
     n_cells = grid_dims(world_size, cutoff) if scratch_cells is None else scratch_cells
-    cell_head = np.empty(n_cells * n_cells, np.int32)
-    cell_next = np.empty(n, np.int32)
+    grid = new_force_grid(n, n_cells)
     out = np.full((n, 2), np.nan, np.float32)
     cos_phi = math.cos(math.radians(vision_angle_deg / 2.0))
     obstacle_accel_into(pos, vel, e_des, v_des, src_pos, src_vel, src_valid, tau, v0, sigma, dt_e,
-                        cutoff, cos_phi, out_weight, world_size, cell_head, cell_next, out)
+                        cutoff, cos_phi, out_weight, world_size, grid, out)
     ref = obstacle_accel_reference(pos, vel, e_des, v_des, src_pos, src_vel, src_valid, tau=tau,
                                    V0=v0, sigma=sigma, dt_e=dt_e, cutoff=cutoff,
                                    vision_angle_deg=vision_angle_deg, out_weight=out_weight,
@@ -282,6 +292,112 @@ def test_kernel_with_too_small_scratch_falls_back_to_all_pairs():
     rng = np.random.default_rng(3)
     case = _random_case(rng, 80, 3, WORLD)
     _assert_kernel_matches(*run_both(*case, scratch_cells=2))
+
+
+# ----------------------------------------------------------------------------- the previous grid, to the bit
+
+@nb.njit
+def _linked_list_accel(pos, vel, e_des, v_des, src_pos, src_vel, src_valid, tau, V0, sigma, dt_e, cutoff,
+                       cos_phi, out_weight, world_size, out):
+    """The cell-grid kernel as it was before the counting-sort grid (a linked list per cell,
+    the ellipse step recomputed per pair, integer modulo for the wrap): the trajectories of
+    the env are defined by its summation order, which the new grid must keep exactly."""
+    n_obs = pos.shape[0]
+    cut2 = cutoff * cutoff
+    inv_tau = 1.0 / tau
+    for i in range(n_obs):
+        v0 = np.float64(v_des[i])
+        out[i, 0] = (v0 * np.float64(e_des[i, 0]) - np.float64(vel[i, 0])) * inv_tau
+        out[i, 1] = (v0 * np.float64(e_des[i, 1]) - np.float64(vel[i, 1])) * inv_tau
+    for i in range(n_obs):
+        xi, yi = np.float64(pos[i, 0]), np.float64(pos[i, 1])
+        ex, ey = np.float64(e_des[i, 0]), np.float64(e_des[i, 1])
+        ax = 0.0
+        ay = 0.0
+        for k in range(src_pos.shape[0]):
+            if not src_valid[k]:
+                continue
+            rx = min_image(xi - np.float64(src_pos[k, 0]), world_size)
+            ry = min_image(yi - np.float64(src_pos[k, 1]), world_size)
+            if rx * rx + ry * ry >= cut2:
+                continue
+            fx, fy = _pair_force(rx, ry, dt_e * np.float64(src_vel[k, 0]), dt_e * np.float64(src_vel[k, 1]), V0, sigma)
+            wgt = _view_weight(ex, ey, fx, fy, cos_phi, out_weight)
+            ax += wgt * fx
+            ay += wgt * fy
+        out[i, 0] += ax
+        out[i, 1] += ay
+    n = grid_dims(world_size, cutoff)
+    head = np.full(n * n, -1, np.int64)
+    nxt = np.empty(n_obs, np.int64)
+    w = world_size / n
+    for j in range(n_obs):
+        c = _cell_index(np.float64(pos[j, 0]), w, n) * n + _cell_index(np.float64(pos[j, 1]), w, n)
+        nxt[j] = head[c]
+        head[c] = j
+    for i in range(n_obs):
+        xi, yi = np.float64(pos[i, 0]), np.float64(pos[i, 1])
+        ex, ey = np.float64(e_des[i, 0]), np.float64(e_des[i, 1])
+        cx = _cell_index(xi, w, n)
+        cy = _cell_index(yi, w, n)
+        ax = 0.0
+        ay = 0.0
+        for ox in range(-1, 2):
+            for oy in range(-1, 2):
+                j = head[((cx + ox + n) % n) * n + (cy + oy + n) % n]
+                while j >= 0:
+                    if j != i:
+                        fx, fy = _obstacle_repulsion(xi, yi, ex, ey, j, pos, vel, e_des, V0, sigma, dt_e, cut2,
+                                                     cos_phi, out_weight, world_size)
+                        ax += fx
+                        ay += fy
+                    j = nxt[j]
+        out[i, 0] += ax
+        out[i, 1] += ay
+
+
+@pytest.mark.parametrize("n,world,cutoff,cluster", [(50, 50.0, 5.0, False), (200, 50.0, 5.0, True),
+                                                    (90, 50.0, 3.3, False), (40, 15.0, 5.0, True)])
+def test_counting_sort_grid_is_bit_identical_to_the_linked_list_grid(n, world, cutoff, cluster):
+    rng = np.random.default_rng(n)
+    for trial in range(4):
+        pos, vel, e, v_des, src_pos, src_vel, src_valid = _random_case(rng, n, 4, world, cluster=cluster)
+        cos_phi = math.cos(math.radians(200.0 / 2.0))
+        for weight in (0.0, 0.5):
+            new = np.empty((n, 2), np.float32)
+            old = np.empty((n, 2), np.float32)
+            obstacle_accel_into(pos, vel, e, v_des, src_pos, src_vel, src_valid, TAU, 7.8, 1.0, DT_E, cutoff, cos_phi,
+                                weight, world, new_force_grid(n, grid_dims(world, cutoff)), new)
+            _linked_list_accel(pos, vel, e, v_des, src_pos, src_vel, src_valid, TAU, 7.8, 1.0, DT_E, cutoff, cos_phi,
+                               weight, world, old)
+            assert np.array_equal(new.view(np.int32), old.view(np.int32)), (trial, weight)
+
+
+@pytest.mark.parametrize("world,cutoff", [(50.0, 5.0), (15.0, 5.0), (50.0, 3.3)])
+def test_source_forces_through_the_grid_equal_the_plain_sums_in_float64(world, cutoff):
+    """Each source visits only its 3x3 cells; the float64 sums per obstacle are bit-equal to the
+    plain loop over all sources, also for sources on (or within rounding of) cell boundaries."""
+    rng = np.random.default_rng(int(world * cutoff))
+    n = grid_dims(world, cutoff)
+    w = world / n
+    cos_phi = math.cos(math.radians(100.0))
+    for trial in range(6):
+        pos, vel, e, _, _, _, _ = _random_case(rng, 120, 0, world, cluster=trial % 2 == 1)
+        edge = np.array([[w * 2, w * 3 + 1.0], [w * 4 - 1e-13, 2.5], [1e-12, world - 1e-9], [w, w]], np.float32)
+        src_pos = np.concatenate([rng.uniform(0, world, (5, 2)).astype(np.float32), edge % np.float32(world)])
+        # obstacles on boundaries too, next to the sources
+        pos[:4] = np.float32((edge + [[0.3, -0.2], [-4.9, 0.0], [0.0, 4.99], [-0.001, 0.001]]) % world)
+        src_vel = rng.normal(0.0, 1.5, src_pos.shape).astype(np.float32)
+        src_valid = rng.random(len(src_pos)) < 0.8
+        grid = new_force_grid(len(pos), n)
+        _sort_into_cells(pos, vel, e, DT_E, w, n, grid)
+        _source_forces_grid(pos, e, src_pos, src_vel, src_valid, 7.8, 1.0, DT_E, cutoff * cutoff, cos_phi, 0.5,
+                            world, n, grid)
+        for i in range(len(pos)):
+            ax, ay = _source_forces_one(np.float64(pos[i, 0]), np.float64(pos[i, 1]), np.float64(e[i, 0]),
+                                        np.float64(e[i, 1]), src_pos, src_vel, src_valid, 7.8, 1.0, DT_E,
+                                        cutoff * cutoff, cos_phi, 0.5, world)
+            assert grid.src_acc[i, 0] == ax and grid.src_acc[i, 1] == ay, (trial, i)
 
 
 # ----------------------------------------------------------------------------- robustness
