@@ -5,10 +5,10 @@
 Builds an env like bench/sim_throughput.py's (static-formation actions, auto-reset on), steps
 it into a typical mid-episode state, then times, per env-step (CPU time of this process,
 median of ``--rounds`` blocks):
-  * ``EscortEnv.step`` (the whole call) and ``kernels.step_kernel`` alone (the difference is the
-    Python shell: validation, episode records, the info dict);
-  * the kernel's serial body ``step_one`` called in a plain loop (the difference to the kernel
-    is the parallel-loop overhead at one thread);
+  * ``EscortEnv.step`` (the whole call), ``kernels.step_kernel_serial`` (what the env calls with
+    one thread; the difference is the Python shell: validation, dispatch, episode records, the
+    info dict) and the parallel ``kernels.step_kernel`` at one thread (the difference is the
+    parallel-loop overhead);
   * the parts of ``step_one`` on a frozen snapshot of the state (restored before each rep; the
     restore is timed alone and subtracted): physics (of which the social force, the collision
     checks and the rest: integration, source set-up), the cordon term, the LiDAR scans, the
@@ -60,13 +60,6 @@ def t_restore(reps, S, S0):
     for _ in range(reps):
         for b in range(S.step.shape[0]):
             _restore(S, S0, b)
-
-
-@nb.njit(cache=True)
-def t_step_one(reps, actions, S, P, run, out):
-    for _ in range(reps):
-        for b in range(actions.shape[0]):
-            kernels.step_one(b, actions, S, P, run, out)
 
 
 @nb.njit(cache=True)
@@ -208,10 +201,12 @@ def profile(B: int, N: int, escorts: int, max_count: int, rounds: int, min_time:
             kernels.step_kernel(act, env.state, P, env._sched, env._out)
 
     def serial(reps):
-        t_step_one(reps, act, env.state, P, env._sched, env._out)
+        for _ in range(reps):
+            kernels.step_kernel_serial(act, env.state, P, env._sched, env._out)
 
     res = {}
-    for label, fn in (("EscortEnv.step", whole), ("step_kernel", kernel), ("step_one loop", serial)):
+    for label, fn in (("EscortEnv.step", whole), ("step_kernel (parallel, 1 thread)", kernel),
+                      ("step_kernel_serial", serial)):
         for f in snap._fields:
             np.copyto(getattr(env.state, f), getattr(snap, f))
         res[label] = per_env_step(fn, label)
@@ -236,10 +231,11 @@ def profile(B: int, N: int, escorts: int, max_count: int, rounds: int, min_time:
                                                      - parts["  social force (obstacle_accel_into x substeps)"]
                                                      - parts["  collision checks (x substeps)"])
     top = [k for k in parts if not k.startswith("  ")]
-    parts["unattributed (kernel - parts)"] = res["step_one loop"] - sum(parts[k] for k in top)
+    parts["unattributed (kernel - parts)"] = res["step_kernel_serial"] - sum(parts[k] for k in top)
     res.update({
-        "python shell (EscortEnv.step - step_kernel)": res["EscortEnv.step"] - res["step_kernel"],
-        "parallel-loop overhead (step_kernel - step_one loop)": res["step_kernel"] - res["step_one loop"],
+        "python shell (EscortEnv.step - step_kernel_serial)": res["EscortEnv.step"] - res["step_kernel_serial"],
+        "parallel-loop overhead (step_kernel - step_kernel_serial)":
+            res["step_kernel (parallel, 1 thread)"] - res["step_kernel_serial"],
     })
     return {"B": B, "N": N, "escorts": escorts, "max_count": max_count, "totals_us": res, "parts_us": parts,
             "one_reset_us": reset_us, "resets_per_env_step": rate}
@@ -264,11 +260,11 @@ def main(argv=None) -> int:
             for E in args.max_count:
                 r = profile(B, N, args.escorts, E, args.rounds, args.min_time)
                 rows.append(r)
-                k = r["totals_us"]["step_kernel"]
+                k = r["totals_us"]["step_kernel_serial"]
                 print(f"\nB={B} obstacles={N} escorts={args.escorts} of max_count={E}")
                 for name, us in r["totals_us"].items():
                     print(f"  {name:58s} {us:7.2f} us")
-                print(f"  parts of the kernel (share of step_kernel = {k:.1f} us):")
+                print(f"  parts of the kernel (share of step_kernel_serial = {k:.1f} us):")
                 for name, us in r["parts_us"].items():
                     print(f"    {name:56s} {us:7.2f} us  {100 * us / k:5.1f} %")
                 print(f"  (one reset {r['one_reset_us']:.1f} us; {r['resets_per_env_step']:.4f} resets per env-step)",

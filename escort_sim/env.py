@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from typing import Sequence
 
+import numba as nb
 import numpy as np
 
 from . import kernels
@@ -129,7 +130,9 @@ class EscortEnv:
             a[~np.isfinite(a)] = 0.0
             a[bad] = 0.0
         prev_ids = self.episode_ids.copy()
-        kernels.step_kernel(a, self.state, self.params, self._sched, self._out)
+        # one env, or one numba thread: the serial twin (no parallel launch; bit-identical)
+        kernel = kernels.step_kernel_serial if self.num_envs == 1 or nb.get_num_threads() == 1 else kernels.step_kernel
+        kernel(a, self.state, self.params, self._sched, self._out)
         out = self._out
         episodes = []
         for b in np.flatnonzero(out.done):

@@ -34,8 +34,8 @@ from .sensing import sense_env, sense_one
 from .social_force import grid_dims
 from .spawn import clear_slot, reset_one, spawn_escort
 
-__all__ = ["KernelParams", "params_from_config", "step_kernel", "step_one", "reset_kernel", "clear_slot",
-           "sense_one", "spawn_escort"]
+__all__ = ["KernelParams", "params_from_config", "step_kernel", "step_kernel_serial", "step_one", "reset_kernel",
+           "clear_slot", "sense_one", "spawn_escort"]
 
 
 class KernelParams(NamedTuple):
@@ -214,6 +214,14 @@ def step_kernel(actions, S, P, run, out):
     run a :class:`Schedule`, out the :class:`StepOutputs` (written for every env).
     """
     for b in nb.prange(actions.shape[0]):
+        step_one(b, actions, S, P, run, out)
+
+
+@nb.njit(cache=True)
+def step_kernel_serial(actions, S, P, run, out):
+    """:func:`step_kernel` in one thread without the parallel launch (~10 us a call, which is
+    most of a B = 1 step); the same results to the bit."""
+    for b in range(actions.shape[0]):
         step_one(b, actions, S, P, run, out)
 
 

@@ -75,11 +75,15 @@ def test_parallel_kernels_match_their_serial_body(case):
         S_par, S_ser = _copy(env.state), _copy(env.state)
         run_par, run_ser = _copy(env._sched), _copy(env._sched)
         out_par, out_ser = _copy(env._out), _copy(env._out)
+        S_one, run_one, out_one = _copy(env.state), _copy(env._sched), _copy(env._out)
         kernels.step_kernel(a, S_par, env.params, run_par, out_par)
         kernels.step_kernel.py_func(a, S_ser, env.params, run_ser, out_ser)
-        _assert_same(S_par, S_ser, f"step {t} state")
-        _assert_same(run_par, run_ser, f"step {t} schedule")
-        _assert_same(out_par, out_ser, f"step {t} outputs")
+        kernels.step_kernel_serial(a, S_one, env.params, run_one, out_one)
+        for S_x, run_x, out_x, how in ((S_ser, run_ser, out_ser, "python body"),
+                                       (S_one, run_one, out_one, "serial kernel")):
+            _assert_same(S_par, S_x, f"step {t} state ({how})")
+            _assert_same(run_par, run_x, f"step {t} schedule ({how})")
+            _assert_same(out_par, out_x, f"step {t} outputs ({how})")
         env.step(a)
         _assert_same(env.state, S_par, f"step {t} env.state")
         _assert_same(env._out, out_par, f"step {t} env outputs")
