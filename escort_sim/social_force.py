@@ -28,10 +28,11 @@ Two implementations:
   are found with a cell grid (3x3 neighbouring cells of side >= cutoff, with wrap), so the cost
   is linear in N at fixed density. The grid is a counting sort of the obstacles by cell
   (:class:`ForceGrid`): the three cells of a neighbouring column are one contiguous run, each
-  obstacle's ellipse step is computed once per call, and the candidates within the cutoff are
-  gathered without branches before their forces are summed. The summation order (cells in
-  3x3 order, descending obstacle index within a cell) is fixed, so results are reproducible
-  to the bit.
+  obstacle's ellipse step is computed once per call, the candidates within the cutoff are
+  gathered without branches before their forces are summed, and each source (escort, payload)
+  visits only its own 3x3 cells. The summation order is fixed -- per obstacle: the sources in
+  slot order, then the other obstacles with cells in 3x3 order and descending index within a
+  cell -- so results are reproducible to the bit.
 * :func:`obstacle_accel_reference` -- plain float64 numpy, all pairs, written for clarity; the
   tests compare the kernel against it.
 """
@@ -317,6 +318,41 @@ def _source_forces_grid(pos, e_des, src_pos, src_vel, src_valid, V0, sigma, dt_e
                 acc[i, 1] += wgt * fy
 
 
+@nb.njit(cache=True, inline="always")
+def _gather_grid(i, xi, yi, n, cut2, world_size, grid):
+    """Candidates of obstacle i within the cutoff from the sorted grid, in the fixed order:
+    columns cx-1, cx, cx+1, each from row cy-1 to cy+1 (one contiguous run of sorted positions
+    unless the column wraps in y), descending index within a cell. Fills grid.near[:m] (r, row of
+    grid.pts = sorted position); returns m."""
+    start, pts, near = grid.cell_start, grid.pts, grid.near
+    cy = grid.cell_y[i]
+    me = grid.rank[i]
+    m = 0
+    for ox in range(-1, 2):
+        row = _wrap_cell(grid.cell_x[i] + ox, n) * n
+        if cy >= 1 and cy + 1 < n:
+            m = _gather_near(start[row + cy - 1], start[row + cy + 2], me, xi, yi, pts, cut2, world_size, near, m)
+        else:
+            for oy in range(-1, 2):
+                c = row + _wrap_cell(cy + oy, n)
+                m = _gather_near(start[c], start[c + 1], me, xi, yi, pts, cut2, world_size, near, m)
+    return m
+
+
+@nb.njit(cache=True, inline="always")
+def _near_forces(m, near, pts, ex, ey, V0, sigma, cos_phi, out_weight):
+    """Sum of the weighted forces of the m candidates in grid.near, in their order."""
+    ax = 0.0
+    ay = 0.0
+    for q in range(m):
+        p = int(near[q, 2])
+        fx, fy = _pair_force(near[q, 0], near[q, 1], pts[p, 2], pts[p, 3], V0, sigma)
+        wgt = _view_weight(ex, ey, fx, fy, cos_phi, out_weight)
+        ax += wgt * fx
+        ay += wgt * fy
+    return ax, ay
+
+
 @nb.njit(cache=True)
 def obstacle_accel_into(pos, vel, e_des, v_des, src_pos, src_vel, src_valid,
                         tau, V0, sigma, dt_e, cutoff, cos_phi, out_weight, world_size,
@@ -388,33 +424,10 @@ def obstacle_accel_into(pos, vel, e_des, v_des, src_pos, src_vel, src_valid,
             out[i, 1] += ay
         return
 
-    start, pts, near = grid.cell_start, grid.pts, grid.near
     for i in range(n_obs):
-        xi = np.float64(pos[i, 0])
-        yi = np.float64(pos[i, 1])
-        ex = np.float64(e_des[i, 0])
-        ey = np.float64(e_des[i, 1])
-        cy = grid.cell_y[i]
-        me = grid.rank[i]
-        # candidates within the cutoff, in the fixed order: columns cx-1, cx, cx+1, each from
-        # row cy-1 to cy+1 (one contiguous run unless the column wraps in y)
-        m = 0
-        for ox in range(-1, 2):
-            row = _wrap_cell(grid.cell_x[i] + ox, n) * n
-            if cy >= 1 and cy + 1 < n:
-                m = _gather_near(start[row + cy - 1], start[row + cy + 2], me, xi, yi, pts, cut2, world_size, near, m)
-            else:
-                for oy in range(-1, 2):
-                    c = row + _wrap_cell(cy + oy, n)
-                    m = _gather_near(start[c], start[c + 1], me, xi, yi, pts, cut2, world_size, near, m)
-        ax = 0.0
-        ay = 0.0
-        for q in range(m):
-            p = int(near[q, 2])
-            fx, fy = _pair_force(near[q, 0], near[q, 1], pts[p, 2], pts[p, 3], V0, sigma)
-            wgt = _view_weight(ex, ey, fx, fy, cos_phi, out_weight)
-            ax += wgt * fx
-            ay += wgt * fy
+        m = _gather_grid(i, np.float64(pos[i, 0]), np.float64(pos[i, 1]), n, cut2, world_size, grid)
+        ax, ay = _near_forces(m, grid.near, grid.pts, np.float64(e_des[i, 0]), np.float64(e_des[i, 1]), V0, sigma,
+                              cos_phi, out_weight)
         out[i, 0] += ax
         out[i, 1] += ay
 

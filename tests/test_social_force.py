@@ -20,6 +20,7 @@ from escort_sim.config import ObstacleConfig
 from escort_sim.geometry import min_image
 from escort_sim.social_force import (
     _cell_index,
+    _gather_grid,
     _obstacle_repulsion,
     _pair_force,
     _sort_into_cells,
@@ -398,6 +399,54 @@ def test_source_forces_through_the_grid_equal_the_plain_sums_in_float64(world, c
                                         np.float64(e[i, 1]), src_pos, src_vel, src_valid, 7.8, 1.0, DT_E,
                                         cutoff * cutoff, cos_phi, 0.5, world)
             assert grid.src_acc[i, 0] == ax and grid.src_acc[i, 1] == ay, (trial, i)
+
+
+@nb.njit
+def _grid_candidates(pos, vel, e, world, cutoff, out_j, out_m):
+    n_obs = pos.shape[0]
+    n = grid_dims(world, cutoff)
+    grid = new_force_grid(n_obs, n)
+    _sort_into_cells(pos, vel, e, DT_E, world / n, n, grid)
+    for i in range(n_obs):
+        m = _gather_grid(i, np.float64(pos[i, 0]), np.float64(pos[i, 1]), n, cutoff * cutoff, world, grid)
+        out_m[i] = m
+        for q in range(m):
+            out_j[i, q] = grid.order[int(grid.near[q, 2])]
+
+
+@pytest.mark.parametrize("n,world,cutoff", [(50, 50.0, 5.0), (200, 50.0, 5.0), (40, 15.0, 5.0), (30, 50.0, 3.3)])
+def test_grid_candidates_come_in_the_documented_summation_order(n, world, cutoff):
+    """The order the forces are summed in, checked directly (float32 outputs hide most order
+    changes): cells cx-1..cx+1 (outer) x cy-1..cy+1 (inner) with wrap, descending index within
+    a cell, only obstacles within the cutoff, never the obstacle itself."""
+    rng = np.random.default_rng(n + int(world))
+    pos, vel, e, *_ = _random_case(rng, n, 0, world, cluster=True)
+    j_got = np.full((n, n), -1, np.int64)
+    m_got = np.zeros(n, np.int64)
+    _grid_candidates(pos, vel, e, world, cutoff, j_got, m_got)
+    cells = grid_dims(world, cutoff)
+    w = world / cells
+    p64 = pos.astype(np.float64)
+    cx = [_cell_index(x, w, cells) for x in p64[:, 0]]
+    cy = [_cell_index(y, w, cells) for y in p64[:, 1]]
+    total = 0
+    for i in range(n):
+        want = []
+        for ox in (-1, 0, 1):
+            for oy in (-1, 0, 1):
+                gx, gy = (cx[i] + ox) % cells, (cy[i] + oy) % cells
+                for j in range(n - 1, -1, -1):
+                    if j != i and cx[j] == gx and cy[j] == gy:
+                        d = min_image_delta_np(p64[i] - p64[j], world)
+                        if d @ d < cutoff * cutoff:
+                            want.append(j)
+        assert list(j_got[i, :m_got[i]]) == want, i
+        total += len(want)
+    assert total > n  # the crowd is dense enough for the order to matter
+
+
+def min_image_delta_np(d, world):
+    return np.array([min_image(float(d[0]), world), min_image(float(d[1]), world)])
 
 
 # ----------------------------------------------------------------------------- robustness
