@@ -13,7 +13,7 @@ What is timed (details and the figures: docs/performance.md, "Simulator throughp
      timed region (only the env.step call is on the clock). Against it: VMAS env.step with zero
      actions on the closest equivalent scene (bench/_vmas_scene.py).
   2. crowd step: one social-force evaluation (escort_sim.social_force.obstacle_accel_into, cell
-     grid) plus the integration exactly as escort_sim.kernels.physics_period does it, for one env
+     grid) plus the integration exactly as escort_sim.physics.physics_period does it, for one env
      of N obstacles (a numba loop, no Python per step), against PySocialForce's Simulator.step_once
      at the same pedestrian count (its Moussaid et al. 2009 model, not HM95: cost only).
   3. linearity: cost per env-step per obstacle over 10..200 obstacles; obstacle_accel_into alone

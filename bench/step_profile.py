@@ -41,7 +41,6 @@ from escort_sim.env import EscortEnv  # noqa: E402
 from escort_sim.social_force import obstacle_accel_into  # noqa: E402
 
 
-
 @nb.njit(cache=True)
 def _restore(S, S0, b):
     """Copy env b's moving parts (not obs/scans) from snapshot S0 back into S."""

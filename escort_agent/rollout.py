@@ -18,14 +18,15 @@ from torch import Tensor
 
 from escort_sim.metrics import EpisodeRecord
 
-from .ppo import compute_gae, episode_flags, next_values_from
+from .model import clip_norm, gaussian_log_prob
+from .ppo import RunningNorm, compute_gae, episode_flags, next_values_from
 
 
 @dataclass
 class RolloutBuffer:
     """One rollout, ``(T, N, ...)`` tensors (float32 unless noted)."""
 
-    obs: Tensor          # (T, N, H, C) observation at t
+    inputs: Tensor       # (T, N, *input_shape) the network's prepared input of o_t (model.prepare)
     actions: Tensor      # (T, N, 2) stored action: the sample (PPO) or the teacher's label (DAgger)
     logp: Tensor         # (T, N) log-prob of the stored sample (PPO only)
     values: Tensor       # (T, N) V(o_t) in return units
@@ -37,9 +38,9 @@ class RolloutBuffer:
     extra: Optional[Tensor] = None  # (T, N, F) privileged critic features (centralised critic)
 
     @classmethod
-    def allocate(cls, T: int, N: int, obs_shape: tuple[int, int], extra_dim: int = 0) -> "RolloutBuffer":
+    def allocate(cls, T: int, N: int, input_shape: tuple[int, ...], extra_dim: int = 0) -> "RolloutBuffer":
         z = torch.zeros
-        return cls(obs=z((T, N) + tuple(obs_shape)), actions=z((T, N, 2)), logp=z((T, N)),
+        return cls(inputs=z((T, N) + tuple(input_shape)), actions=z((T, N, 2)), logp=z((T, N)),
                    values=z((T, N)), final_values=z((T, N)), rewards=z((T, N)),
                    valid=z((T, N), dtype=torch.bool), dones=z((T, N), dtype=torch.bool),
                    truncs=z((T, N), dtype=torch.bool),
@@ -47,7 +48,7 @@ class RolloutBuffer:
 
     @property
     def steps(self) -> int:
-        return self.obs.shape[0]
+        return self.inputs.shape[0]
 
 
 @dataclass(frozen=True)
@@ -61,12 +62,14 @@ class Decision:
 
 
 class Behaviour(Protocol):
-    def __call__(self, obs: Tensor, idx: Tensor, extra: Optional[Tensor]) -> Decision:
-        """``obs (N, H, C)``, ``idx`` the active rows, ``extra (N, F)`` or None."""
+    def __call__(self, x: Tensor, idx: Tensor, extra: Optional[Tensor]) -> Decision:
+        """``x (N, *input_shape)`` prepared inputs, ``idx`` the active rows, ``extra (N, F)`` or None."""
 
 
 ValueFn = Callable[[Tensor, Optional[Tensor]], Tensor]
-"""``(obs (M, H, C), extra (M, F) | None) -> V (M,)`` in return units."""
+"""``(x (M, *input_shape), extra (M, F) | None) -> V (M,)`` in return units."""
+PrepareFn = Callable[[Tensor], Tensor]
+"""``obs (M, H, C) -> x (M, *input_shape)`` (``model.prepare``)."""
 FeatureFn = Callable[[object], np.ndarray]
 """``env -> (B, E, F)`` privileged features (``escort_sim.privileged.global_state``)."""
 
@@ -85,8 +88,9 @@ class Collector:
     reset or cleared the slot), a close stand-in for the final state.
     """
 
-    def __init__(self, env, features: Optional[FeatureFn] = None) -> None:
+    def __init__(self, env, prepare: PrepareFn, features: Optional[FeatureFn] = None) -> None:
         self.env = env
+        self.prepare = prepare
         self.features = features
         self.obs_np = env.reset()
         B, E = env.num_envs, env.max_escorts
@@ -106,17 +110,17 @@ class Collector:
         env, N = self.env, self.N
         episodes: list[EpisodeRecord] = []
         samples = 0
-        obs_t = torch.from_numpy(self.obs_np.reshape((N,) + self.obs_shape))
+        x_t = self.prepare(torch.from_numpy(self.obs_np.reshape((N,) + self.obs_shape)))
         extra_t = self._extra()
         t_env = t_pol = 0.0
         for t in range(buf.steps):
             active = env.active.copy()
-            buf.obs[t].copy_(obs_t)
+            buf.inputs[t].copy_(x_t)
             if buf.extra is not None:
                 buf.extra[t].copy_(extra_t)
             idx = torch.from_numpy(active.reshape(N)).nonzero().squeeze(-1)
             c0 = time.perf_counter()
-            d = behaviour(buf.obs[t], idx, None if buf.extra is None else buf.extra[t])
+            d = behaviour(buf.inputs[t], idx, None if buf.extra is None else buf.extra[t])
             buf.actions[t], buf.logp[t], buf.values[t] = d.stored, d.logp, d.value
             c1 = time.perf_counter()
             self.obs_np, rew, term, trunc, info = env.step(d.executed.numpy().reshape(self.B, self.E, 2))
@@ -133,18 +137,18 @@ class Collector:
             boot = buf.truncs[t]
             if bool(boot.any()):
                 bidx = boot.nonzero().squeeze(-1)
-                final = torch.from_numpy(info["final_obs"].reshape((N,) + self.obs_shape))[bidx]
+                final = torch.from_numpy(info["final_obs"].reshape((N,) + self.obs_shape)[bidx.numpy()])
                 fextra = None if buf.extra is None else buf.extra[t][bidx]
-                buf.final_values[t, bidx] = value_fn(final, fextra)
+                buf.final_values[t, bidx] = value_fn(self.prepare(final), fextra)
             samples += int(valid.sum())
             episodes.extend(info["episodes"])
-            obs_t = torch.from_numpy(self.obs_np.reshape((N,) + self.obs_shape))
+            x_t = self.prepare(torch.from_numpy(self.obs_np.reshape((N,) + self.obs_shape)))
             extra_t = self._extra()
         self.timing = {"env_s": t_env, "policy_s": t_pol}
         last_idx = torch.from_numpy(env.active.reshape(N).copy()).nonzero().squeeze(-1)
         last_v = torch.zeros(N)
         if last_idx.numel():
-            last_v[last_idx] = value_fn(obs_t[last_idx], None if extra_t is None else extra_t[last_idx])
+            last_v[last_idx] = value_fn(x_t[last_idx], None if extra_t is None else extra_t[last_idx])
         return samples, episodes, last_v
 
 
@@ -158,9 +162,111 @@ def advantages(buf: RolloutBuffer, last_values: Tensor, gamma: float, lam: float
 
 def flat(buf: RolloutBuffer) -> dict[str, Optional[Tensor]]:
     """The buffer's tensors with ``(T, N)`` merged into one sample axis."""
-    T, N = buf.obs.shape[:2]
+    T, N = buf.inputs.shape[:2]
     out: dict[str, Optional[Tensor]] = {}
     for f in fields(buf):
         v = getattr(buf, f.name)
         out[f.name] = None if v is None else v.reshape((T * N,) + tuple(v.shape[2:]))
     return out
+
+
+# --------------------------------------------------------------------------- behaviours
+
+class SampleBehaviour:
+    """PPO's behaviour: ``a ~ N(mean, std)`` (unclipped; the env clips the norm), fp32 log-prob."""
+
+    def __init__(self, model, gen: torch.Generator, bf16: bool, to_real: Callable[[Tensor], Tensor]) -> None:
+        self.model, self.gen, self.bf16, self.to_real = model, gen, bf16, to_real
+
+    def __call__(self, x: Tensor, idx: Tensor, extra: Optional[Tensor]) -> Decision:
+        N = x.shape[0]
+        act, logp, val = torch.zeros((N, 2)), torch.zeros(N), torch.zeros(N)
+        if idx.numel():
+            with torch.no_grad():
+                with _autocast(self.bf16):
+                    mean, log_std, v = self.model.forward_prepared(x[idx], None if extra is None else extra[idx])
+                mean = mean.float()
+                a = mean + torch.exp(log_std) * torch.randn(mean.shape, generator=self.gen)
+                act[idx], logp[idx] = a, gaussian_log_prob(a, mean, log_std)
+                val[idx] = self.to_real(v.float())
+        return Decision(executed=act, stored=act, logp=logp, value=val)
+
+
+class DaggerBehaviour:
+    """DAgger: execute the teacher's action with probability ``beta``, else the student's mean;
+    the stored label is always the teacher's action at the visited state."""
+
+    def __init__(self, model, teacher, collector: Collector, beta: float, gen: torch.Generator, bf16: bool,
+                 to_real: Callable[[Tensor], Tensor]) -> None:
+        self.model, self.teacher, self.collector = model, teacher, collector
+        self.beta, self.gen, self.bf16, self.to_real = beta, gen, bf16, to_real
+
+    def __call__(self, x: Tensor, idx: Tensor, extra: Optional[Tensor]) -> Decision:
+        N = x.shape[0]
+        label = torch.from_numpy(self.teacher(self.collector.obs_np, self.collector.env).reshape(N, 2))
+        student, val = torch.zeros((N, 2)), torch.zeros(N)
+        if idx.numel():
+            with torch.no_grad():
+                with _autocast(self.bf16):
+                    mean, _, v = self.model.forward_prepared(x[idx], None if extra is None else extra[idx])
+                student[idx] = clip_norm(mean.float(), self.model.max_speed)
+                val[idx] = self.to_real(v.float())
+        use_teacher = (torch.rand(N, generator=self.gen) < self.beta)[:, None]
+        return Decision(executed=torch.where(use_teacher, label, student), stored=label,
+                        logp=torch.zeros(N), value=val)
+
+
+def make_teacher(name: str):
+    """The privileged controller that DAgger distils (``train.teacher``), or None."""
+    if not name:
+        return None
+    from escort_sim.baselines import Interceptor, StaticFormation
+
+    return Interceptor() if name == "interceptor" else StaticFormation()
+
+
+def _autocast(enabled: bool):
+    return torch.autocast("cpu", dtype=torch.bfloat16, enabled=enabled)
+
+
+class LocalRollouts:
+    """Rollouts in this process: an env, the learner's own model, a behaviour per phase.
+
+    ``collect(buf, phase, beta)`` -> ``(samples, episodes, V(last obs))``; ``timing`` is the
+    last collect's env/inference split. :class:`escort_agent.ray_rollouts.RayRollouts` has the
+    same interface with the envs in Ray actors.
+    """
+
+    def __init__(self, env, model, *, teacher: str, central_critic: bool, gen: torch.Generator, bf16: bool,
+                 ret_norm: Optional[RunningNorm]) -> None:
+        from escort_sim.privileged import global_state
+
+        self.model, self.gen, self.bf16, self.ret_norm = model, gen, bf16, ret_norm
+        self.teacher = make_teacher(teacher)
+        self.collector = Collector(env, model.prepare, features=global_state if central_critic else None)
+        self.N = self.collector.N
+
+    @property
+    def timing(self) -> dict:
+        return self.collector.timing
+
+    def to_real(self, v: Tensor) -> Tensor:
+        """Critic output -> return units (identity unless the critic learns normalised returns)."""
+        return v if self.ret_norm is None else self.ret_norm.denormalize(v)
+
+    def value(self, x: Tensor, extra: Optional[Tensor]) -> Tensor:
+        with torch.no_grad(), _autocast(self.bf16):
+            return self.to_real(self.model.value_prepared(x, extra).float())
+
+    def collect(self, buf: RolloutBuffer, phase: str, beta: float) -> tuple[int, list[EpisodeRecord], Tensor]:
+        if phase == "distill":
+            if self.teacher is None:
+                raise ValueError("the distill phase needs a teacher (train.teacher)")
+            behaviour: Behaviour = DaggerBehaviour(self.model, self.teacher, self.collector, beta, self.gen,
+                                                   self.bf16, self.to_real)
+        else:
+            behaviour = SampleBehaviour(self.model, self.gen, self.bf16, self.to_real)
+        return self.collector.collect(buf, behaviour, self.value)
+
+    def close(self) -> None:
+        pass

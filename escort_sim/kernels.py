@@ -24,7 +24,6 @@ import math
 from typing import NamedTuple
 
 import numba as nb
-import numpy as np
 
 from .config import SimConfig
 from .metrics import Outcome
@@ -34,8 +33,8 @@ from .sensing import sense_env, sense_one
 from .social_force import grid_dims
 from .spawn import clear_slot, reset_one, spawn_escort
 
-__all__ = ["KernelParams", "params_from_config", "step_kernel", "step_kernel_serial", "step_one", "reset_kernel",
-           "clear_slot", "sense_one", "spawn_escort"]
+__all__ = ["KernelParams", "clear_slot", "params_from_config", "reset_kernel", "sense_one", "spawn_escort",
+           "step_kernel", "step_kernel_serial", "step_one"]
 
 
 class KernelParams(NamedTuple):

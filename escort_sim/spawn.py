@@ -35,9 +35,8 @@ def _escort_spot_free(b, slot, x, y, S, P):
     escort_pos, active, obstacle_pos = S.escort_pos, S.active, S.obstacle_pos
     de = 2.0 * P.escort_radius
     for k in range(escort_pos.shape[1]):
-        if k != slot and active[b, k]:
-            if dist2(x, y, escort_pos[b, k, 0], escort_pos[b, k, 1], P.world) < de * de:
-                return False
+        if k != slot and active[b, k] and dist2(x, y, escort_pos[b, k, 0], escort_pos[b, k, 1], P.world) < de * de:
+            return False
     do = P.escort_radius + P.obstacle_radius
     for j in range(obstacle_pos.shape[1]):
         if dist2(x, y, obstacle_pos[b, j, 0], obstacle_pos[b, j, 1], P.world) < do * do:

@@ -84,7 +84,7 @@ def _batch(model, M=64, seed=0, extra_dim=0):
     act = mean + torch.exp(log_std) * torch.randn(M, 2, generator=g)
     from escort_agent.model import gaussian_log_prob
 
-    return Batch(obs=obs, actions=act, logp=gaussian_log_prob(act, mean, log_std).detach(),
+    return Batch(inputs=model.prepare(obs), actions=act, logp=gaussian_log_prob(act, mean, log_std).detach(),
                  advantages=torch.randn(M, generator=g), value_targets=torch.randn(M, generator=g),
                  old_values=v.detach(), ref_mean=torch.zeros(M, 2))
 
@@ -113,7 +113,7 @@ def test_ref_kl_penalty_pulls_the_mean_toward_the_reference():
 
     def kl():
         with torch.no_grad():
-            return float(gaussian_kl(model(b.obs)[0], ls, b.ref_mean, ls).mean())
+            return float(gaussian_kl(model.forward_prepared(b.inputs)[0], ls, b.ref_mean, ls).mean())
     k0 = kl()
     for _ in range(5):
         st = ppo_update(model, opt, b, PPOCoefs(ref_kl=1.0, vf=0.0), epochs=1, minibatch_size=64,
@@ -184,6 +184,10 @@ def test_distill_then_finetune_with_every_lever(tmp_path):
 
     pol = load_policy(f / "policy.pt", SMALL)
     assert pol.act(np.zeros((1,) + pol.obs_shape, np.float32)).shape == (1, 2)
+    from escort_agent.critic import load_critic
+
+    crit = load_critic(f / "policy.critic.pt")
+    assert crit.extra_dim == privileged.feature_dim(SMALL) and crit.meta["train_steps"] == ck2["global_step"]
 
 
 def test_critic_warmup_run_keeps_the_actor_bit_identical(tmp_path):
@@ -238,9 +242,10 @@ def test_collector_flags_under_churn_and_gae_cut():
     cfg = SimConfig().replace(**{"escorts.count": 4, "escorts.count_min": 1, "escorts.max_count": 4,
                                  "escorts.churn_prob": 0.2, "obstacles.count": 10, "episode.max_steps": 30})
     env = EscortEnv(cfg, 3, seed=11)
-    col = Collector(env)
+    model = build_model("compact", cfg=cfg)
+    col = Collector(env, model.prepare)
     T = 40
-    buf = RolloutBuffer.allocate(T, col.N, env.obs_shape)
+    buf = RolloutBuffer.allocate(T, col.N, model.input_shape)
 
     def behaviour(obs, idx, extra):
         from escort_agent.rollout import Decision
@@ -260,3 +265,63 @@ def test_collector_flags_under_churn_and_gae_cut():
     assert torch.isfinite(gae.advantages).all()
     assert (gae.advantages[~buf.valid] == 0).all()
     assert episodes  # 30-step time limit within 40 steps
+
+
+def test_critic_saved_beside_the_policy_round_trips(tmp_path):
+    from escort_agent.critic import critic_path, load_critic, save_critic
+    from escort_agent.ppo import RunningNorm
+
+    torch.manual_seed(0)
+    model = build_model("compact", cfg=SMALL, separate_critic=True, critic_extra_dim=privileged.feature_dim(SMALL))
+    norm = RunningNorm()
+    norm.update(np.array([1.0, 3.0, 5.0]))
+    path = critic_path(tmp_path / "policy.pt")
+    assert path.endswith("policy.critic.pt")
+    save_critic(model, path, ret_norm=norm, meta={"k": 1})
+    c = load_critic(path)
+    obs = np.random.default_rng(0).random((5,) + model.obs_shape, dtype=np.float32)
+    ex = np.random.default_rng(1).random((5, model.critic_extra_dim), dtype=np.float32)
+    with torch.no_grad():
+        want = norm.denormalize(model.value(torch.from_numpy(obs), torch.from_numpy(ex))).numpy()
+    np.testing.assert_allclose(c.value(obs, ex), want, rtol=1e-6)
+    with pytest.raises(ValueError, match="centralised critic"):
+        c.value(obs)
+    (tmp_path / "bad.pt").write_text("x")
+    with pytest.raises(ValueError, match="not a readable critic file"):
+        load_critic(tmp_path / "bad.pt")
+
+
+def test_prepared_path_equals_the_raw_path():
+    """Training runs the nets from ``prepare(obs)`` (stored in the buffer); the exported actor
+    runs from raw scans: both must give the same numbers."""
+    torch.manual_seed(0)
+    obs = torch.rand(6, 3, 3 * 512)
+    for arch, kw in (("compact", {"separate_critic": True}), ("compact", {}), ("paper", {})):
+        m = build_model(arch, **kw)
+        x = m.prepare(obs)
+        assert tuple(x.shape[1:]) == m.input_shape
+        with torch.no_grad():
+            a, b = m(obs), m.forward_prepared(x)
+            for u, v in zip(a, b):
+                assert torch.equal(u, v)
+            assert torch.equal(m.value(obs), m.value_prepared(x))
+            assert torch.equal(m.actor_module()(obs), m.actor_module().prepared(x))
+    assert build_model("compact").input_shape == (9, 128)
+
+
+def test_warm_start_from_an_exported_policy_copies_the_actor(tmp_path):
+    from escort_agent.export import export_policy
+    from escort_agent.policy import load_policy
+
+    torch.manual_seed(0)
+    src = build_model("compact", cfg=SMALL)
+    export_policy(src, tmp_path / "p.pt", cfg=SMALL, arch="compact", trained=True, train_steps=1234)
+    dst = build_model("compact", cfg=SMALL, separate_critic=True)
+    rep = train.warm_start(dst, str(tmp_path / "p.pt"))
+    assert rep["source"] == "policy" and rep["source_samples"] == 1234
+    assert any(k.startswith("critic_head.") for k in rep["fresh"])  # no critic in a policy file
+    obs = np.random.default_rng(0).random((4,) + src.obs_shape, dtype=np.float32)
+    want = load_policy(tmp_path / "p.pt", SMALL).act(obs)
+    with torch.no_grad():
+        got = dst.act_deterministic(torch.from_numpy(obs)).numpy()
+    np.testing.assert_allclose(got, want, atol=1e-6)

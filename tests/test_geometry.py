@@ -6,7 +6,13 @@ import numba as nb
 import numpy as np
 import pytest
 
-from escort_sim.geometry import dist2, min_image, min_image_delta, wrap_coord, wrap_positions
+from escort_sim.geometry import (
+    dist2,
+    min_image,
+    min_image_delta,
+    wrap_coord,
+    wrap_positions,
+)
 
 
 @nb.njit

@@ -335,7 +335,7 @@ def test_plain_twist_owed_reply_after_timeout(harness):
     steps_before = sim.steps
     assert spin_until(harness.ex, lambda: sim.steps >= steps_before + 5, 10.0)
     link = sim.links[0]
-    assert link.rejected.get("late", 0) == 1 and link.owed == 0
+    assert link.rejected.get("late", 0) == 1 and sim.arbiter.owed(0) == 0
     kinds = [e["kind"] for e in sim.event_log]
     assert events.STEP_TIMEOUT in kinds
     to = next(e for e in sim.event_log if e["kind"] == events.STEP_TIMEOUT)
@@ -453,7 +453,8 @@ def test_events_are_valid_json(harness, policy):
 
 def test_record_parameter_writes_every_step(harness, policy, tmp_path):
     """record:=PATH: every published triple, the commands and the events end up in the MCAP."""
-    from escort_sim.ros.mcap_io import COMMAND_LOG_TOPIC, open_recording
+    from escort_sim.ros.mcap_layout import COMMAND_LOG_TOPIC
+    from escort_sim.ros.mcap_reader import open_recording
 
     path = tmp_path / "run.mcap"
     sim = make_sim(harness, episodes=1, wait_for_escorts=2, record=str(path), **{"episode.max_steps": 15})

@@ -211,7 +211,7 @@ def test_exact_stamp_sync():
 
 
 def test_launcher_builds_children(tmp_path):
-    from escort_sim.ros import launcher
+    from escort_agent.ros import launcher
 
     args = launcher.build_parser().parse_args(
         ["--escorts", "2", "--obstacles", "30", "--episodes", "3", "--seed", "5", "--record", "run.mcap",
@@ -231,21 +231,33 @@ def test_launcher_builds_children(tmp_path):
 
 
 def test_launcher_reads_params_file_config():
-    from escort_sim.ros import launcher
+    from escort_agent.ros import launcher
 
     cfg = launcher._config_from_params_file(PARAMS_YAML)
     assert cfg == SimConfig()
 
 
-def test_launcher_summary_markers_match_sim():
-    pytest.importorskip("rclpy")
-    from escort_sim.ros import launcher, sim_node
+def test_supervisor_prefixes_lines_and_prints_the_summary_last():
+    """A child printing the simulator's summary markers (escort_sim.ros.summary, the one
+    definition print_summary writes) gets its other lines prefixed and the summary printed last."""
+    import io
 
-    assert launcher.SUMMARY_BEGIN == sim_node.SUMMARY_BEGIN and launcher.SUMMARY_END == sim_node.SUMMARY_END
+    from escort_agent.ros.supervisor import Child, Launcher
+    from escort_sim.ros.summary import SUMMARY_BEGIN, SUMMARY_END
+
+    code = (f"print('hello'); print({SUMMARY_BEGIN!r}); print('the table'); print({SUMMARY_END!r}); "
+            f"print('bye')")
+    out = io.StringIO()
+    rc = Launcher([Child("sim", [sys.executable, "-c", code])], dict(os.environ), out=out).run()
+    text = out.getvalue()
+    assert rc == 0
+    assert "[sim] hello" in text and "[sim] bye" in text
+    assert "the table" in text and "[sim] the table" not in text
+    assert text.rstrip().endswith("the table")
 
 
 def test_launcher_rejects_bad_options(capsys):
-    from escort_sim.ros import launcher
+    from escort_agent.ros import launcher
 
     assert launcher.main(["--set", "obstacles.cnt=3"]) == 2
     assert "did you mean obstacles.count" in capsys.readouterr().err
@@ -255,7 +267,7 @@ def test_launcher_rejects_bad_options(capsys):
 
 
 def test_dds_profile(tmp_path):
-    from escort_sim.ros.params import FASTDDS_PROFILE_XML, ensure_dds_profile
+    from escort_sim.ros.runtime import FASTDDS_PROFILE_XML, ensure_dds_profile
 
     ET.fromstring(FASTDDS_PROFILE_XML.split("?>", 1)[1])
     env = {"RMW_IMPLEMENTATION": "rmw_fastrtps_cpp"}
@@ -265,3 +277,39 @@ def test_dds_profile(tmp_path):
     assert ensure_dds_profile(mine) is None and mine["FASTRTPS_DEFAULT_PROFILES_FILE"] == "/my/profile.xml"
     assert ensure_dds_profile({"ESCORT_DDS_PROFILE": "0"}) is None
     assert ensure_dds_profile({"RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp"}) is None
+
+
+def test_default_policy_is_the_shipped_one_for_the_team(tmp_path):
+    from escort_agent.ros.launcher import default_policy
+
+    for name in ("escorts3_obs50.pt", "escorts3_obs20.pt", "escorts1-6_obs50.pt", "escorts2_obs50.eval.json",
+                 "notes.pt"):
+        (tmp_path / name).write_bytes(b"")
+    assert default_policy(3, 50, tmp_path).path.name == "escorts3_obs50.pt"
+    assert default_policy(3, 25, tmp_path).path.name == "escorts3_obs20.pt"  # nearest obstacle count
+    pick = default_policy(5, 50, tmp_path)
+    assert pick.path.name == "escorts1-6_obs50.pt" and "teams of 1-6" in pick.describe()
+    assert default_policy(7, 50, tmp_path) is None
+    # the repository's models/ has one for the demo's team
+    assert default_policy(3, 50).path.name == "escorts3_obs50.pt"
+
+
+def test_launcher_without_policy_uses_the_shipped_one_or_says_why(tmp_path, monkeypatch, capsys):
+    from escort_agent.ros import launcher
+
+    seen = {}
+
+    def fake_run(self, sim_name="sim"):
+        seen["argv"] = [c.argv for c in self.children]
+        return 0
+
+    monkeypatch.setattr(launcher.Launcher, "run", fake_run)
+    assert launcher.main(["--escorts", "3", "--obstacles", "50"]) == 0
+    out = capsys.readouterr().out
+    assert "no --policy given: using models/escorts3_obs50.pt" in out or "escorts3_obs50.pt (the shipped" in out
+    agents = [a for a in seen["argv"] if "escort_agent.ros.agent_node" in a]
+    assert len(agents) == 3 and all(a[a.index("--policy") + 1].endswith("models/escorts3_obs50.pt") for a in agents)
+    monkeypatch.setattr(launcher, "MODELS_DIR", tmp_path)  # nothing shipped
+    assert launcher.main(["--escorts", "3"]) == 2
+    err = capsys.readouterr().err
+    assert "no shipped policy for 3 escorts" in err and "--policy untrained" in err

@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import math
 
+import numba as nb
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-import numba as nb
 
 from escort_sim.config import ObstacleConfig
 from escort_sim.geometry import min_image

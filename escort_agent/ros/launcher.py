@@ -3,6 +3,10 @@
     escort-launch --escorts 3 --obstacles 50 [--mode lockstep|realtime] [--episodes N]
                   [--policy PATH|untrained] [--record run.mcap] [--seed S] [--domain-id D]
 
+Without ``--policy`` every escort runs the shipped policy for the team size from ``models/``
+(:func:`default_policy`; the log says which); with none shipped for that size it stops with a
+message instead of silently running an untrained network.
+
 Each node is a separate OS process (``python -m escort_sim.ros.sim_node`` and
 ``python -m escort_agent.ros.agent_node --id k``) in its own process group, with
 ``PR_SET_PDEATHSIG`` so that even a SIGKILLed launcher leaves no orphans. Every child's
@@ -23,167 +27,15 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import signal
-import subprocess
 import sys
 import tempfile
-import threading
-import time
-from dataclasses import dataclass, field
-from typing import IO, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
 
-SUMMARY_BEGIN = "=== escort-sim summary ==="
-SUMMARY_END = "=== end of summary ==="
-
-_PR_SET_PDEATHSIG = 1
-
-
-def _child_preexec() -> None:  # pragma: no cover - runs in the child
-    """New process group, and SIGTERM if the launcher dies (Linux)."""
-    os.setpgrp()
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
-    except Exception:
-        pass
-
-
-@dataclass
-class Child:
-    name: str
-    argv: list[str]
-    proc: subprocess.Popen | None = None
-    reader: threading.Thread | None = None
-    signalled: bool = False  # we asked it to stop
-    summary: list[str] = field(default_factory=list)
-    started: float = 0.0
-
-
-class Launcher:
-    def __init__(self, children: list[Child], env: dict[str, str], *, grace: float = 5.0,
-                 out: IO[str] | None = None) -> None:
-        self.children = children
-        self.env = env
-        self.grace = grace
-        self.out = out or sys.stdout
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self.failed: list[tuple[str, int]] = []
-
-    # ---------------------------------------------------------------- output
-    def log(self, name: str, line: str) -> None:
-        with self._lock:
-            self.out.write(f"[{name}] {line}\n")
-            self.out.flush()
-
-    def _pump(self, child: Child) -> None:
-        in_summary = False
-        assert child.proc is not None and child.proc.stdout is not None
-        for raw in child.proc.stdout:
-            line = raw.rstrip("\n")
-            if line.strip() == SUMMARY_BEGIN:
-                in_summary = True
-                continue
-            if line.strip() == SUMMARY_END:
-                in_summary = False
-                continue
-            if in_summary:
-                child.summary.append(line)
-            else:
-                self.log(child.name, line)
-
-    # ---------------------------------------------------------------- lifecycle
-    def start(self) -> None:
-        for child in self.children:
-            child.proc = subprocess.Popen(
-                child.argv, env=self.env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                stderr=subprocess.STDOUT, text=True, bufsize=1, preexec_fn=_child_preexec)
-            child.started = time.monotonic()
-            self.log("launch", f"started {child.name} (pid {child.proc.pid})")
-            child.reader = threading.Thread(target=self._pump, args=(child,), daemon=True)
-            child.reader.start()
-
-    def request_stop(self, *_a) -> None:
-        self._stop.set()
-
-    def _signal(self, child: Child, sig: int) -> None:
-        if child.proc is None or child.proc.poll() is not None:
-            return
-        child.signalled = True
-        try:
-            os.killpg(child.proc.pid, sig)
-        except ProcessLookupError:
-            pass
-
-    def stop_all(self, children: Sequence[Child] | None = None) -> None:
-        """SIGINT, then SIGTERM, then SIGKILL (each after ``grace``); waits for every child."""
-        children = list(children if children is not None else self.children)
-        for sig, wait in ((signal.SIGINT, self.grace), (signal.SIGTERM, self.grace / 2),
-                          (signal.SIGKILL, 5.0)):
-            alive = [c for c in children if c.proc is not None and c.proc.poll() is None]
-            if not alive:
-                break
-            if sig != signal.SIGINT:
-                for c in alive:
-                    self.log("launch", f"{c.name} still running; sending {signal.Signals(sig).name}")
-            for c in alive:
-                self._signal(c, sig)
-            deadline = time.monotonic() + wait
-            while time.monotonic() < deadline and any(c.proc.poll() is None for c in alive):
-                time.sleep(0.02)
-        for c in children:
-            if c.proc is not None:
-                try:
-                    c.proc.wait(timeout=5.0)
-                except subprocess.TimeoutExpired:  # pragma: no cover
-                    pass
-                # Also reap anything left in the child's group (grandchildren).
-                try:
-                    os.killpg(c.proc.pid, signal.SIGKILL)
-                except (ProcessLookupError, PermissionError):
-                    pass
-            if c.reader is not None:
-                c.reader.join(timeout=2.0)
-
-    def _record_exit(self, child: Child) -> None:
-        rc = child.proc.returncode
-        ok = rc == 0 or (child.signalled and rc in (-signal.SIGINT, -signal.SIGTERM, 130, 143))
-        if not ok:
-            self.failed.append((child.name, rc))
-
-    def run(self, sim_name: str = "sim") -> int:
-        """Run until the simulator finishes, a child fails, or a stop is requested."""
-        self.start()
-        sim = next(c for c in self.children if c.name == sim_name)
-        reported: set[str] = set()
-        while not self._stop.is_set():
-            if sim.proc.poll() is not None:
-                break
-            failed = [c for c in self.children
-                      if c.name not in reported and c.proc.poll() is not None and c.proc.returncode != 0]
-            if failed:
-                for c in failed:
-                    reported.add(c.name)
-                    self.log("launch", f"{c.name} exited with status {c.proc.returncode}; stopping the launch")
-                break
-            self._stop.wait(0.05)
-        if self._stop.is_set():
-            self.log("launch", "stopping (signal received)")
-        self.stop_all()
-        for c in self.children:
-            self._record_exit(c)
-        for name, rc in self.failed:
-            self.log("launch", f"{name} failed (exit status {rc})")
-        if sim.summary:
-            with self._lock:
-                self.out.write("\n".join(sim.summary) + "\n")
-                self.out.flush()
-        if not self.failed:
-            return 0
-        codes = [rc for _, rc in self.failed]
-        return 2 if 2 in codes else 1
+from escort_agent.ros.supervisor import Child, Launcher
 
 
 # ---------------------------------------------------------------- argv construction
@@ -203,9 +55,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     ap.add_argument("--rate", type=float, default=None, help="realtime: real-time factor")
     ap.add_argument("--episodes", type=int, default=5, help="episodes to run (0 = forever)")
-    ap.add_argument("--policy", default="untrained",
-                    help="TorchScript policy for every escort, or 'untrained' (default: an exported "
-                         "untrained network, labelled as such -- the plumbing demo)")
+    ap.add_argument("--policy", default=None,
+                    help="TorchScript policy for every escort, or 'untrained' (an exported untrained "
+                         "network: the plumbing demo). Default: the shipped policy for the team size "
+                         "in models/ (escorts{K}_obs*.pt, else a variable-team escorts{A}-{B}_obs*.pt); "
+                         "none shipped -> an error")
     ap.add_argument("--record", default="", help="record the run to this MCAP file")
     ap.add_argument("--seed", type=int, default=None)
     ap.add_argument("--domain-id", type=int, default=None,
@@ -313,6 +167,55 @@ def _export_untrained(args, tmpdir: str) -> str:
     return path
 
 
+MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
+"""The shipped policies (models/README.md)."""
+_SHIPPED_NAME = re.compile(r"^escorts(\d+)(?:-(\d+))?_obs(\d+)\.pt$")
+
+
+@dataclass(frozen=True)
+class ShippedPolicy:
+    path: Path
+    min_escorts: int
+    max_escorts: int
+    obstacles: int
+
+    def describe(self) -> str:
+        team = (f"{self.min_escorts} escorts" if self.min_escorts == self.max_escorts
+                else f"teams of {self.min_escorts}-{self.max_escorts} escorts")
+        return f"the shipped policy for {team}, trained with {self.obstacles} obstacles"
+
+
+def shipped_policies(models_dir: Path | None = None) -> list[ShippedPolicy]:
+    """The policies in ``models_dir`` (default :data:`MODELS_DIR`) named as shipped ones are."""
+    out = []
+    for f in sorted(Path(MODELS_DIR if models_dir is None else models_dir).glob("escorts*_obs*.pt")):
+        m = _SHIPPED_NAME.match(f.name)
+        if m:
+            lo = int(m.group(1))
+            out.append(ShippedPolicy(f, lo, int(m.group(2) or lo), int(m.group(3))))
+    return out
+
+
+def default_policy(escorts: int, obstacles: int, models_dir: Path | None = None) -> ShippedPolicy | None:
+    """The shipped policy for a team of ``escorts``: one trained for exactly that team size
+    (``escorts{K}_obs*.pt``), else one trained on variable teams that include it
+    (``escorts{A}-{B}_obs*.pt``); among several, the one trained nearest ``obstacles``."""
+    shipped = shipped_policies(models_dir)
+    exact = [p for p in shipped if p.min_escorts == p.max_escorts == escorts]
+    ranged = [p for p in shipped if p.min_escorts <= escorts <= p.max_escorts and p.min_escorts != p.max_escorts]
+    pool = exact or ranged
+    if not pool:
+        return None
+    return min(pool, key=lambda p: (abs(p.obstacles - obstacles), p.obstacles))
+
+
+def _relative(path: Path) -> str:
+    try:
+        return os.path.relpath(path)
+    except ValueError:  # pragma: no cover - another drive
+        return str(path)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from escort_sim.config import ConfigError
@@ -323,13 +226,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.episodes < 0:
         print("escort-launch: error: --episodes must be >= 0 (0 = forever)", file=sys.stderr)
         return 2
-    if args.policy != "untrained" and not os.path.isfile(args.policy):
-        print(f"escort-launch: error: policy file {args.policy!r} not found", file=sys.stderr)
-        return 2
     try:
         cfg = launch_config(args)
     except ConfigError as exc:
         print(f"escort-launch: error: {exc}", file=sys.stderr)
+        return 2
+    if args.policy is None and args.escorts > 0:
+        pick = default_policy(args.escorts, cfg.obstacles.count)
+        if pick is None:
+            have = ", ".join(p.path.name for p in shipped_policies()) or "none"
+            print(f"escort-launch: error: no shipped policy for {args.escorts} escorts in {_relative(MODELS_DIR)} "
+                  f"(escorts{args.escorts}_obs*.pt; shipped: {have}); pass --policy PATH, or "
+                  f"--policy untrained for an untrained network", file=sys.stderr)
+            return 2
+        args.policy = str(pick.path)
+        print(f"[launch] no --policy given: using {_relative(pick.path)} ({pick.describe()})", flush=True)
+    elif args.policy is None:
+        args.policy = "untrained"  # no escorts: nothing runs a policy
+
+    if args.policy != "untrained" and not os.path.isfile(args.policy):
+        print(f"escort-launch: error: policy file {args.policy!r} not found", file=sys.stderr)
         return 2
     if args.policy != "untrained":
         from escort_agent.policy import PolicyError, load_policy
@@ -339,13 +255,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         except PolicyError as exc:
             print(f"escort-launch: error: {exc}", file=sys.stderr)
             return 2
-    env = dict(os.environ)
-    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
-    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
-    env["PYTHONUNBUFFERED"] = "1"
-    from escort_sim.ros.params import ensure_dds_profile
+    from escort_sim.ros.runtime import prepare_environment
 
-    ensure_dds_profile(env)
+    env = prepare_environment(dict(os.environ))  # the children's: ROS variables, DDS profile
+    env["PYTHONUNBUFFERED"] = "1"
     if args.domain_id is not None:
         if not 0 <= args.domain_id <= 232:
             print("escort-launch: error: --domain-id must be in 0..232", file=sys.stderr)
