@@ -1,7 +1,7 @@
 """Re-check a recorded episode: breach time and outcome recomputed from its recorded poses.
 
 Built on the configuration the recording was made with (:class:`~escort_sim.config.SimConfig`)
-and the kernels' own rules: the payload radius of :func:`escort_sim.kernels.payload_radius_at`,
+and the kernels' own rules: the payload radius of :func:`escort_sim.physics.payload_radius_at`,
 the collision order of the step kernel (payload-obstacle, payload-escort, escort-obstacle:
 :class:`escort_sim.metrics.Outcome`), breach = an obstacle centre strictly inside the cordon
 (nearest periodic image, :func:`escort_sim.geometry.min_image_delta`), breach time = breached
@@ -18,8 +18,9 @@ import numpy as np
 
 from .config import SimConfig
 from .geometry import min_image_delta
-from .kernels import params_from_config, payload_radius_at
+from .kernels import params_from_config
 from .metrics import Outcome
+from .physics import payload_radius_at
 from .timeline import Episode, Frame
 
 OUTCOMES = tuple(o.label for o in Outcome if o is not Outcome.RUNNING)

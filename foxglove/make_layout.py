@@ -38,7 +38,7 @@ WARN_KINDS = ("escort_left", "escort_refused", "command_rejected", "step_timeout
 
 
 def step_metrics_script(cfg: SimConfig) -> str:
-    return f"""// Per-step cordon metrics, computed as escort_sim computes them (kernels.cordon_penalty):
+    return f"""// Per-step cordon metrics, computed as escort_sim computes them (physics.cordon_penalty):
 // obstacles closer than the cordon radius to the payload (nearest periodic image) breach it;
 // reward = r_step - c * sum(1 - d / S) on a running step (goal and collision bonuses come with
 // the episode_end event). Constants: the config tree's defaults (foxglove/make_layout.py).
