@@ -2,11 +2,14 @@
 
     .venv/bin/python bench/train_speed.py speed [--seconds 60]       # samples/s per variant
     .venv/bin/python bench/train_speed.py ttq runs/e3_o50 [--static-episodes 200]
+    .venv/bin/python bench/train_speed.py ray [--seconds 60] [--workers 1 2]   # escort-train --ray
 
 ``speed`` runs escort-train's loop (3 escorts, 50 obstacles) for a fixed wall time per variant,
 side by side in one process: compact fp32 / compact bf16 / paper bf16, PPO phase and DAgger phase,
 and prints where the time went: env step (numba), policy inference during the rollout, buffer
 bookkeeping + GAE, and the update (the shares of ``train_ppo``'s ``timing``).
+``ray`` runs the same loop (compact bf16, PPO, 64 envs) in this process and then with the
+rollouts in 1, 2, ... Ray actors on a local Ray (``escort-train --ray``), side by side.
 ``ttq`` reads a run's held-out evaluations (``evals.jsonl``) and reports the wall time at which the
 policy first beat the static 3-escort formation at 50 obstacles: its success CI's lower bound above
 the static formation's CI upper bound (both Wilson 95%, evaluated on the same held-out seed).
@@ -52,6 +55,21 @@ def speed(seconds: float, threads: int) -> list[dict]:
     return rows
 
 
+def ray_speed(seconds: float, workers: list[int], threads: int) -> list[dict]:
+    rows = []
+    for w in [0, *workers]:
+        tc = TrainConfig(total_steps=10**9, max_wall_s=seconds, eval_every=0, eval_episodes=1, threads=threads,
+                         teacher="", ray_workers=max(w, 1))
+        with tempfile.TemporaryDirectory() as d:
+            res = train_ppo(SIM, tc, Path(d), progress=False, ray_address="local" if w else None)
+        sps = res["samples"] / res["wall_s"]
+        name = f"Ray, {w} worker{'s' if w > 1 else ''}" if w else "in process (no Ray)"
+        rows.append({"variant": name, "workers": w, "samples": res["samples"], "wall_s": res["wall_s"],
+                     "samples_per_s": round(sps)})
+        print(f"{name:24s} {sps:8.0f} samples/s  ({res['samples']} samples in {res['wall_s']:.0f} s)", flush=True)
+    return rows
+
+
 def ttq(run: Path, static_episodes: int, seed: int) -> dict:
     cfg = json.loads((run / "config.json").read_text())
     evals = [json.loads(line) for line in (run / "evals.jsonl").read_text().splitlines() if line.strip()]
@@ -71,6 +89,10 @@ def main() -> None:
     s = sub.add_parser("speed")
     s.add_argument("--seconds", type=float, default=60.0)
     s.add_argument("--threads", type=int, default=2)
+    r = sub.add_parser("ray")
+    r.add_argument("--seconds", type=float, default=60.0)
+    r.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    r.add_argument("--threads", type=int, default=1, help="the learner's torch/numba threads")
     t = sub.add_parser("ttq")
     t.add_argument("run", type=Path)
     t.add_argument("--static-episodes", type=int, default=200)
@@ -78,6 +100,8 @@ def main() -> None:
     a = p.parse_args()
     if a.cmd == "speed":
         speed(a.seconds, a.threads)
+    elif a.cmd == "ray":
+        ray_speed(a.seconds, a.workers, a.threads)
     else:
         ttq(a.run, a.static_episodes, a.seed)
 

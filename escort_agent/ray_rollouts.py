@@ -118,8 +118,8 @@ class RayRollouts:
         for (first, n), res in zip(self.blocks, results):
             rows = slice(first * self.E, (first + n) * self.E)
             for name, arr in res["arrays"].items():
-                getattr(buf, name)[:, rows] = torch.from_numpy(arr)
-            last_v[rows] = torch.from_numpy(res["last_v"])
+                getattr(buf, name).numpy()[:, rows] = arr   # one copy, into the buffer's memory
+            last_v.numpy()[rows] = res["last_v"]
             samples += res["samples"]
             episodes.extend(EpisodeRecord(**e) for e in res["episodes"])
             env_s = max(env_s, res["timing"]["env_s"])

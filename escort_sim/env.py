@@ -29,7 +29,11 @@ class EscortEnv:
     """B parallel Payload Protection Task environments (see docs/architecture.md)."""
 
     def __init__(self, cfg: SimConfig, num_envs: int, seed: int = 0, *, auto_reset: bool = True,
-                 num_episodes: int | None = None, spawn_escorts: bool = True) -> None:
+                 num_episodes: int | None = None, spawn_escorts: bool = True, first_episode: int = 0,
+                 episode_stride: int | None = None) -> None:
+        """``first_episode``/``episode_stride``: this env is one block of a larger run (a Ray
+        rollout worker): env b runs episodes ``first_episode + b + k * episode_stride`` (stride
+        default B), so blocks of a B'-env run with ``episode_stride=B'`` run its episodes."""
         if not isinstance(cfg, SimConfig):
             raise TypeError(f"cfg must be a SimConfig, got {type(cfg).__name__}")
         if int(num_envs) < 1:
@@ -38,6 +42,12 @@ class EscortEnv:
             raise ValueError(f"num_episodes must be >= 0 or None, got {num_episodes}")
         if not 0 <= int(seed) < 2**63:
             raise ValueError(f"seed must be in [0, 2**63), got {seed}")
+        if int(first_episode) < 0:
+            raise ValueError(f"first_episode must be >= 0, got {first_episode}")
+        stride = int(num_envs) if episode_stride is None else int(episode_stride)
+        if stride < int(num_envs):
+            raise ValueError(f"episode_stride must be >= num_envs={num_envs} (else two envs would run the same "
+                             f"episode), got {episode_stride}")
         self.cfg = cfg
         self.num_envs = B = int(num_envs)
         self.seed = int(seed)
@@ -51,7 +61,8 @@ class EscortEnv:
         self.state: EnvState = new_state(B, E, N, H, R)
         """The simulation state (the kernels' own arrays: copy what you keep)."""
         self.obs, self.scans, self.active = self.state.obs, self.state.scans, self.state.active
-        self.episode_ids = np.arange(B, dtype=np.int64)
+        self.first_episode, self.episode_stride = int(first_episode), stride
+        self.episode_ids = self.first_episode + np.arange(B, dtype=np.int64)
         self.idle = np.zeros(B, np.bool_)
         team = np.zeros((B, E), np.bool_)
         if self.spawn_escorts:
@@ -59,7 +70,7 @@ class EscortEnv:
         self._sched = Schedule(seed=np.uint64(self.seed),
                                num_episodes=-1 if self.num_episodes is None else self.num_episodes,
                                auto_reset=self.auto_reset, respawn_team=not self.spawn_escorts,
-                               episode_ids=self.episode_ids, idle=self.idle, team=team)
+                               episode_ids=self.episode_ids, idle=self.idle, team=team, episode_stride=stride)
         self._out = new_outputs(B, E, H, R)
         self.rejected_actions = 0
         """Count of escort actions that were non-finite and replaced by zero."""
@@ -67,9 +78,10 @@ class EscortEnv:
 
     # ------------------------------------------------------------------ lifecycle
     def reset(self) -> np.ndarray:
-        """Start episodes 0..B-1 (env b runs episodes b, b+B, ...); returns obs (B, E, H, C)."""
+        """Start episodes f..f+B-1 (env b runs episodes f+b, f+b+S, ...; f = first_episode, S =
+        episode_stride, default 0 and B); returns obs (B, E, H, C)."""
         B = self.num_envs
-        self.episode_ids[:] = np.arange(B)
+        self.episode_ids[:] = self.first_episode + np.arange(B)
         self.idle[:] = False
         if self.num_episodes is not None:
             self.idle[:] = self.episode_ids >= self.num_episodes
@@ -92,11 +104,11 @@ class EscortEnv:
         return self.obs
 
     def start_next_episode(self, env_index: int = 0) -> bool:
-        """With ``auto_reset=False``: start env b's next episode (id + B) once the caller has
+        """With ``auto_reset=False``: start env b's next episode (id + episode_stride) once the caller has
         read the final state of the one that ended. The team is the config's (``spawn_escorts``)
         or the slots active now. Returns False if ``num_episodes`` is exhausted (env stays idle)."""
         b = self._check_env(env_index)
-        nxt = int(self.episode_ids[b]) + self.num_envs
+        nxt = int(self.episode_ids[b]) + self.episode_stride
         if self.num_episodes is not None and nxt >= self.num_episodes:
             self.idle[b] = True
             return False

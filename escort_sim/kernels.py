@@ -194,8 +194,7 @@ def step_one(b, actions, S, P, run, out):
     out.ep_return[b] = S.episode_return[b]
     out.ep_escorts[b] = n_active
     if run.auto_reset:
-        B = actions.shape[0]
-        nxt = run.episode_ids[b] + B
+        nxt = run.episode_ids[b] + run.episode_stride
         if run.num_episodes >= 0 and nxt >= run.num_episodes:
             run.idle[b] = True
             return

@@ -101,7 +101,8 @@ class StepOutputs(NamedTuple):
 
 
 class Schedule(NamedTuple):
-    """Episode bookkeeping: env b runs episodes b, b + B, b + 2B, ... seeded from (seed, id)."""
+    """Episode bookkeeping: env b runs episodes f + b, f + b + S, f + b + 2S, ... seeded from
+    (seed, id), with f = ``EscortEnv(first_episode=)`` (0) and S = ``episode_stride`` (B)."""
 
     seed: np.uint64
     """Base seed of the run."""
@@ -117,6 +118,9 @@ class Schedule(NamedTuple):
     """(B,) bool: env does not step (no episodes left, or waiting for the caller)."""
     team: np.ndarray
     """(B, E) bool: slots spawned at a reset (unless escorts.count_min > 0 draws the size)."""
+    episode_stride: int
+    """Added to an env's episode id when it starts its next episode (B unless the env is one
+    block of a larger run, e.g. a Ray rollout worker)."""
 
 
 def new_state(B: int, E: int, N: int, H: int, R: int) -> EnvState:
