@@ -6,6 +6,12 @@
 ``arch.png``: distillation loss against wall-clock time for runs of different networks trained
 side by side with the same recipe (equal wall time). ``learning.png``: held-out success rate
 against samples and wall time for one run, with the static formations' rates as reference lines.
+``--compare NAME=RUN ... --name finetune`` (``finetune.png``): several runs' held-out success with
+95% bands against samples, and their PPO diagnostics from TensorBoard (approx-KL, clip fraction,
+explained variance) on the same axis.
+
+    .venv/bin/python bench/plot_training.py --compare decentralised=runs/ft1_dec central=runs/ft2_cen \
+        --name finetune --ref "distilled=0.75"
 """
 
 from __future__ import annotations
@@ -69,12 +75,39 @@ def curve_plot(run: Path, out: Path, refs: dict[str, float]) -> None:
     fig.savefig(out / "learning.png", dpi=110)
 
 
+def compare_plot(runs: dict[str, Path], out: Path, name: str, refs: dict[str, float]) -> None:
+    panels = (("loss/approx_kl", "approx-KL"), ("loss/clipfrac", "clip fraction"),
+              ("loss/explained_variance", "explained variance"))
+    fig, ax = plt.subplots(1, 1 + len(panels), figsize=(5 + 3.6 * len(panels), 4))
+    for label, run in runs.items():
+        evals = [json.loads(x) for x in (run / "evals.jsonl").read_text().splitlines() if x.strip()]
+        xs = [e["samples"] for e in evals]
+        line, = ax[0].plot(xs, [100 * e["success_rate"] for e in evals], "-o", ms=3, label=label)
+        ax[0].fill_between(xs, [100 * e["success_ci95"][0] for e in evals],
+                           [100 * e["success_ci95"][1] for e in evals], alpha=0.12, color=line.get_color())
+        for a, (tag, _) in zip(ax[1:], panels):
+            pts = scalars(run, tag)
+            a.plot([p[1] for p in pts], [p[2] for p in pts], lw=1, color=line.get_color(), label=label)
+    for rname, v in refs.items():
+        ax[0].axhline(100 * v, ls="--", lw=1, color="black", label=rname)
+    ax[0].set(xlabel="samples", ylabel="held-out success (%), seed 1, 100 episodes")
+    for a, (_, title) in zip(ax[1:], panels):
+        a.set(xlabel="samples", title=title)
+    for a in ax:
+        a.grid(alpha=0.3)
+    ax[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / f"{name}.png", dpi=110)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--arch", nargs="*", type=Path, default=[])
     p.add_argument("--curve", type=Path, default=None)
     p.add_argument("--ref", action="append", default=[], metavar="NAME=RATE",
                    help="reference success rate line, e.g. 'static 3=0.02'")
+    p.add_argument("--compare", nargs="*", default=[], metavar="NAME=RUN")
+    p.add_argument("--name", default="finetune", help="file name of the --compare figure (no extension)")
     p.add_argument("--out", type=Path, default=Path("docs/img"))
     a = p.parse_args()
     a.out.mkdir(parents=True, exist_ok=True)
@@ -83,6 +116,9 @@ def main() -> None:
     if a.curve:
         refs = {k: float(v) for k, v in (r.split("=", 1) for r in a.ref)}
         curve_plot(a.curve, a.out, refs)
+    if a.compare:
+        refs = {k: float(v) for k, v in (r.split("=", 1) for r in a.ref)}
+        compare_plot({k: Path(v) for k, v in (c.split("=", 1) for c in a.compare)}, a.out, a.name, refs)
 
 
 if __name__ == "__main__":
