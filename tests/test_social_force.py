@@ -21,11 +21,9 @@ from escort_sim.social_force import (
     _cell_index,
     _gather_grid,
     _obstacle_repulsion,
-    _pair_force,
     _sort_into_cells,
     _source_forces_grid,
     _source_forces_one,
-    _view_weight,
     grid_dims,
     new_force_grid,
     obstacle_accel_into,
@@ -304,27 +302,13 @@ def _linked_list_accel(pos, vel, e_des, v_des, src_pos, src_vel, src_valid, tau,
     the env are defined by its summation order, which the new grid must keep exactly."""
     n_obs = pos.shape[0]
     cut2 = cutoff * cutoff
-    inv_tau = 1.0 / tau
-    for i in range(n_obs):
-        v0 = np.float64(v_des[i])
-        out[i, 0] = (v0 * np.float64(e_des[i, 0]) - np.float64(vel[i, 0])) * inv_tau
-        out[i, 1] = (v0 * np.float64(e_des[i, 1]) - np.float64(vel[i, 1])) * inv_tau
-    for i in range(n_obs):
-        xi, yi = np.float64(pos[i, 0]), np.float64(pos[i, 1])
-        ex, ey = np.float64(e_des[i, 0]), np.float64(e_des[i, 1])
-        ax = 0.0
-        ay = 0.0
-        for k in range(src_pos.shape[0]):
-            if not src_valid[k]:
-                continue
-            rx = min_image(xi - np.float64(src_pos[k, 0]), world_size)
-            ry = min_image(yi - np.float64(src_pos[k, 1]), world_size)
-            if rx * rx + ry * ry >= cut2:
-                continue
-            fx, fy = _pair_force(rx, ry, dt_e * np.float64(src_vel[k, 0]), dt_e * np.float64(src_vel[k, 1]), V0, sigma)
-            wgt = _view_weight(ex, ey, fx, fy, cos_phi, out_weight)
-            ax += wgt * fx
-            ay += wgt * fy
+    v0 = v_des.astype(np.float64)  # driving term, elementwise: the same float64 operations as the kernel's
+    out[:, 0] = (v0 * e_des[:, 0].astype(np.float64) - vel[:, 0].astype(np.float64)) * (1.0 / tau)
+    out[:, 1] = (v0 * e_des[:, 1].astype(np.float64) - vel[:, 1].astype(np.float64)) * (1.0 / tau)
+    for i in range(n_obs):  # the sources' sums (their own order is tested against plain sums below)
+        ax, ay = _source_forces_one(np.float64(pos[i, 0]), np.float64(pos[i, 1]), np.float64(e_des[i, 0]),
+                                    np.float64(e_des[i, 1]), src_pos, src_vel, src_valid, V0, sigma, dt_e, cut2,
+                                    cos_phi, out_weight, world_size)
         out[i, 0] += ax
         out[i, 1] += ay
     n = grid_dims(world_size, cutoff)
