@@ -150,7 +150,7 @@ def test_shipped_configs_pass_every_check():
     root = pathlib.Path(__file__).resolve().parents[1]
     params = yaml.safe_load((root / "ros_ws/src/escort_bringup/config/escort.yaml").read_text())
     check_task(from_dict(params["/**"]["ros__parameters"]))
-    policies = sorted((root / "models").glob("*.pt"))
+    policies = sorted(p for p in (root / "models").glob("*.pt") if not p.name.endswith(".critic.pt"))
     assert policies
     for pt in policies:
         with zipfile.ZipFile(pt) as z:
