@@ -122,10 +122,13 @@ def _compare(path: str, meta: dict[str, Any], cfg: Union[SimConfig, LidarConfig,
             diffs = []
             try:
                 mine = flatten(cfg)
+                defaults = flatten(SimConfig())
                 theirs_cfg = _flatten_dict(meta["config"])
                 for key in sorted(set(mine) | set(theirs_cfg)):
                     if key in TEAM_KEYS:
                         continue
+                    if key not in theirs_cfg and mine.get(key) == defaults.get(key):
+                        continue  # a key added after the policy was trained, at its default
                     if mine.get(key, "<absent>") != theirs_cfg.get(key, "<absent>"):
                         diffs.append(f"{key}: trained with {theirs_cfg.get(key, '<absent>')!r}, "
                                      f"now {mine.get(key, '<absent>')!r}")

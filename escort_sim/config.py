@@ -23,6 +23,12 @@ class ConfigError(ValueError):
     """A configuration value or key is invalid (the message says which and why)."""
 
 
+PAYLOAD_CONTROLS = ("line", "policy")
+"""Values of ``payload.control``."""
+PAYLOAD_POLICY_IMPLEMENTED = False
+"""The step kernels do not run ``payload.control = "policy"`` yet: it is refused, not ignored."""
+
+
 @dataclass(frozen=True)
 class WorldConfig:
     size: float = 50.0
@@ -47,6 +53,15 @@ class PayloadConfig:
     transform_freq: float = 0.5
     """Transform frequency f: each ramp (radius -> max or back) lasts 1/f seconds."""
     transform_max_radius: float = 2.5
+    control: str = "line"
+    """Who drives the payload. ``"line"``: it moves straight to the goal at ``speed`` (the
+    paper's task). ``"policy"``: the payload is the env's one agent (the paper's "0 escorts,
+    payload (DRL)" baseline): its action is its own velocity, norm clipped to ``speed``, from
+    its own LiDAR (docs/model.md); needs ``escorts.count = 0``."""
+    goal_tolerance: float = 1.0
+    """``control = "policy"``: the goal counts as reached within this distance of its centre, m."""
+    beacon_radius: float = 0.5
+    """``control = "policy"``: radius of the goal beacon disc in the payload's own scan, m."""
 
 
 @dataclass(frozen=True)
@@ -110,6 +125,9 @@ class RewardConfig:
     cordon_coef: float = 0.05
     """c in r_cordon = -c * sum(1 - d / S) over obstacles with d < S (0 = no-cordon variant)."""
     cordon_radius: float = 5.0
+    progress: float = 1.0
+    """``payload.control = "policy"``: reward per ``payload.goal_distance`` of progress toward the
+    goal (the payload agent's shaping term; unused for escorts)."""
 
 
 @dataclass(frozen=True)
@@ -135,6 +153,12 @@ class SimConfig:
     def replace(self, **dotted: Any) -> "SimConfig":
         """Copy with dotted-key overrides, e.g. ``cfg.replace(**{"obstacles.count": 30})``."""
         return with_overrides(self, dotted)
+
+    @property
+    def agent_max_speed(self) -> float:
+        """Speed cap of the env's agents: ``escorts.max_speed``, or ``payload.speed`` when the
+        payload drives itself (``payload.control = "policy"``)."""
+        return self.payload.speed if self.payload.control == "policy" else self.escorts.max_speed
 
     @property
     def steps_to_goal(self) -> int:
@@ -164,6 +188,14 @@ def validate(cfg: SimConfig) -> None:
     _check(p.transform_freq > 0, "payload.transform_freq", p.transform_freq, "> 0")
     _check(p.transform_max_radius >= p.radius, "payload.transform_max_radius", p.transform_max_radius,
            ">= payload.radius")
+    _check(p.control in PAYLOAD_CONTROLS, "payload.control", p.control, f"one of {PAYLOAD_CONTROLS}")
+    _check(p.control != "policy" or PAYLOAD_POLICY_IMPLEMENTED, "payload.control", p.control,
+           "'line' (the payload-controlled mode is designed, docs/model.md, but not in the kernels yet)")
+    if p.control == "policy":
+        _check(e.count == 0 and e.count_min == 0, "escorts.count", e.count,
+               "0 with payload.control='policy' (the payload is the only agent)")
+    _check(p.goal_tolerance > 0, "payload.goal_tolerance", p.goal_tolerance, "> 0")
+    _check(p.beacon_radius > 0, "payload.beacon_radius", p.beacon_radius, "> 0")
     _check(0 <= o.count <= 200, "obstacles.count", o.count, "an integer in [0, 200]")
     _check(o.radius > 0, "obstacles.radius", o.radius, "> 0")
     _check(o.max_speed > 0, "obstacles.max_speed", o.max_speed, "> 0")
@@ -194,6 +226,7 @@ def validate(cfg: SimConfig) -> None:
     _check(1 <= l.history <= 16, "lidar.history", l.history, "an integer in [1, 16]")
     _check(r.cordon_coef >= 0, "reward.cordon_coef", r.cordon_coef, ">= 0")
     _check(r.cordon_radius > 0, "reward.cordon_radius", r.cordon_radius, "> 0")
+    _check(r.progress >= 0, "reward.progress", r.progress, ">= 0")
     _check(1 <= cfg.episode.max_steps <= 10**6, "episode.max_steps", cfg.episode.max_steps, "an integer in [1, 1e6]")
 
 

@@ -1,0 +1,170 @@
+"""The policies the paper's experiments run, where they live, and how they are checked.
+
+Each :class:`ModelSpec` names a file in ``models/`` (or an override ``--policy NAME=PATH``),
+the team sizes the experiments run it at, and the escort-train command that makes it
+(``escort-paper --train``). A policy that is missing is reported and its points are skipped;
+a policy that is present but unusable -- unreadable, another observation contract, trained
+for another team size, or an escort policy where a payload policy is expected -- is bad input
+(:class:`PaperInputError`, exit code 2) found before any work starts.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from escort_sim.config import SimConfig
+
+REPO = Path(__file__).resolve().parents[2]
+MODELS_DIR = REPO / "models"
+
+
+class PaperInputError(ValueError):
+    """Bad input to escort-paper (exit code 2); the message is one line that says why."""
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    name: str
+    """Short name used by experiments and ``--policy NAME=PATH``."""
+    file: str
+    """File name in the models directory."""
+    what: str
+    teams: tuple[int, ...]
+    """Team sizes the experiments run it at (checked against its training config)."""
+    agent: str = "escort"
+    """``"escort"`` (one shared policy per escort) or ``"payload"`` (the payload drives itself)."""
+    train_args: tuple[str, ...] = ()
+    """escort-train arguments that make it (``escort-paper --train``), without ``--out``."""
+
+
+_DISTILL = ("--set", "train.distill_steps=3000000", "--set", "train.distill_beta_frac=0.8",
+            "--set", "train.eval_every=300000", "--set", "train.threads=1")
+
+MODELS: dict[str, ModelSpec] = {m.name: m for m in (
+    ModelSpec("drl1", "escorts1_obs30.pt", "1 escort, trained at 30 obstacles", (1,)),
+    ModelSpec("drl2", "escorts2_obs50.pt", "2 escorts, trained at 50 obstacles", (2,)),
+    ModelSpec("drl3", "escorts3_obs50.pt", "3 escorts, trained at 50 obstacles (the standard policy)", (3,)),
+    ModelSpec("variable", "escorts1-6_obs50.pt", "1-6 escorts, random team per episode, churn", (3, 4)),
+    ModelSpec("nocordon", "escorts3_obs50_nocordon.pt",
+              "3 escorts at 50 obstacles trained with reward.cordon_coef=0 (no cordon term)", (3,),
+              train_args=("--escorts", "3", "--obstacles", "50", "--total-steps", "8000000",
+                          "--set", "reward.cordon_coef=0") + _DISTILL),
+    ModelSpec("payload", "payload_drl.pt",
+              "the payload alone, driving itself from its own LiDAR (payload.control=policy)", (0,),
+              agent="payload",
+              train_args=("--escorts", "0", "--obstacles", "20", "--total-steps", "6000000",
+                          "--set", "payload.control=policy", "--set", "train.teacher=",
+                          "--set", "train.eval_every=300000", "--set", "train.threads=1")),
+)}
+
+
+def critic_file(path: Path) -> Path:
+    from escort_agent.critic import critic_path
+
+    return Path(critic_path(path))
+
+
+def file_digest(path: Path) -> str:
+    """First 16 hex digits of the file's SHA-256 (part of every cached point's identity, so a
+    newly shipped policy invalidates exactly the points that ran the old one)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()[:16]
+
+
+class ModelSet:
+    """Resolved model paths (``models_dir`` plus overrides) and lazily loaded policies."""
+
+    def __init__(self, models_dir: Path = MODELS_DIR, overrides: dict[str, str] | None = None) -> None:
+        self.models_dir = Path(models_dir)
+        self.overrides = dict(overrides or {})
+        for name in self.overrides:
+            if name not in MODELS:
+                raise PaperInputError(f"--policy {name}=...: unknown policy name {name!r}; "
+                                      f"expected one of {', '.join(MODELS)}")
+        self._loaded: dict[str, Any] = {}
+        self._digests: dict[str, str] = {}
+
+    def path(self, name: str) -> Path:
+        if name in self.overrides:
+            return Path(self.overrides[name])
+        return self.models_dir / MODELS[name].file
+
+    def present(self, name: str) -> bool:
+        return self.path(name).is_file()
+
+    def critic_path(self, name: str) -> Path:
+        return critic_file(self.path(name))
+
+    def digest(self, name: str, critic: bool = False) -> str:
+        key = name + (".critic" if critic else "")
+        if key not in self._digests:
+            self._digests[key] = file_digest(self.critic_path(name) if critic else self.path(name))
+        return self._digests[key]
+
+    def missing_message(self, name: str) -> str:
+        m = MODELS[name]
+        how = (f"`escort-paper --train` makes it (escort-train {' '.join(m.train_args)})" if m.train_args
+               else "it is shipped in models/ by the training work")
+        return f"policy {name!r} ({m.what}) is missing: no file {self.path(name)}; {how}"
+
+    def check(self, name: str, teams: tuple[int, ...] | None = None) -> None:
+        """Load and validate a present policy for ``teams`` (default: the spec's); raises
+        :class:`PaperInputError` with one line if it cannot serve them."""
+        self.load(name)
+        meta_cfg = self._loaded[name].meta.get("config", {}) or {}
+        esc = meta_cfg.get("escorts", {}) or {}
+        control = (meta_cfg.get("payload", {}) or {}).get("control", "line")
+        spec = MODELS[name]
+        path = self.path(name)
+        if spec.agent == "payload":
+            if control != "policy":
+                raise PaperInputError(f"policy {path} ({name!r}) is an escort policy, but {name!r} must be a "
+                                      f"payload policy (trained with payload.control=policy)")
+            return
+        if control == "policy":
+            raise PaperInputError(f"policy {path} ({name!r}) is a payload policy (payload.control=policy), "
+                                  f"expected an escort policy")
+        lo, hi = int(esc.get("count_min", 0) or 0), int(esc.get("count", 0) or 0)
+        if lo == 0:
+            lo = hi
+        for k in teams or spec.teams:
+            if not lo <= k <= hi:
+                trained = f"{hi} escorts" if lo == hi else f"{lo}-{hi} escorts"
+                raise PaperInputError(f"policy {path} ({name!r}) was trained for {trained}, but the "
+                                      f"experiments run it with {k}")
+
+    def load(self, name: str):
+        """The :class:`~escort_agent.policy.LoadedPolicy` (validated against the default config)."""
+        if name not in self._loaded:
+            from escort_agent.policy import PolicyError, load_policy
+
+            path = self.path(name)
+            if not path.is_file():
+                raise PaperInputError(self.missing_message(name))
+            try:
+                self._loaded[name] = load_policy(path, policy_config(MODELS[name]))
+            except PolicyError as exc:
+                raise PaperInputError(str(exc)) from None
+        return self._loaded[name]
+
+    def load_critic(self, name: str):
+        from escort_agent.critic import load_critic
+
+        path = self.critic_path(name)
+        try:
+            return load_critic(path)
+        except (ValueError, OSError) as exc:
+            raise PaperInputError(str(exc)) from None
+
+
+def policy_config(spec: ModelSpec) -> SimConfig:
+    """The config a policy is validated against at load (observation contract, max speed)."""
+    if spec.agent == "payload":
+        return SimConfig().replace(**{"escorts.count": 0, "payload.control": "policy"})
+    return SimConfig()
