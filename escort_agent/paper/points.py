@@ -34,10 +34,12 @@ BASELINES = ("none", "static", "interceptor")
 CACHE_FORMAT = 1
 
 
+SHORT_KEYS = {"obstacles.fluctuation_std": "fluct", "obstacles.potential_range": "sigma",
+              "payload.transform_freq": "tf", "payload.transform": "transform", "payload.social_force": "sf"}
+
+
 @dataclass(frozen=True)
 class EvalPoint:
-    label: str
-    """Readable name, e.g. ``drl3_obs50`` (the cache file is ``<label>-<hash>.json``)."""
     controller: str
     """``none``, ``static``, ``interceptor`` or a policy name of :data:`escort_agent.paper.models.MODELS`."""
     escorts: int
@@ -51,6 +53,24 @@ class EvalPoint:
     trace: bool = False
     """Also record the mean per-step cordon reward of successful episodes."""
     kind: str = field(default="eval", init=False)
+
+    @property
+    def label(self) -> str:
+        """Readable name, e.g. ``drl3_obs50_fluct0.447`` (cache file ``<label>-<hash>.json``)."""
+        head = self.controller if self.controller in ("none", "payload") else f"{self.controller}{self.escorts}"
+        if self.controller in MODELS and MODELS[self.controller].teams == (self.escorts,):
+            head = self.controller
+        parts = [head, f"obs{self.obstacles}"]
+        for k, v in self.overrides:
+            parts.append(f"{SHORT_KEYS.get(k, k.split('.')[-1])}{'' if v is True else v}")
+        if self.events:
+            parts.append("sched" + "-".join(f"{e.action[0]}{e.slot}@{e.step}" for e in self.events))
+        if self.trace:
+            parts.append("trace")
+        return "_".join(parts)
+
+    def needs(self) -> tuple[str, ...]:
+        return (self.policy,) if self.policy else ()
 
     @property
     def policy(self) -> Optional[str]:
@@ -71,13 +91,17 @@ class EvalPoint:
         return SimConfig().replace(**flags)
 
     def spec(self, models: ModelSet) -> dict:
-        d = {"format": CACHE_FORMAT, "kind": self.kind, "controller": self.controller,
-             "escorts": self.escorts, "obstacles": self.obstacles, "episodes": self.episodes,
-             "seed": self.seed, "overrides": {k: v for k, v in self.overrides},
-             "events": [[e.step, e.action, e.slot] for e in self.events], "trace": self.trace}
+        """The identity of the result: :meth:`local_spec` plus the policy file's digest."""
+        d = self.local_spec()
         if self.policy:
             d["policy_sha256"] = models.digest(self.policy)
         return d
+
+    def local_spec(self) -> dict:
+        return {"format": CACHE_FORMAT, "kind": self.kind, "controller": self.controller,
+             "escorts": self.escorts, "obstacles": self.obstacles, "episodes": self.episodes,
+             "seed": self.seed, "overrides": {k: v for k, v in self.overrides},
+             "events": [[e.step, e.action, e.slot] for e in self.events], "trace": self.trace}
 
     def command(self, models: ModelSet) -> str:
         """The equivalent escort-eval command (team schedules and traces have none)."""
@@ -103,11 +127,12 @@ class EvalPoint:
         trace = RewardTrace(self.episodes, cfg.episode.max_steps) if self.trace else None
         if trace is not None:
             hooks.append(trace)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         records = run_episodes(cfg, ctrl, self.episodes, self.seed, progress=False, hooks=hooks,
                                on_episodes=on_episodes)
-        wall = time.perf_counter() - t0
-        out = {"summary": summarize(records), "wall_s": round(wall, 2), "command": self.command(models),
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        out = {"summary": summarize(records), "wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
+               "command": self.command(models),
                "episodes": [{"id": r.episode_id, "success": r.success, "outcome": r.outcome, "length": r.length,
                              "breach_time": round(r.breach_time, 4), "n_escorts": r.n_escorts} for r in records]}
         if trace is not None:
@@ -117,17 +142,18 @@ class EvalPoint:
 
 def cordon_trace_summary(trace: np.ndarray, records, cfg: SimConfig) -> dict:
     """Mean and standard error, per step, of the cordon term of the reward over successful
-    episodes: ``reward - reward.step - reward.goal`` at the goal step (a successful episode has
+    episodes (and each successful run's trace, ``runs``): ``reward - reward.step - reward.goal`` at the goal step (a successful episode has
     no collision, so that is exactly ``-c * sum(1 - d/S)``)."""
     ok = [r.episode_id for r in records if r.success]
     T = cfg.steps_to_goal
     if not ok:
-        return {"n": 0, "mean": [], "sem": []}
+        return {"n": 0, "mean": [], "sem": [], "runs": []}
     x = trace[ok, :T].astype(np.float64) - cfg.reward.step
     x[:, T - 1] -= cfg.reward.goal
     mean = x.mean(0)
     sem = x.std(0, ddof=1) / math.sqrt(len(ok)) if len(ok) > 1 else np.zeros(T)
-    return {"n": len(ok), "mean": [round(float(v), 6) for v in mean], "sem": [round(float(v), 6) for v in sem]}
+    return {"n": len(ok), "mean": [round(float(v), 6) for v in mean], "sem": [round(float(v), 6) for v in sem],
+            "runs": np.round(x, 5).tolist()}
 
 
 def make_controller(name: str, models: ModelSet):
@@ -152,8 +178,15 @@ def spec_hash(spec: dict) -> str:
     return hashlib.sha256(json.dumps(spec, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:10]
 
 
-def cache_path(out_dir: Path, label: str, spec: dict) -> Path:
-    return Path(out_dir) / "points" / f"{label}-{spec_hash(spec)}.json"
+def task_id(task) -> str:
+    """Identity of a task within one run, from what it is (not from the policy files)."""
+    return f"{task.label}-{spec_hash(task.local_spec())}"
+
+
+def cache_path(out_dir: Path, task) -> Path:
+    """``DIR/points/<label>-<hash>.json``; the file also stores the full spec (policy digests
+    included), which :func:`load_cached` compares."""
+    return Path(out_dir) / "points" / f"{task_id(task)}.json"
 
 
 def load_cached(path: Path, spec: dict) -> Optional[dict]:

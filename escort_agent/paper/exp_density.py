@@ -1,0 +1,170 @@
+"""Escort efficacy against obstacle density (the paper's Fig. 3 a-c) and the two payload-alone
+baselines: the payload driving itself with a DRL policy (``payload_drl``) and the payload
+exerting a social force (``payload_sf``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from escort_sim.config import SimConfig, flatten
+
+from .experiment import Context, Experiment, Settings
+from .points import EvalPoint
+from .rows import (breach_diff, breach_mean, missing_row, pooled_rate, rate, rate_diff, row)
+
+STATIC_TEAMS = (1, 2, 3, 4, 5)
+DRL_TEAMS = {1: "drl1", 2: "drl2", 3: "drl3"}
+
+
+def point(controller: str, escorts: int, obstacles: int, s: Settings, episodes: int | None = None,
+          **overrides) -> EvalPoint:
+    """An :class:`EvalPoint` at the run's seed; overrides equal to the default config are dropped
+    (so ``fluctuation_std=0`` is the same point, and cache file, as the plain one)."""
+    flat = flatten(SimConfig())
+    kept = tuple(sorted((k, v) for k, v in overrides.items() if flat.get(k, object()) != v))
+    return EvalPoint(controller, escorts, obstacles, episodes or s.episodes, s.seed, kept)
+
+
+def series_points(s: Settings) -> dict[str, list[EvalPoint]]:
+    """Every curve of Fig. 3, by label, one point per density."""
+    out: dict[str, list[EvalPoint]] = {
+        "payload alone, straight line (none)": [point("none", 0, n, s) for n in s.densities],
+        "payload alone, DRL (payload_drl)": [point("payload", 0, n, s) for n in s.densities],
+        "payload alone, social force (payload_sf)": [point("none", 0, n, s, **{"payload.social_force": True})
+                                                     for n in s.densities],
+    }
+    for k in STATIC_TEAMS:
+        out[f"static {k}"] = [point("static", k, n, s) for n in s.densities]
+    for k, name in DRL_TEAMS.items():
+        out[f"DRL {k}"] = [point(name, k, n, s) for n in s.densities]
+    return out
+
+
+def curve(ctx: Context, pts: list[EvalPoint]) -> list[dict]:
+    rows = []
+    for p in pts:
+        res = ctx.result(p)
+        if res is None:
+            continue
+        sr, lo, hi = rate(res)
+        b, blo, bhi = breach_mean(res)
+        rows.append({"obstacles": p.obstacles, "success": sr, "success_ci": [lo, hi], "breach": b,
+                     "breach_ci": [blo, bhi], "episodes": res["summary"]["episodes"]})
+    return rows
+
+
+def at(ctx: Context, pts: list[EvalPoint], n: int):
+    for p in pts:
+        if p.obstacles == n:
+            return ctx.result(p), p
+    return None, None
+
+
+def missing_note(ctx: Context, *pts) -> str:
+    msgs = [ctx.missing(p) for p in pts if p is not None and ctx.missing(p)]
+    return "; ".join(dict.fromkeys(msgs)) or "point not in this run (density not in --quick's set)"
+
+
+class Density(Experiment):
+    name = "density"
+    title = "Escort efficacy against obstacle density (Fig. 3 a-c)"
+    paper = ("Success rate and cordon breach time from 0 to 90 obstacles. 2 DRL escorts succeed 24% of the "
+             "time at 90 obstacles and up to 68% more often than 1; 3 DRL escorts are comparable to 5 static "
+             "ones; DRL escorts reduce breach time against static ones below saturation.")
+    method = ("One point per (controller, team, density), each the episodes of `escort-eval` at seed 2. "
+              "`none` is the payload driving straight with no escort -- not the paper's payload DRL curve, "
+              "which is `payload_drl`. Breach differences are paired per episode (same seeds).")
+
+    def tasks(self, s: Settings) -> list:
+        return [p for pts in series_points(s).values() for p in pts]
+
+    def analyse(self, s: Settings, ctx: Context) -> dict:
+        sp = series_points(s)
+        series = {label: curve(ctx, pts) for label, pts in sp.items()}
+        rows = []
+        r, p = at(ctx, sp["DRL 2"], 90)
+        rows.append(row("2 DRL escorts, 90 obstacles: success", "24%", 0.24, "rate", *rate(r))
+                    if r else missing_row("2 DRL escorts, 90 obstacles: success", "24%", missing_note(ctx, p)))
+        best = None
+        for n in s.densities:
+            a, pa = at(ctx, sp["DRL 2"], n)
+            b, pb = at(ctx, sp["DRL 1"], n)
+            if a and b:
+                d = rate_diff(a, b)
+                if best is None or d[0] > best[1][0]:
+                    best = (n, d)
+        claim = "2 vs 1 DRL escorts: largest success gain over densities"
+        rows.append(row(claim, "+68 pp", 0.68, "rate_pp", *best[1], note=f"at {best[0]} obstacles")
+                    if best else missing_row(claim, "+68 pp", missing_note(ctx, *sp["DRL 2"])))
+        for n in (50, 90):
+            a, pa = at(ctx, sp["DRL 3"], n)
+            b, pb = at(ctx, sp["static 5"], n)
+            claim = f"3 DRL minus 5 static escorts, {n} obstacles: success"
+            rows.append(row(claim, "≈ 0 (comparable)", 0.0, "rate_pp", *rate_diff(a, b)) if a and b
+                        else missing_row(claim, "≈ 0", missing_note(ctx, pa, pb)))
+        for k in (1, 2, 3):
+            a, pa = at(ctx, sp[f"static {k}"], 50)
+            b, pb = at(ctx, sp[f"DRL {k}"], 50)
+            claim = f"breach time, static {k} minus DRL {k}, 50 obstacles"
+            rows.append(row(claim, "> 0 (DRL better)", 0.0, "pct_pp", *breach_diff(a, b), kind="above")
+                        if a and b else missing_row(claim, "> 0", missing_note(ctx, pa, pb)))
+        return {"rows": rows, "series": series, "densities": list(s.densities)}
+
+    def plot(self, entry: dict, out_dir: Path) -> list[Path]:
+        from .figures import density_figures
+
+        return density_figures(entry, out_dir)
+
+
+class PayloadDRL(Experiment):
+    name = "payload_drl"
+    title = "The payload alone with a DRL obstacle-avoidance policy (Fig. 3a)"
+    paper = ("A payload trained to avoid the obstacles itself (0 escorts, payload (DRL)): success plummets to "
+             "2% above 20 obstacles; a single DRL escort (payload driving straight) adds 31% at 30 obstacles.")
+    method = ("`models/payload_drl.pt`: the payload's own velocity (<= 0.25 m/s, heading free) from its own "
+              "3-step, 512-beam LiDAR (docs/model.md, payload.control=policy), trained with escort-train's PPO. "
+              "Above 20 obstacles: successes pooled over the densities 30-90 (Wilson interval).")
+
+    def tasks(self, s: Settings) -> list:
+        sp = series_points(s)
+        return sp["payload alone, DRL (payload_drl)"] + [p for p in sp["DRL 1"] if p.obstacles == 30]
+
+    def analyse(self, s: Settings, ctx: Context) -> dict:
+        sp = series_points(s)
+        drl = sp["payload alone, DRL (payload_drl)"]
+        above = [ctx.result(p) for p in drl if p.obstacles > 20 and ctx.result(p)]
+        claim = "payload DRL, above 20 obstacles: success"
+        rows = [row(claim, "≈ 2%", 0.02, "rate", *pooled_rate(above),
+                    note=f"pooled over {sorted(p.obstacles for p in drl if p.obstacles > 20 and ctx.result(p))} obstacles")
+                if above else missing_row(claim, "≈ 2%", missing_note(ctx, *drl))]
+        a, pa = at(ctx, sp["DRL 1"], 30)
+        b, pb = at(ctx, drl, 30)
+        claim = "1 DRL escort minus payload DRL, 30 obstacles: success"
+        rows.append(row(claim, "+31 pp", 0.31, "rate_pp", *rate_diff(a, b)) if a and b
+                    else missing_row(claim, "+31 pp", missing_note(ctx, pa, pb)))
+        return {"rows": rows, "series": {"payload DRL": curve(ctx, drl)}}
+
+
+class PayloadSF(Experiment):
+    name = "payload_sf"
+    title = "The payload exerting a social force itself (no escorts)"
+    paper = ("\"In this scenario, the success rate is nearly as good as to having 3 deep RL escorts protect a "
+             "payload that exerts no forces (results not shown).\"")
+    method = ("`payload.social_force=true`: the payload repels obstacles like an escort does "
+              "(docs/model.md), drives straight, no escorts; compared with 3 DRL escorts at each density.")
+
+    def tasks(self, s: Settings) -> list:
+        sp = series_points(s)
+        return sp["payload alone, social force (payload_sf)"] + sp["DRL 3"]
+
+    def analyse(self, s: Settings, ctx: Context) -> dict:
+        sp = series_points(s)
+        rows = []
+        for n in (30, 50, 90):
+            a, pa = at(ctx, sp["payload alone, social force (payload_sf)"], n)
+            b, pb = at(ctx, sp["DRL 3"], n)
+            claim = f"payload social force minus 3 DRL escorts, {n} obstacles: success"
+            rows.append(row(claim, "≈ 0 (nearly as good)", 0.0, "rate_pp", *rate_diff(a, b)) if a and b
+                        else missing_row(claim, "≈ 0", missing_note(ctx, pa, pb)))
+        return {"rows": rows, "series": {"payload social force": curve(ctx, sp["payload alone, social force (payload_sf)"]),
+                                         "DRL 3": curve(ctx, sp["DRL 3"])}}

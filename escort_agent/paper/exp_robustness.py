@@ -1,0 +1,169 @@
+"""Robustness without retraining (the paper's Fig. 4 a-b) and our calibrated parameter σ.
+
+* ``fluctuation``: white-noise fluctuation in the obstacles' social force, 3 DRL escorts at 50
+  obstacles, success as a ratio to no fluctuation. The paper's std (0 ... 2) is converted to our
+  unit (docs/model.md, "Fluctuation unit"): ``obstacles.fluctuation_std = std * sqrt(world.dt)``.
+* ``transform``: the payload radius oscillating 1.5 <-> 2.5 m at f Hz, same ratio.
+* ``sigma``: ``obstacles.potential_range`` 0.3 ... 1.5 m for 5 static and 3 DRL escorts.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from escort_sim.config import SimConfig
+
+from .experiment import Context, Experiment, Settings
+from .exp_density import missing_note, point
+from .rows import rate, rate_ratio, row
+
+FLUCT_KEY = "obstacles.fluctuation_std"
+
+
+def paper_to_ours(std_paper: float, dt: float = SimConfig().world.dt) -> float:
+    """The paper's fluctuation std (an acceleration drawn once per 0.2 s control step, m/s^2)
+    in our unit (white noise in dw/dt, m/s^2 per sqrt(s)): equal velocity-kick variance per step,
+    ``(std_paper * dt)^2 = std_ours^2 * dt``."""
+    return round(std_paper * math.sqrt(dt), 6)
+
+
+class Fluctuation(Experiment):
+    name = "fluctuation"
+    title = "Social-force fluctuation, no retraining (Fig. 4a)"
+    paper = ("3 DRL escorts trained without fluctuation, 50 obstacles: with fluctuation std 2.0 the escorts "
+             "defend the payload 93% as often as without.")
+    method = ("Success at each std as a ratio to std 0 (Katz interval). The paper's std is converted to our "
+              "unit, `obstacles.fluctuation_std = std * sqrt(0.2 s)` (docs/model.md). Diagnostics at the "
+              "paper's 2.0: the same ratio for 5 static escorts and for the privileged interceptor (it sees "
+              "the true obstacle velocities every step, so its loss is the physics', not a learned policy's), "
+              "and the policy with 2.0 read literally in our unit.")
+
+    def levels(self, s: Settings) -> tuple[float, ...]:
+        return (0.0, 2.0) if s.quick else (0.0, 0.5, 1.0, 1.5, 2.0)
+
+    def _pts(self, s: Settings):
+        main = {lv: point("drl3", 3, 50, s, **{FLUCT_KEY: paper_to_ours(lv)}) for lv in self.levels(s)}
+        diag = {
+            "5 static escorts": (point("static", 5, 50, s, **{FLUCT_KEY: 0.0}),
+                                 point("static", 5, 50, s, **{FLUCT_KEY: paper_to_ours(2.0)})),
+            "3-escort interceptor (privileged)": (point("interceptor", 3, 50, s, **{FLUCT_KEY: 0.0}),
+                                                  point("interceptor", 3, 50, s, **{FLUCT_KEY: paper_to_ours(2.0)})),
+            "3 DRL escorts, std 2.0 in our unit": (main[0.0], point("drl3", 3, 50, s, **{FLUCT_KEY: 2.0})),
+        }
+        return main, diag
+
+    def tasks(self, s: Settings) -> list:
+        main, diag = self._pts(s)
+        return list(main.values()) + [p for pair in diag.values() for p in pair]
+
+    def analyse(self, s: Settings, ctx: Context) -> dict:
+        main, diag = self._pts(s)
+        base = ctx.result(main[0.0])
+        series = []
+        for lv, p in main.items():
+            res = ctx.result(p)
+            if res and base:
+                r, lo, hi = rate_ratio(res, base)
+                sr = rate(res)
+                series.append({"std_paper": lv, "std_ours": paper_to_ours(lv), "ratio": r, "ratio_ci": [lo, hi],
+                               "success": sr[0], "success_ci": [sr[1], sr[2]]})
+        top = max(self.levels(s))
+        claim = f"3 DRL escorts, std {top}: success ratio to std 0"
+        res = ctx.result(main[top])
+        rows = [row(claim, "0.93", 0.93, "x", *rate_ratio(res, base)) if res and base
+                else row(claim, "0.93", 0.93, "x", None, None, None, note=missing_note(ctx, main[top]))]
+        for label, (p0, p1) in diag.items():
+            a, b = ctx.result(p1), ctx.result(p0)
+            rows.append(row(f"diagnostic: {label}, success ratio", "–", None, "x", *rate_ratio(a, b))
+                        if a and b else row(label, "–", None, "x", None, None, None, note=missing_note(ctx, p0, p1)))
+        return {"rows": rows, "series": series}
+
+    def plot(self, entry: dict, out_dir: Path) -> list[Path]:
+        from .figures import ratio_figure
+
+        return ratio_figure(entry["series"], "std_paper", "fluctuation std (paper's unit)",
+                            "Social-force fluctuation (3 DRL escorts, 50 obstacles)", 0.93, 2.0,
+                            out_dir / "fluctuation.png")
+
+
+class Transform(Experiment):
+    name = "transform"
+    title = "Payload transformation, no retraining (Fig. 4b)"
+    paper = ("Payload radius 1.5 <-> 2.5 m (0.5 Hz: 1.5 -> 2.5 m in 2 s), 3 DRL escorts, 50 obstacles: a linear "
+             "loss in success; at 1 Hz still more than 50% as successful as with a constant payload.")
+    method = "`payload.transform=true`, `payload.transform_freq=f`; success as a ratio to no transform (Katz)."
+
+    def freqs(self, s: Settings) -> tuple[float, ...]:
+        return (1.0,) if s.quick else (0.25, 0.5, 0.75, 1.0)
+
+    def _pts(self, s: Settings):
+        base = point("drl3", 3, 50, s)
+        return base, {f: point("drl3", 3, 50, s, **{"payload.transform": True, "payload.transform_freq": f})
+                      for f in self.freqs(s)}
+
+    def tasks(self, s: Settings) -> list:
+        base, pts = self._pts(s)
+        return [base] + list(pts.values())
+
+    def analyse(self, s: Settings, ctx: Context) -> dict:
+        base_p, pts = self._pts(s)
+        base = ctx.result(base_p)
+        series = [{"freq": 0.0, "ratio": 1.0, "ratio_ci": [1.0, 1.0]}] if base else []
+        for f, p in pts.items():
+            res = ctx.result(p)
+            if res and base:
+                r, lo, hi = rate_ratio(res, base)
+                series.append({"freq": f, "ratio": r, "ratio_ci": [lo, hi], "success": rate(res)[0]})
+        res = ctx.result(pts[1.0])
+        claim = "3 DRL escorts, 1 Hz: success ratio to no transform"
+        rows = [row(claim, "> 0.5", 0.5, "x", *rate_ratio(res, base), kind="above") if res and base
+                else row(claim, "> 0.5", 0.5, "x", None, None, None, note=missing_note(ctx, pts[1.0]))]
+        return {"rows": rows, "series": series}
+
+    def plot(self, entry: dict, out_dir: Path) -> list[Path]:
+        from .figures import ratio_figure
+
+        return ratio_figure(entry["series"], "freq", "transform frequency (Hz)",
+                            "Payload transformation (3 DRL escorts, 50 obstacles)", 0.5, 1.0,
+                            out_dir / "transform.png", claim_is_floor=True)
+
+
+class Sigma(Experiment):
+    name = "sigma"
+    title = "Range σ of the social-force potential (our calibrated parameter)"
+    paper = ("The paper gives the potential's amplitude (7.8 m²/s²) and a 5 m influence radius but no range σ; "
+             "we use σ = 1.0 m (HM95: 0.3 m), docs/model.md.")
+    method = ("`obstacles.potential_range` for 5 static and 3 DRL escorts at 50 obstacles; the DRL policy was "
+              "trained at σ = 1.0 and is not retrained.")
+
+    def sigmas(self, s: Settings) -> tuple[float, ...]:
+        return (0.3, 1.0) if s.quick else (0.3, 0.5, 0.7, 1.0, 1.5)
+
+    def _pts(self, s: Settings):
+        return {(c, sg): point(c, k, 50, s, **{"obstacles.potential_range": sg})
+                for c, k in (("static", 5), ("drl3", 3)) for sg in self.sigmas(s)}
+
+    def tasks(self, s: Settings) -> list:
+        return list(self._pts(s).values())
+
+    def analyse(self, s: Settings, ctx: Context) -> dict:
+        rows, series = [], {}
+        for (c, sg), p in self._pts(s).items():
+            res = ctx.result(p)
+            label = "5 static escorts" if c == "static" else "3 DRL escorts"
+            if res is None:
+                rows.append(row(f"{label}, σ = {sg} m: success", "–", None, "rate", None, None, None,
+                                note=missing_note(ctx, p)))
+                continue
+            sr = rate(res)
+            rows.append(row(f"{label}, σ = {sg} m: success", "–", None, "rate", *sr,
+                            note=f"breach time {res['summary']['breach_time_mean']:.1f}%"))
+            series.setdefault(label, []).append({"sigma": sg, "success": sr[0], "success_ci": [sr[1], sr[2]],
+                                                 "breach": res["summary"]["breach_time_mean"]})
+        return {"rows": rows, "series": series}
+
+    def plot(self, entry: dict, out_dir: Path) -> list[Path]:
+        from .figures import sigma_figure
+
+        return sigma_figure(entry["series"], out_dir / "sigma.png")
