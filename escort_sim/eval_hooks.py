@@ -3,6 +3,7 @@
 * :class:`TeamSchedule` -- escorts leave and join at fixed steps of every episode (the paper's
   escort loss/gain experiment: 4 -> 3 at step 125 -> 4 at step 250).
 * :class:`RewardTrace` -- the team reward of every step of every episode, ``(episodes, T)``.
+* :class:`StateTrace` -- any per-env statistic of the state at every step, ``(episodes, T)``.
 * :class:`SceneCapture` -- copies of one episode's world at chosen steps (value-function maps).
 
 "Step ``t``" is the env's step counter before a period runs: ``t`` periods have elapsed, so an
@@ -79,6 +80,24 @@ class RewardTrace:
     def after_step(self, env, reward, info) -> None:
         run = self._run & (self._ids < self.trace.shape[0]) & (self._t < self.trace.shape[1])
         self.trace[self._ids[run], self._t[run]] = reward[run]
+
+
+class StateTrace:
+    """``trace (episodes, max_steps)`` float32: ``fn(env)`` ((B,) floats) of each running env at
+    step counter ``t`` (before period ``t + 1`` runs), NaN where the episode had ended."""
+
+    def __init__(self, episodes: int, max_steps: int, fn) -> None:
+        self.trace = np.full((int(episodes), int(max_steps)), np.nan, np.float32)
+        self.fn = fn
+
+    def before_step(self, env) -> None:
+        ids, t = env.episode_ids, env.state.step.astype(np.int64)
+        run = ~env.idle & (ids < self.trace.shape[0]) & (t < self.trace.shape[1])
+        if run.any():
+            self.trace[ids[run], t[run]] = np.asarray(self.fn(env), np.float32)[run]
+
+    def after_step(self, env, reward, info) -> None:
+        pass
 
 
 SNAPSHOT_FIELDS = ("payload_pos", "payload_dir", "payload_radius", "goal", "escort_pos", "escort_vel",

@@ -7,7 +7,7 @@ import pytest
 
 from escort_sim.baselines import StaticFormation
 from escort_sim.config import SimConfig
-from escort_sim.eval_hooks import RewardTrace, SceneCapture, TeamEvent, TeamSchedule
+from escort_sim.eval_hooks import RewardTrace, SceneCapture, StateTrace, TeamEvent, TeamSchedule
 from escort_sim.evaluation import run_episodes
 
 CFG = SimConfig().replace(**{"escorts.count": 4, "obstacles.count": 20})
@@ -85,3 +85,12 @@ def test_scene_capture_is_the_lowest_surviving_episode_and_matches_the_env():
         assert [int(s.state["step"]) for s in snaps] == [20, 21, 22]
     for a, b in zip(caps[0].snapshots, caps[1].snapshots):
         assert np.array_equal(a.obs, b.obs) and np.array_equal(a.state["obstacle_pos"], b.state["obstacle_pos"])
+
+
+def test_state_trace_records_the_statistic_before_each_period():
+    cfg = CFG.replace(**{"obstacles.count": 0, "payload.goal_distance": 3.0})
+    st = StateTrace(4, cfg.episode.max_steps, lambda env: env.state.step.astype(np.float32) * 10)
+    recs = run_episodes(cfg, StaticFormation(), 4, seed=1, num_envs=2, progress=False, hooks=[st])
+    for r in recs:
+        np.testing.assert_array_equal(st.trace[r.episode_id, :r.length], 10 * np.arange(r.length))
+        assert np.isnan(st.trace[r.episode_id, r.length:]).all()

@@ -11,7 +11,7 @@ from escort_sim.eval_hooks import TeamEvent
 
 from .experiment import Context, Experiment, Settings
 from .exp_density import missing_note, point
-from .loss_gain import repositioning
+from .loss_gain import CURVES, HOW, repositioning
 from .maps import ValueMapTask
 from .points import EvalPoint
 from .rows import breach_mean, breach_reduction_ratio, missing_row, rate, rate_ratio, row
@@ -100,28 +100,34 @@ class LossGain(Experiment):
     def analyse(self, s: Settings, ctx: Context) -> dict:
         pts = self._pts(s)
         res = [ctx.result(p) for p in pts]
-        names = ("fixed 3", "fixed 4", "4 -> 3 -> 4")
-        claims = [("initial positioning (fixed 4): steps to the maximum reward", "≈ 56 steps", 56.0),
-                  (f"repositioning after the loss at step {LOSS_STEP}", "≈ 15 steps", 15.0),
-                  (f"repositioning after the gain at step {GAIN_STEP}", "≈ 15 steps", 15.0)]
+        claims = [(kind, key, f"{what} ({label})", paper, val)
+                  for key, what, paper, val in (
+                      ("initial", "initial positioning, fixed 4, steps from the spawn", "≈ 56 steps", 56.0),
+                      ("loss", f"repositioning after the loss at step {LOSS_STEP}", "≈ 15 steps", 15.0),
+                      ("gain", f"repositioning after the gain at step {GAIN_STEP}", "≈ 15 steps", 15.0))
+                  for kind, label in (("cordon", "cordon reward, the paper's curve"),
+                                      ("gap", "formation's largest angular gap"))]
         if not all(res):
             note = missing_note(ctx, *pts)
-            return {"rows": [missing_row(c, p, note) for c, p, _ in claims], "series": {}}
-        traces = {nm: r["cordon_trace"] for nm, r in zip(names, res)}
-        if min(t["n"] for t in traces.values()) < 2:
-            note = "fewer than 2 successful runs in a curve: " + ", ".join(f"{k} {v['n']}" for k, v in traces.items())
-            return {"rows": [missing_row(c, p, note) for c, p, _ in claims], "series": traces}
-        times = repositioning({k: np.asarray(v["mean"]) for k, v in traces.items()}, LOSS_STEP, GAIN_STEP,
-                              runs={k: np.asarray(v["runs"]) for k, v in traces.items()})
-        traces = {k: {kk: vv for kk, vv in v.items() if kk != "runs"} for k, v in traces.items()}
-        rows = []
-        for (claim, paper, val), key in zip(claims, ("initial", "loss", "gain")):
-            t = times[key]
-            rows.append(row(claim, paper, val, "steps", t["steps"], t["lo"], t["hi"], higher_is_better=False,
-                            note=t["how"]))
-        successes = {k: v["n"] for k, v in traces.items()}
-        return {"rows": rows, "series": traces, "successes": successes, "times": times,
-                "success_rates": {nm: rate(r)[0] for nm, r in zip(names, res)}}
+            return {"rows": [missing_row(c, p, note) for _, _, c, p, _ in claims], "series": {}}
+        traces = {kind: {nm: r["traces"][kind] for nm, r in zip(CURVES, res)} for kind in ("cordon", "gap")}
+        n_ok = {nm: r["traces"]["cordon"]["n"] for nm, r in zip(CURVES, res)}
+        series = {kind: {nm: {k: v for k, v in t.items() if k != "runs"} for nm, t in tr.items()}
+                  for kind, tr in traces.items()}
+        if min(n_ok.values()) < 2:
+            note = "fewer than 2 successful runs in a curve: " + ", ".join(f"{k} {v}" for k, v in n_ok.items())
+            return {"rows": [missing_row(c, p, note) for _, _, c, p, _ in claims], "series": series}
+        times = {kind: repositioning({k: np.asarray(v["mean"]) for k, v in tr.items()}, LOSS_STEP, GAIN_STEP,
+                                     runs={k: np.asarray(v["runs"], np.float64) for k, v in tr.items()})
+                 for kind, tr in traces.items()}
+        rows = [row(claim, paper, val, "steps", times[kind][key]["steps"], times[kind][key]["lo"],
+                    times[kind][key]["hi"], higher_is_better=False,
+                    note=f"{times[kind][key]['boot_valid']}/300 bootstrap curves settled")
+                for kind, key, claim, paper, val in claims]
+        return {"rows": rows, "series": series, "successes": n_ok, "times": times,
+                "success_rates": {nm: rate(r)[0] for nm, r in zip(CURVES, res)},
+                "notes": [f"Times: {HOW}.",
+                          "Successful runs per curve: " + ", ".join(f"{k} {v}" for k, v in n_ok.items()) + "."]}
 
     def plot(self, entry: dict, out_dir: Path) -> list[Path]:
         from .figures import loss_gain_figure

@@ -121,20 +121,23 @@ def no_cordon_figure(series: list[dict], path: Path) -> list[Path]:
 
 def loss_gain_figure(entry: dict, loss: int, gain: int, path: Path) -> list[Path]:
     series = entry.get("series") or {}
-    if not series or not all(s.get("n", 0) for s in series.values()):
+    if not series or not all(c.get("n", 0) for kind in series.values() for c in kind.values()):
         return []
-    fig, ax = plt.subplots(figsize=(8, 4.2))
-    for name, s in series.items():
-        m = np.asarray(s["mean"])
-        e = np.asarray(s["sem"])
-        t = np.arange(1, len(m) + 1)
-        line, = ax.plot(t, m, lw=1.2, label=f"{name} ({s['n']} successful runs)")
-        ax.fill_between(t, m - 1.96 * e, m + 1.96 * e, alpha=0.15, color=line.get_color())
-    for x in (loss, gain):
-        ax.axvline(x, color="k", ls=":", lw=1)
-    ax.set(xlabel="step (0.2 s)", ylabel="mean cordon reward per step", title="Escort loss and gain, 90 obstacles")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    labels = {"cordon": "mean cordon reward per step", "gap": "largest angular gap between escorts (deg)"}
+    fig, axes = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
+    for ax, (kind, curves) in zip(axes, series.items()):
+        for name, c in curves.items():
+            m, e = np.asarray(c["mean"], np.float64), np.asarray(c["sem"], np.float64)
+            t = np.arange(len(m))
+            line, = ax.plot(t, m, lw=1.2, label=f"{name} ({c['n']} successful runs)")
+            ax.fill_between(t, m - 1.96 * e, m + 1.96 * e, alpha=0.15, color=line.get_color())
+        for x in (loss, gain):
+            ax.axvline(x, color="k", ls=":", lw=1)
+        ax.set(ylabel=labels.get(kind, kind))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0].set(title="Escort loss and gain (variable-team policy, 90 obstacles)")
+    axes[-1].set(xlabel="step (0.2 s)")
     return [_save(fig, path)]
 
 

@@ -1,90 +1,101 @@
-"""Reading times off the mean cordon-reward curves of the loss/gain experiment.
+"""Reading positioning times off the mean curves of the loss/gain experiment.
 
-Curves are per-step means over successful runs (``(T,)``, T = 400 steps to the goal) of
-``fixed 3``, ``fixed 4`` and the ``4 -> 3 -> 4`` team. Each is smoothed with a centred moving
-average of :data:`SMOOTH` steps (1 s) before times are read:
+Two per-step curves per team (means over the successful runs, ``(T,)`` with T = 400 steps):
 
-* **initial positioning**: the step at which the smoothed ``fixed 4`` curve first comes within
-  :data:`BAND` of its maximum over the steps before the loss -- "from the spawned positions to
-  the maximum reward";
-* **repositioning** after the loss (gain): the first step after the event from which the smoothed
-  ``4 -> 3 -> 4`` curve stays, for :data:`HOLD` steps, within :data:`BAND` of the smoothed curve of
-  the team it now has (``fixed 3`` after the loss, ``fixed 4`` after the gain); the band is a
-  fraction of the gap between the ``fixed 3`` and ``fixed 4`` curves around the event.
+* ``cordon``: the cordon term of the team reward (the paper's Fig. 7);
+* ``gap``: the formation's largest angular gap, in degrees, between neighbouring escorts around
+  the payload (:func:`max_angular_gap`) -- 360/K when K escorts are evenly spread; it jumps when
+  an escort leaves or joins and falls back as the team spreads out again. A direct measure of
+  repositioning that the cordon term only shows through the obstacles.
 
-Intervals: a percentile bootstrap over the successful runs of each curve (resampled
-independently), when the per-run traces are available.
+A time is a *settling time*: both curves are smoothed with a centred moving average of
+:data:`SMOOTH` steps (1 s); after an event at step ``t0`` the curve ``c`` has settled onto its
+target ``g`` at the first step from which ``|c - g|`` stays within :data:`BAND` of its largest
+value in the :data:`PEAK` steps after ``t0``, for :data:`HOLD` steps. Targets: for the initial
+positioning (``t0 = 0``, fixed 4) the curve's own plateau (its mean over steps
+:data:`PLATEAU`); after the loss at 125 the ``fixed 3`` curve, after the gain at 250 the
+``fixed 4`` curve (the team it has now). Intervals: percentile bootstrap over the successful
+runs of each curve, resampled independently.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
 SMOOTH = 5
 BAND = 0.2
-"""Tolerance as a fraction: of the curve's rise to its maximum (initial positioning) or of the
-fixed-3 / fixed-4 gap (repositioning)."""
 HOLD = 10
+PEAK = 10
+PLATEAU = (75, 125)
 N_BOOT = 300
+CURVES = ("fixed 3", "fixed 4", "4 -> 3 -> 4")
+
+
+def max_angular_gap(env) -> np.ndarray:
+    """(B,) largest angle (degrees) between neighbouring active escorts seen from the payload;
+    NaN with fewer than two escorts."""
+    from escort_sim.geometry import min_image_delta
+
+    s = env.state
+    d = min_image_delta(s.escort_pos - s.payload_pos[:, None, :], env.cfg.world.size)
+    ang = np.degrees(np.arctan2(d[..., 1], d[..., 0]))  # (B, E)
+    out = np.full(ang.shape[0], np.nan, np.float32)
+    for b in range(ang.shape[0]):
+        a = np.sort(ang[b][s.active[b]])
+        if a.size >= 2:
+            out[b] = float(np.max(np.diff(np.concatenate([a, a[:1] + 360.0]))))
+    return out
 
 
 def smooth(x: np.ndarray, w: int = SMOOTH) -> np.ndarray:
     x = np.asarray(x, np.float64)
     k = np.ones(w)
-    num = np.convolve(x, k, mode="same")
-    den = np.convolve(np.ones_like(x), k, mode="same")
-    return num / den
+    return np.convolve(x, k, mode="same") / np.convolve(np.ones_like(x), k, mode="same")
 
 
-def initial_time(f4: np.ndarray, before: int) -> float:
-    s = smooth(f4)[:before]
-    top, start = float(s.max()), float(s[0])
-    if top <= start:
-        return 0.0
-    thr = top - BAND * (top - start)
-    return float(np.argmax(s >= thr))
-
-
-def settle_time(curve: np.ndarray, target: np.ndarray, gap: float, event: int, end: int) -> float:
-    s, t = smooth(curve), smooth(target)
-    tol = BAND * abs(gap)
-    ok = np.abs(s - t) <= tol
-    for i in range(event, end - HOLD + 1):
+def settle(curve: np.ndarray, target: np.ndarray, t0: int, end: int) -> float:
+    """Steps after ``t0`` until ``curve`` settles onto ``target`` (both smoothed here)."""
+    dev = np.abs(smooth(curve) - smooth(target))
+    peak = float(np.nanmax(dev[t0:t0 + PEAK]))
+    if not math.isfinite(peak):
+        return float("nan")
+    ok = dev <= BAND * peak
+    for i in range(t0, end - HOLD + 1):
         if ok[i:i + HOLD].all():
-            return float(i - event)
+            return float(i - t0)
     return float("nan")
 
 
-def _times(curves: dict[str, np.ndarray], loss: int, gain: int) -> dict[str, float]:
-    f3, f4, sw = curves["fixed 3"], curves["fixed 4"], curves["4 -> 3 -> 4"]
+def times(curves: dict[str, np.ndarray], loss: int, gain: int) -> dict[str, float]:
+    """``{"initial", "loss", "gain"}`` settling times of one kind of curve."""
+    f3, f4, sw = (np.asarray(curves[k], np.float64) for k in CURVES)
     T = len(f4)
-    s3, s4 = smooth(f3), smooth(f4)
-    gap_loss = float(np.mean(s4[loss - 25:loss] - s3[loss - 25:loss]))
-    gap_gain = float(np.mean(s4[gain - 25:gain] - s3[gain - 25:gain]))
-    return {"initial": initial_time(f4, loss),
-            "loss": settle_time(sw, f3, gap_loss, loss, gain),
-            "gain": settle_time(sw, f4, gap_gain, gain, T)}
+    plateau = np.full(T, smooth(f4)[PLATEAU[0]:PLATEAU[1]].mean())
+    return {"initial": settle(f4, plateau, 0, loss), "loss": settle(sw, f3, loss, gain),
+            "gain": settle(sw, f4, gain, T)}
 
 
 def repositioning(curves: dict[str, np.ndarray], loss: int, gain: int,
                   runs: dict[str, np.ndarray] | None = None, seed: int = 0) -> dict[str, dict]:
-    """``{"initial"|"loss"|"gain": {"steps", "lo", "hi", "how"}}``; ``runs`` (per-run traces
-    ``(n, T)`` by curve name) gives bootstrap intervals."""
-    est = _times(curves, loss, gain)
+    """``{"initial"|"loss"|"gain": {"steps", "lo", "hi"}}`` with bootstrap intervals when the
+    per-run curves ``runs`` (``(n, T)`` by curve name) are given."""
+    est = times(curves, loss, gain)
     boot: dict[str, list[float]] = {k: [] for k in est}
     if runs:
         gen = np.random.default_rng(seed)
         for _ in range(N_BOOT):
-            c = {k: v[gen.integers(0, len(v), len(v))].mean(0) for k, v in runs.items()}
-            for k, v in _times(c, loss, gain).items():
+            c = {k: np.nanmean(v[gen.integers(0, len(v), len(v))], axis=0) for k, v in runs.items()}
+            for k, v in times(c, loss, gain).items():
                 boot[k].append(v)
-    how = {"initial": f"fixed 4: first step within {BAND:.0%} of the maximum before step {loss} "
-                      f"({SMOOTH}-step smoothing)",
-           "loss": f"first step after {loss} staying {HOLD} steps within {BAND:.0%} of the 3/4 gap of fixed 3",
-           "gain": f"first step after {gain} staying {HOLD} steps within {BAND:.0%} of the 3/4 gap of fixed 4"}
     out = {}
     for k, v in est.items():
-        b = np.asarray([x for x in boot[k] if np.isfinite(x)])
+        b = np.asarray([x for x in boot[k] if math.isfinite(x)])
         lo, hi = (float(np.percentile(b, 2.5)), float(np.percentile(b, 97.5))) if b.size >= 20 else (None, None)
-        out[k] = {"steps": v, "lo": lo, "hi": hi, "how": how[k]}
+        out[k] = {"steps": v, "lo": lo, "hi": hi, "boot_valid": int(b.size)}
     return out
+
+
+HOW = (f"settling time: {SMOOTH}-step smoothing, within {BAND:.0%} of the largest deviation in the first {PEAK} "
+       f"steps for {HOLD} steps (escort_agent/paper/loss_gain.py)")

@@ -25,13 +25,14 @@ from typing import Any, Callable, Optional
 import numpy as np
 
 from escort_sim.config import SimConfig
-from escort_sim.eval_hooks import RewardTrace, TeamEvent, TeamSchedule
+from escort_sim.eval_hooks import RewardTrace, StateTrace, TeamEvent, TeamSchedule
 from escort_sim.metrics import summarize
 
 from .models import MODELS, ModelSet
 
 BASELINES = ("none", "static", "interceptor")
-CACHE_FORMAT = 1
+CACHE_FORMAT = 2
+"""Bump when a result's layout changes: cached points of another format are rerun."""
 
 
 SHORT_KEYS = {"obstacles.fluctuation_std": "fluct", "obstacles.potential_range": "sigma",
@@ -51,7 +52,8 @@ class EvalPoint:
     events: tuple[TeamEvent, ...] = ()
     """Team changes at fixed steps (:class:`escort_sim.eval_hooks.TeamSchedule`)."""
     trace: bool = False
-    """Also record the mean per-step cordon reward of successful episodes."""
+    """Also record, per step of the successful episodes, the cordon term of the reward and the
+    formation's largest angular gap (:func:`escort_agent.paper.loss_gain.max_angular_gap`)."""
     kind: str = field(default="eval", init=False)
 
     @property
@@ -124,9 +126,13 @@ class EvalPoint:
         hooks: list = []
         if self.events:
             hooks.append(TeamSchedule(self.events))
-        trace = RewardTrace(self.episodes, cfg.episode.max_steps) if self.trace else None
-        if trace is not None:
-            hooks.append(trace)
+        trace = gap = None
+        if self.trace:
+            from .loss_gain import max_angular_gap
+
+            trace = RewardTrace(self.episodes, cfg.episode.max_steps)
+            gap = StateTrace(self.episodes, cfg.episode.max_steps, max_angular_gap)
+            hooks += [trace, gap]
         t0, c0 = time.perf_counter(), time.process_time()
         records = run_episodes(cfg, ctrl, self.episodes, self.seed, progress=False, hooks=hooks,
                                on_episodes=on_episodes)
@@ -135,25 +141,27 @@ class EvalPoint:
                "command": self.command(models),
                "episodes": [{"id": r.episode_id, "success": r.success, "outcome": r.outcome, "length": r.length,
                              "breach_time": round(r.breach_time, 4), "n_escorts": r.n_escorts} for r in records]}
-        if trace is not None:
-            out["cordon_trace"] = cordon_trace_summary(trace.trace, records, cfg)
+        if self.trace:
+            ok = [r.episode_id for r in records if r.success]
+            T = cfg.steps_to_goal
+            # a successful episode has no collision: reward - step - goal (last step) is exactly the
+            # cordon term -c * sum(1 - d/S)
+            cordon = trace.trace[ok, :T].astype(np.float64) - cfg.reward.step
+            cordon[:, T - 1] -= cfg.reward.goal
+            out["traces"] = {"cordon": trace_summary(cordon), "gap": trace_summary(gap.trace[ok, :T], digits=2)}
         return out
 
 
-def cordon_trace_summary(trace: np.ndarray, records, cfg: SimConfig) -> dict:
-    """Mean and standard error, per step, of the cordon term of the reward over successful
-    episodes (and each successful run's trace, ``runs``): ``reward - reward.step - reward.goal`` at the goal step (a successful episode has
-    no collision, so that is exactly ``-c * sum(1 - d/S)``)."""
-    ok = [r.episode_id for r in records if r.success]
-    T = cfg.steps_to_goal
-    if not ok:
+def trace_summary(x: np.ndarray, digits: int = 5) -> dict:
+    """Per-step mean and standard error over runs ``x (n, T)``, and the runs themselves."""
+    x = np.asarray(x, np.float64)
+    n = x.shape[0]
+    if n == 0:
         return {"n": 0, "mean": [], "sem": [], "runs": []}
-    x = trace[ok, :T].astype(np.float64) - cfg.reward.step
-    x[:, T - 1] -= cfg.reward.goal
-    mean = x.mean(0)
-    sem = x.std(0, ddof=1) / math.sqrt(len(ok)) if len(ok) > 1 else np.zeros(T)
-    return {"n": len(ok), "mean": [round(float(v), 6) for v in mean], "sem": [round(float(v), 6) for v in sem],
-            "runs": np.round(x, 5).tolist()}
+    mean = np.nanmean(x, 0)
+    sem = np.nanstd(x, 0, ddof=1) / math.sqrt(n) if n > 1 else np.zeros(x.shape[1])
+    return {"n": n, "mean": np.round(mean, digits + 1).tolist(), "sem": np.round(sem, digits + 1).tolist(),
+            "runs": np.round(x, digits).tolist()}
 
 
 def make_controller(name: str, models: ModelSet):
