@@ -37,7 +37,14 @@ def series_points(s: Settings) -> dict[str, list[EvalPoint]]:
         out[f"static {k}"] = [point("static", k, n, s) for n in s.densities]
     for k, name in DRL_TEAMS.items():
         out[f"DRL {k}"] = [point(name, k, n, s) for n in s.densities]
+    for k in DRL_TEAMS:
+        out[f"interceptor {k}"] = [point("interceptor", k, n, s) for n in s.densities]
     return out
+
+
+INTERCEPTOR_NOTE = ("`interceptor k` is the privileged controller the policies were distilled from (it reads the "
+                    "true positions and velocities; docs/model.md): a reference for what k escorts can do in this "
+                    "world, not a paper curve.")
 
 
 def curve(ctx: Context, pts: list[EvalPoint]) -> list[dict]:
@@ -108,7 +115,21 @@ class Density(Experiment):
             claim = f"breach time, static {k} minus DRL {k}, 50 obstacles"
             rows.append(row(claim, "> 0 (DRL better)", 0.0, "pct_pp", *breach_diff(a, b), kind="above")
                         if a and b else missing_row(claim, "> 0", missing_note(ctx, pa, pb)))
-        return {"rows": rows, "series": series, "densities": list(s.densities)}
+        notes = [INTERCEPTOR_NOTE]
+        ib, best_i = at(ctx, sp["interceptor 2"], 90)[0], None
+        for n in s.densities:
+            a, b = at(ctx, sp["interceptor 2"], n)[0], at(ctx, sp["interceptor 1"], n)[0]
+            if a and b:
+                d = rate_diff(a, b)
+                if best_i is None or d[0] > best_i[1][0]:
+                    best_i = (n, d)
+        if ib:
+            sr = rate(ib)
+            notes.append(f"Measured reference for the 2-escort rows: the privileged 2-escort interceptor succeeds "
+                         f"{100 * sr[0]:.0f}% ({100 * sr[1]:.0f}-{100 * sr[2]:.0f}%) at 90 obstacles"
+                         + (f"; its largest gain over 1 interceptor escort is {100 * best_i[1][0]:+.0f} pp at "
+                            f"{best_i[0]} obstacles" if best_i else "") + ".")
+        return {"rows": rows, "series": series, "densities": list(s.densities), "notes": notes}
 
     def plot(self, entry: dict, out_dir: Path) -> list[Path]:
         from .figures import density_figures
@@ -155,7 +176,7 @@ class PayloadSF(Experiment):
 
     def tasks(self, s: Settings) -> list:
         sp = series_points(s)
-        return sp["payload alone, social force (payload_sf)"] + sp["DRL 3"]
+        return sp["payload alone, social force (payload_sf)"] + sp["DRL 3"] + sp["static 5"]
 
     def analyse(self, s: Settings, ctx: Context) -> dict:
         sp = series_points(s)
@@ -166,5 +187,13 @@ class PayloadSF(Experiment):
             claim = f"payload social force minus 3 DRL escorts, {n} obstacles: success"
             rows.append(row(claim, "≈ 0 (nearly as good)", 0.0, "rate_pp", *rate_diff(a, b)) if a and b
                         else missing_row(claim, "≈ 0", missing_note(ctx, pa, pb)))
-        return {"rows": rows, "series": {"payload social force": curve(ctx, sp["payload alone, social force (payload_sf)"]),
+        for n in (30, 50, 90):
+            a, pa = at(ctx, sp["payload alone, social force (payload_sf)"], n)
+            b, pb = at(ctx, sp["static 5"], n)
+            claim = f"diagnostic: payload social force minus 5 static escorts, {n} obstacles: success"
+            rows.append(row(claim, "–", None, "rate_pp", *rate_diff(a, b)) if a and b
+                        else missing_row(claim, "–", missing_note(ctx, pa, pb)))
+        return {"rows": rows, "notes": [
+                    "The paper finds 3 DRL escorts comparable to 5 static ones (Fig. 3b); the diagnostic rows compare "
+                    "the payload's own social force with 5 static escorts, the paper's equal of its 3 DRL escorts."], "series": {"payload social force": curve(ctx, sp["payload alone, social force (payload_sf)"]),
                                          "DRL 3": curve(ctx, sp["DRL 3"])}}

@@ -127,6 +127,10 @@ class LossGain(Experiment):
         return {"rows": rows, "series": series, "successes": n_ok, "times": times,
                 "success_rates": {nm: rate(r)[0] for nm, r in zip(CURVES, res)},
                 "notes": [f"Times: {HOW}.",
+                          "Obstacles spawn at least 4.6 m from the payload, so the cordon term starts near 0 and "
+                          "falls as the crowd arrives; the paper's curve rises \"to the maximum reward\". The "
+                          "formation's largest angular gap, measured in the same runs, shows when the escorts are "
+                          "in place; the cordon-reward reading times the crowd as much as the escorts.",
                           "Successful runs per curve: " + ", ".join(f"{k} {v}" for k, v in n_ok.items()) + "."]}
 
     def plot(self, entry: dict, out_dir: Path) -> list[Path]:

@@ -77,7 +77,25 @@ class Fluctuation(Experiment):
             a, b = ctx.result(p1), ctx.result(p0)
             rows.append(row(f"diagnostic: {label}, success ratio", "–", None, "x", *rate_ratio(a, b))
                         if a and b else row(label, "–", None, "x", None, None, None, note=missing_note(ctx, p0, p1)))
-        return {"rows": rows, "series": series}
+        notes = [f"Unit: the paper's std σ_p is run as `obstacles.fluctuation_std` = σ_p·√0.2 s "
+                 f"({', '.join(f'{lv:g} -> {paper_to_ours(lv):.3f}' for lv in self.levels(s))}); docs/model.md, "
+                 f"\"Fluctuation unit\"."]
+        a, b = ctx.result(diag["3-escort interceptor (privileged)"][1]), ctx.result(diag["3-escort interceptor (privileged)"][0])
+        if a and b:
+            ri = rate_ratio(a, b)[0]
+            notes.append(f"Measured: the privileged interceptor, which reads the true obstacle velocities every step "
+                         f"and was never trained, keeps {ri:.2f} of its success under the same fluctuation"
+                         + (" -- less than the paper's 0.93 for its learned escorts, so the loss comes with our "
+                            "perturbed crowd itself (faster, less predictable obstacles) rather than from the "
+                            "learned policy alone." if ri < 0.93 else "."))
+        top_res = ctx.result(main[top])
+        if top_res and base:
+            o0, o1 = base["summary"]["outcomes"], top_res["summary"]["outcomes"]
+            n0, n1 = base["summary"]["episodes"], top_res["summary"]["episodes"]
+            notes.append(f"Outcomes at std 0 / {top}: escort-obstacle collisions {100 * o0['escort_obstacle'] / n0:.0f}% / "
+                         f"{100 * o1['escort_obstacle'] / n1:.0f}%, payload-obstacle {100 * o0['payload_obstacle'] / n0:.0f}% / "
+                         f"{100 * o1['payload_obstacle'] / n1:.0f}%.")
+        return {"rows": rows, "series": series, "notes": notes}
 
     def plot(self, entry: dict, out_dir: Path) -> list[Path]:
         from .figures import ratio_figure
@@ -102,9 +120,14 @@ class Transform(Experiment):
         return base, {f: point("drl3", 3, 50, s, **{"payload.transform": True, "payload.transform_freq": f})
                       for f in self.freqs(s)}
 
+    def _diag(self, s: Settings):
+        """The privileged interceptor (never trained on anything) without and with the 1 Hz transform."""
+        return (point("interceptor", 3, 50, s),
+                point("interceptor", 3, 50, s, **{"payload.transform": True, "payload.transform_freq": 1.0}))
+
     def tasks(self, s: Settings) -> list:
         base, pts = self._pts(s)
-        return [base] + list(pts.values())
+        return [base] + list(pts.values()) + list(self._diag(s))
 
     def analyse(self, s: Settings, ctx: Context) -> dict:
         base_p, pts = self._pts(s)
@@ -119,7 +142,25 @@ class Transform(Experiment):
         claim = "3 DRL escorts, 1 Hz: success ratio to no transform"
         rows = [row(claim, "> 0.5", 0.5, "x", *rate_ratio(res, base), kind="above") if res and base
                 else row(claim, "> 0.5", 0.5, "x", None, None, None, note=missing_note(ctx, pts[1.0]))]
-        return {"rows": rows, "series": series}
+        i0, i1 = (ctx.result(p) for p in self._diag(s))
+        rows.append(row("diagnostic: 3-escort interceptor (privileged), 1 Hz: success ratio", "–", None, "x",
+                        *rate_ratio(i1, i0)) if i0 and i1 else
+                    row("diagnostic: interceptor", "–", None, "x", None, None, None, note=missing_note(ctx, *self._diag(s))))
+        notes = []
+        if res and base:
+            o0, o1 = base["summary"]["outcomes"], res["summary"]["outcomes"]
+            n0, n1 = base["summary"]["episodes"], res["summary"]["episodes"]
+            pc = (lambda o, n, k: f"{100 * o[k] / n:.0f}%")
+            notes.append("Outcomes without / with the 1 Hz transform: "
+                         + ", ".join(f"{k.replace('_', '-')} {pc(o0, n0, k)} / {pc(o1, n1, k)}"
+                                     for k in ("escort_obstacle", "payload_obstacle", "payload_escort")) + ".")
+        if i0 and i1 and res and base:
+            ri, rp = rate_ratio(i1, i0)[0], rate_ratio(res, base)[0]
+            notes.append(f"Measured: the privileged interceptor, whose keep-out distances assume a 1.5 m payload and "
+                         f"which was never trained, keeps {ri:.2f} of its success at 1 Hz against the policy's {rp:.2f}"
+                         + (": the growing payload costs less with ground truth than through the learned LiDAR "
+                            "policy, which saw only a 1.5 m payload in training." if ri > rp else "."))
+        return {"rows": rows, "series": series, "notes": notes}
 
     def plot(self, entry: dict, out_dir: Path) -> list[Path]:
         from .figures import ratio_figure

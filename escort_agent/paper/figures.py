@@ -21,22 +21,25 @@ def _save(fig, path: Path) -> Path:
 
 
 def _style(label: str) -> dict:
+    """Team size k keeps its colour (static k dashed squares, DRL k solid circles)."""
+    k = label.split()[-1]
     if label.startswith("DRL"):
-        return {"marker": "o", "ls": "-"}
+        return {"marker": "o", "ls": "-", "color": f"C{int(k) - 1}"}
     if label.startswith("static"):
-        return {"marker": "s", "ls": "--", "alpha": 0.8}
-    return {"marker": "^", "ls": ":"}
+        return {"marker": "s", "ls": "--", "alpha": 0.8, "color": f"C{int(k) - 1}"}
+    colour = {"(none)": "k", "(payload_drl)": "C5", "(payload_sf)": "C7"}.get(k, "C9")
+    return {"marker": "^", "ls": ":", "color": colour}
 
 
 def _band(ax, xs, ci, **kw):
     ci = np.asarray(ci, np.float64)
     if ci.size:
-        ax.fill_between(xs, ci[:, 0], ci[:, 1], alpha=0.12, **kw)
+        ax.fill_between(xs, ci[:, 0], ci[:, 1], alpha=0.08, **kw)
 
 
 def density_figures(entry: dict, out_dir: Path) -> list[Path]:
     series = entry["series"]
-    groups = {"a": [k for k in series if not k.startswith("static")],
+    groups = {"a": [k for k in series if not k.startswith(("static", "interceptor"))],
               "b": [k for k in series if k.startswith(("static", "DRL"))]}
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.4), sharey=True)
     for ax, (tag, labels) in zip(axes, groups.items()):

@@ -85,11 +85,26 @@ def collides(snap: Snapshot, cfg: SimConfig, slot: int, xy: np.ndarray) -> np.nd
             | near(s["escort_pos"][others].astype(np.float64), 2 * er))
 
 
-def privileged_at(snap: Snapshot, cfg: SimConfig, slot: int, xy: np.ndarray) -> np.ndarray:
-    """``(G, F)`` privileged critic features of escort ``slot`` at ``xy`` (at rest) in ``snap``."""
+def privileged_at(snap: Snapshot, cfg: SimConfig, slot: int, xy: np.ndarray,
+                  max_count: int | None = None) -> np.ndarray:
+    """``(G, F)`` privileged critic features of escort ``slot`` at ``xy`` (at rest) in ``snap``.
+
+    ``max_count``: the escort slots the critic was trained with (its feature size depends on it,
+    :func:`escort_sim.privileged.feature_dim`); the snapshot's slots beyond it must be empty.
+    """
     from escort_sim.privileged import global_state
 
     G = xy.shape[0]
+    E = snap.state["active"].shape[0]
+    if max_count is not None and max_count != E:
+        if max_count < E and snap.state["active"][max_count:].any():
+            raise ValueError(f"the critic knows {max_count} escort slots but the scene has escorts in slots "
+                             f"{np.flatnonzero(snap.state['active']).tolist()}")
+        if max_count > E:
+            raise ValueError(f"the critic knows {max_count} escort slots, the scene only {E}")
+        snap = Snapshot(snap.episode_id, {k: (v[:max_count] if k in ("escort_pos", "escort_vel", "active") else v)
+                                          for k, v in snap.state.items()}, snap.payload_vel, snap.obs[:max_count])
+        cfg = cfg.replace(**{"escorts.max_count": max_count, "escorts.count": min(cfg.escorts.count, max_count)})
     state = {k: np.repeat(np.asarray(v)[None], G, axis=0) for k, v in snap.state.items()}
     state["escort_pos"][:, slot] = np.mod(xy, cfg.world.size).astype(np.float32)
     state["escort_vel"][:, slot] = 0.0
@@ -104,7 +119,10 @@ def value_map(critic, snaps: Sequence[Snapshot], cfg: SimConfig, slot: int, half
     last = snaps[-1]
     off, pts = grid_points(last.state["payload_pos"], half_size, n)
     obs = observe_at(snaps, cfg, slot, pts)
-    extra = privileged_at(last, cfg, slot, pts) if critic.extra_dim else None
+    extra = None
+    if critic.extra_dim:
+        trained = (critic.meta.get("sim") or {}).get("escorts", {}).get("max_count")
+        extra = privileged_at(last, cfg, slot, pts, max_count=trained)
     v = critic.value(obs, extra).astype(np.float64)
     v[collides(last, cfg, slot, pts)] = np.nan
     return {"offsets": off, "values": v.reshape(n, n)}

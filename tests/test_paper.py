@@ -1,0 +1,187 @@
+"""escort-paper: bad input before work, the per-point cache, missing policies, value maps from a
+tiny trained run, the statistics, and the --quick budget."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from escort_agent.paper import cli
+from escort_agent.paper.exp_robustness import paper_to_ours
+from escort_agent.paper.loss_gain import settle, times
+from escort_agent.paper.registry import EXPERIMENTS
+from escort_agent.paper.stats import BETTER, REPRODUCED, WORSE, diff_ci, ratio_ci, verdict
+
+REPO = Path(__file__).resolve().parents[1]
+MODELS = REPO / "models"
+
+
+def _run(argv, capsys):
+    rc = cli.main(argv)
+    err = capsys.readouterr().err
+    return rc, err
+
+
+@pytest.mark.parametrize("extra, match", [
+    (["--only", "density", "nonsense"], "unknown experiment 'nonsense'"),
+    (["--seed", "1000"], "--seed=1000 is invalid"),
+    (["--episodes", "0"], "--episodes=0 is invalid"),
+    (["--policy", "drl9=x.pt"], "unknown policy name 'drl9'"),
+    (["--dry-run"], "go with --train"),
+    (["--only", "sigma", "--policy", f"drl3={MODELS / 'escorts2_obs50.pt'}"], "trained for 2 escorts"),
+    (["--only", "sigma", "--policy", f"drl3={REPO / 'README.md'}"], "not a TorchScript policy"),
+])
+def test_bad_input_is_one_line_and_exit_2_before_any_work(tmp_path, capsys, extra, match):
+    out = tmp_path / "out"
+    rc, err = _run(["--out", str(out), "--quick", "--no-progress"] + extra, capsys)
+    assert rc == 2
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("escort-paper: error:") and match in lines[0], err
+    assert not (out / "points").exists()
+
+
+def test_unwritable_out_dir(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    rc, err = _run(["--out", str(blocker / "sub"), "--quick"], capsys)
+    assert rc == 2 and "not a writable directory" in err
+
+
+def test_points_are_cached_and_force_reruns(tmp_path, capsys):
+    argv = ["--out", str(tmp_path), "--quick", "--episodes", "2", "--only", "sigma", "--no-progress"]
+    rc, err = _run(argv, capsys)
+    assert rc == 0, err
+    files = sorted((tmp_path / "points").glob("*.json"))
+    assert len(files) == 4 and "4 points run, 0 cached" in err
+    res = json.loads((tmp_path / "results.json").read_text())
+    assert set(res) == {"meta", "sigma"} and res["meta"]["seed"] == 2
+    one = json.loads(files[0].read_text())
+    assert one["result"]["command"].startswith("escort-eval --controller ") and "--seed 2" in one["result"]["command"]
+    mtimes = [f.stat().st_mtime_ns for f in files]
+    rc, err = _run(argv, capsys)
+    assert rc == 0 and "0 points run, 4 cached" in err
+    assert [f.stat().st_mtime_ns for f in files] == mtimes
+    rc, err = _run(argv + ["--force"], capsys)
+    assert rc == 0 and "4 points run, 0 cached" in err
+    # a point is exactly what escort-eval gives for its command
+    from escort_sim import eval_cli
+
+    drl = json.loads(next((tmp_path / "points").glob("drl3_obs50_sigma0.3-*.json")).read_text())["result"]
+    args = drl["command"].split()[1:]
+    assert eval_cli.main(args + ["--json", "--no-progress"]) == 0
+    ev = json.loads(capsys.readouterr().out)
+    assert ev["success_rate"] == drl["summary"]["success_rate"]
+    assert ev["breach_time_mean"] == pytest.approx(drl["summary"]["breach_time_mean"])
+
+
+def test_missing_policies_are_reported_not_fatal(tmp_path, capsys):
+    empty = tmp_path / "models"
+    empty.mkdir()
+    rc, err = _run(["--out", str(tmp_path / "o"), "--quick", "--episodes", "1", "--only", "transform", "no_cordon",
+                    "--models", str(empty), "--no-progress"], capsys)
+    assert rc == 0, err
+    assert "skipped: policy 'drl3'" in err and "skipped: policy 'nocordon'" in err
+    res = json.loads((tmp_path / "o" / "results.json").read_text())
+    for name in ("transform", "no_cordon"):
+        claims = [r for r in res[name]["rows"] if not r["claim"].startswith("diagnostic")]
+        assert claims and all(r["verdict"] == "not run" and "missing" in r["note"] for r in claims), claims
+    # the privileged interceptor needs no policy: the transform diagnostic still ran
+    assert list((tmp_path / "o" / "points").glob("interceptor3_obs50_transform_tf1.0-*.json"))
+
+
+def test_train_dry_run_prints_the_commands(tmp_path, capsys):
+    empty = tmp_path / "models"
+    empty.mkdir()
+    rc, err = _run(["--out", str(tmp_path / "o"), "--only", "no_cordon", "--train", "--dry-run", "--models",
+                    str(empty)], capsys)
+    assert rc == 0
+    assert "escort-train --escorts 3 --obstacles 50" in err and "reward.cordon_coef=0" in err
+    assert f"--out {tmp_path / 'o' / 'train' / 'nocordon'}" in err
+
+
+def _tiny_policy(out: Path, *extra: str) -> Path:
+    from escort_agent import train
+
+    argv = ["--escorts", "3", "--obstacles", "5", "--total-steps", "300", "--out", str(out), "--no-progress",
+            "--set", "train.num_envs=2", "--set", "train.rollout_steps=16", "--set", "train.eval_episodes=1",
+            "--set", "train.eval_every=0", "--set", "train.teacher=", "--set", "train.bf16=false",
+            "--set", "train.threads=1", "--set", "episode.max_steps=60", *extra]
+    assert train.main(argv) == 0
+    return out / "policy.pt"
+
+
+@pytest.mark.slow
+def test_value_maps_from_tiny_trained_policies(tmp_path, capsys):
+    """Two tiny escort-train runs (one with a centralised critic) stand in for the shipped
+    standard and no-cordon policies; both maps come out with numbers."""
+    models = tmp_path / "models"
+    models.mkdir()
+    for name, extra in (("escorts3_obs50", ()), ("escorts3_obs50_nocordon", ("--set", "train.central_critic=true"))):
+        src = _tiny_policy(tmp_path / name, *extra)
+        shutil.copyfile(src, models / f"{name}.pt")
+        shutil.copyfile(src.with_name("policy.critic.pt"), models / f"{name}.critic.pt")
+    capsys.readouterr()
+    rc, err = _run(["--out", str(tmp_path / "o"), "--quick", "--only", "value_map", "--models", str(models),
+                    "--no-progress"], capsys)
+    assert rc == 0, err
+    res = json.loads((tmp_path / "o" / "results.json").read_text())["value_map"]
+    assert res["maps"]["nocordon"]["critic_extra_dim"] > 0 and res["maps"]["drl3"]["critic_extra_dim"] == 0
+    for name in ("drl3", "nocordon"):
+        v = np.array([[np.nan if x is None else x for x in r] for r in res["maps"][name]["values"]])
+        assert v.shape == (11, 11) and np.isfinite(v).sum() > 60
+    assert all(r["ours"] is not None for r in res["rows"]), res["rows"]
+    assert res["figures"] == ["value_map.png"] and (tmp_path / "o" / "figures" / "value_map.png").is_file()
+
+
+@pytest.mark.slow
+def test_quick_runs_every_experiment_within_3_minutes(tmp_path, capsys):
+    t0 = time.perf_counter()
+    rc, err = _run(["--out", str(tmp_path / "o"), "--quick", "--docs", "--docs-dir", str(tmp_path / "docs"),
+                    "--no-progress"], capsys)
+    wall = time.perf_counter() - t0
+    assert rc == 0, err
+    res = json.loads((tmp_path / "o" / "results.json").read_text())
+    assert list(res) == ["meta", *EXPERIMENTS]
+    md = (tmp_path / "docs" / "results.md").read_text()
+    for name in EXPERIMENTS:
+        assert f"(`{name}`)" in md
+    assert (tmp_path / "docs" / "img" / "paper_density_success.png").is_file()
+    assert wall < 180, f"--quick took {wall:.0f} s"
+
+
+def test_statistics():
+    d, lo, hi = diff_ci(56, 70, 48, 80)  # Newcombe (1998) example 1: 0.2000 (0.0524 to 0.3339)
+    assert (d, lo, hi) == pytest.approx((0.2, 0.0524, 0.3339), abs=1e-3)
+    r, lo, hi = ratio_ci(30, 100, 60, 100)
+    # Katz: se = sqrt(1/30 - 1/100 + 1/60 - 1/100) = 0.1732, 0.5 * exp(-+1.96 se)
+    assert (r, lo, hi) == pytest.approx((0.5, 0.3561, 0.7020), abs=1e-3)
+    assert verdict(0.24, 0.05, 0.15) == WORSE and verdict(0.24, 0.30, 0.40) == BETTER
+    assert verdict(0.24, 0.20, 0.30) == REPRODUCED
+    assert verdict(15, 3, 8, higher_is_better=False) == BETTER
+    assert verdict(0.5, 0.1, 0.3, claim="above") == WORSE and verdict(0.5, 0.4, 0.9, claim="above") == REPRODUCED
+
+
+def test_fluctuation_unit_conversion():
+    # equal velocity-kick variance per 0.2 s step: (2.0 m/s^2 * 0.2 s)^2 = sigma^2 * 0.2 s
+    assert paper_to_ours(2.0) == pytest.approx(2.0 * np.sqrt(0.2), abs=1e-6)
+    assert paper_to_ours(0.0) == 0.0
+
+
+def test_settling_times_on_synthetic_curves():
+    T, loss, gain = 400, 125, 250
+    t = np.arange(T, dtype=np.float64)
+    f3, f4 = np.full(T, 120.0), np.full(T, 90.0)
+    f4[:20] = np.linspace(170, 90, 20)  # the formation forms in 20 steps
+    sw = f4.copy()
+    sw[loss:gain] = 120 + 60 * np.exp(-(t[loss:gain] - loss) / 4.0)  # jump to 180, relax to 120
+    sw[gain:] = 90 + 50 * np.exp(-(t[gain:] - gain) / 4.0)
+    got = times({"fixed 3": f3, "fixed 4": f4, "4 -> 3 -> 4": sw}, loss, gain)
+    # exp(-t/4) falls to 20% at t = 6.4; smoothing blurs by up to 2 steps
+    assert 5 <= got["loss"] <= 9 and 5 <= got["gain"] <= 9
+    assert 14 <= got["initial"] <= 20
+    assert np.isnan(settle(np.ones(50), np.zeros(50), 10, 50))  # a lasting offset never settles
