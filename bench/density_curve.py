@@ -3,8 +3,12 @@
     .venv/bin/python bench/density_curve.py [--episodes 100] [--out docs/img/density.png]
 
 For obstacles in {10, 30, 50, 70, 90}: no escorts, static formations and the shipped policies
-(whichever exist in models/), 100 held-out episodes each (seed 1). Writes the PNG and a JSON
+(whichever exist in models/), 100 held-out episodes each (seed 2: never trained on, never used to
+pick a checkpoint). Writes the PNG and a JSON
 with every point next to it.
+
+The full set of the paper's experiments (with the payload-DRL baseline and CIs) is
+`escort-paper` (docs/results.md).
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ DENSITIES = (10, 30, 50, 70, 90)
 def curves(episodes: int, seed: int) -> dict[str, dict]:
     from escort_agent.policy import TorchPolicyController, load_policy
 
-    series: list[tuple[str, int, object]] = [("no escorts", 0, NoEscorts())]
+    series: list[tuple[str, int, object]] = [("payload alone, straight line (not the paper's payload DRL)", 0, NoEscorts())]
     series += [(f"static {k}", k, StaticFormation()) for k in (1, 2, 3, 5)]
     for k, f in ((1, "escorts1_obs30.pt"), (2, "escorts2_obs50.pt"), (3, "escorts3_obs50.pt")):
         if (ROOT / "models" / f).is_file():
@@ -68,7 +72,7 @@ def plot(data: dict, path: Path, episodes: int) -> None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=int, default=2)
     p.add_argument("--out", type=Path, default=ROOT / "docs" / "img" / "density.png")
     a = p.parse_args()
     data = curves(a.episodes, a.seed)

@@ -81,7 +81,7 @@ def make_metadata(cfg: SimConfig, arch: str, *, trained: bool, train_steps: int,
         "history": cfg.lidar.history,
         "obs_shape": [cfg.lidar.history, len(CHANNELS) * cfg.lidar.n_beams],
         "action": ACTION_DOC,
-        "max_speed": cfg.escorts.max_speed,
+        "max_speed": cfg.agent_max_speed,
         "config_hash": config_hash(cfg),
         "config": to_dict(cfg),
         "arch": arch,
@@ -119,8 +119,9 @@ def export_policy(model: ActorCriticBase, path: str | os.PathLike[str], *, cfg: 
     want = (cfg.lidar.history, 3 * cfg.lidar.n_beams)
     if tuple(model.obs_shape) != want:
         raise ValueError(f"model observation shape {tuple(model.obs_shape)} does not match the config's {want}")
-    if abs(model.max_speed - cfg.escorts.max_speed) > 1e-9:
-        raise ValueError(f"model max_speed {model.max_speed} != escorts.max_speed {cfg.escorts.max_speed}")
+    if abs(model.max_speed - cfg.agent_max_speed) > 1e-9:
+        raise ValueError(f"model max_speed {model.max_speed} != the agents' speed cap {cfg.agent_max_speed} "
+                         f"(escorts.max_speed, or payload.speed with payload.control='policy')")
     meta = make_metadata(cfg, arch, trained=trained, train_steps=train_steps,
                          model_kwargs=getattr(model, "kwargs", None), extra=extra)
     scripted = _script(model)

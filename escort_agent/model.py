@@ -393,12 +393,13 @@ def build_model(arch: str = "compact", cfg: Any = None, **kw: Any) -> ActorCriti
     """``build_model("compact"|"paper", cfg=SimConfig(), **overrides)``.
 
     With ``cfg`` the observation size and speed come from it (``lidar.n_beams``, ``lidar.history``,
-    ``escorts.max_speed``) unless given in ``kw``.
+    ``SimConfig.agent_max_speed``: ``escorts.max_speed``, or ``payload.speed`` when the payload is the
+    agent) unless given in ``kw``.
     """
     if cfg is not None:
         kw.setdefault("n_beams", cfg.lidar.n_beams)
         kw.setdefault("history", cfg.lidar.history)
-        kw.setdefault("max_speed", cfg.escorts.max_speed)
+        kw.setdefault("max_speed", cfg.agent_max_speed)
     if arch == "compact":
         return CompactActorCritic(**kw)
     if arch == "paper":

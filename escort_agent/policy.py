@@ -3,7 +3,8 @@
 ``load_policy(path, cfg)`` raises :class:`PolicyError` with a message that names the file and
 the problem: missing, not a TorchScript archive (corrupt), no ``escort_policy.json`` metadata,
 metadata incompatible with the observation/action contract of ``cfg`` (``lidar.n_beams``,
-``lidar.max_range``, ``lidar.history``, the channel order, ``escorts.max_speed``), or a module
+``lidar.max_range``, ``lidar.history``, the channel order, the agent -- escort or payload,
+``payload.control`` -- and its speed cap ``SimConfig.agent_max_speed``), or a module
 that does not map a probe input to the documented output shape. A differing ``config_hash``
 (other physics, e.g. a different obstacle count) is *not* an error: it is reported in
 ``LoadedPolicy.warnings`` with the differing keys. CLIs turn PolicyError into exit code 2.
@@ -107,7 +108,14 @@ def _compare(path: str, meta: dict[str, Any], cfg: Union[SimConfig, LidarConfig,
                                           ("lidar.max_range", meta["max_range"], lidar.max_range),
                                           ("lidar.history", meta["history"], lidar.history)]
     if isinstance(cfg, SimConfig):
-        checks.append(("escorts.max_speed", meta["max_speed"], cfg.escorts.max_speed))
+        theirs = ((meta.get("config") or {}).get("payload") or {}).get("control", "line")
+        if theirs != cfg.payload.control:
+            what = {"policy": "the payload's own policy (payload.control='policy'; escort-eval --controller "
+                              "payload:PATH)", "line": "an escort policy"}
+            raise PolicyError(f"policy {path} is {what.get(theirs, repr(theirs))}, but the configuration runs "
+                              f"{what.get(cfg.payload.control, repr(cfg.payload.control))}")
+        key = "payload.speed" if cfg.payload.control == "policy" else "escorts.max_speed"
+        checks.append((key, meta["max_speed"], cfg.agent_max_speed))
     bad = []
     for key, theirs, ours in checks:
         same = (math.isclose(float(theirs), float(ours), rel_tol=1e-9, abs_tol=1e-12)

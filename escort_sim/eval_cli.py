@@ -10,6 +10,7 @@ Examples::
     escort-eval --controller static --escorts 3 --obstacles 50 --episodes 100 --seed 1 --json
     escort-eval --controller none --obstacles 30 --episodes 200
     escort-eval --controller models/escorts3_obs50.pt --escorts 3 --set obstacles.fluctuation_std=2.0
+    escort-eval --controller payload:models/payload_drl.pt --obstacles 30
 
 Bad arguments, unknown ``--set`` keys or an unusable policy file exit with code 2.
 """
@@ -30,6 +31,9 @@ from .metrics import summarize, summary_table
 EXIT_BAD_INPUT = 2
 
 BASELINES = ("static", "none", "interceptor")
+PAYLOAD_PREFIX = "payload:"
+"""``--controller payload:PATH``: the payload drives itself with the policy PATH
+(``payload.control = "policy"``, no escorts; docs/model.md)."""
 
 
 class ControllerError(Exception):
@@ -44,8 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="escort-eval", description=__doc__.split("\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--controller", required=True,
-                   help="'static', 'none', 'interceptor' (privileged expert), or the path of an exported "
-                        "TorchScript policy (.pt)")
+                   help="'static', 'none', 'interceptor' (privileged expert), the path of an exported "
+                        "TorchScript escort policy (.pt), or payload:PATH for a payload policy (the payload "
+                        "drives itself, no escorts)")
     p.add_argument("--escorts", type=int, default=None,
                    help=f"team size (default: escorts.count = {SimConfig().escorts.count}; 0 for 'none')")
     p.add_argument("--obstacles", type=int, default=None,
@@ -70,11 +75,13 @@ def build_parser() -> argparse.ArgumentParser:
 def resolve_config(args: argparse.Namespace) -> SimConfig:
     cfg = load_yaml(args.config) if args.config else SimConfig()
     flags: dict[str, object] = {}
-    if args.controller == "none":
+    if args.controller == "none" or args.controller.startswith(PAYLOAD_PREFIX):
         if args.escorts not in (None, 0):
-            raise ConfigError("--controller none runs the payload alone: --escorts must be 0 or omitted")
+            raise ConfigError(f"--controller {args.controller} runs the payload alone: --escorts must be 0 or omitted")
         flags["escorts.count"] = 0
         flags["escorts.count_min"] = 0
+        if args.controller.startswith(PAYLOAD_PREFIX):
+            flags["payload.control"] = "policy"
     elif args.escorts is not None:
         flags["escorts.count"] = args.escorts
         if args.escorts > cfg.escorts.max_count:
@@ -100,6 +107,10 @@ def make_controller(name: str, cfg: SimConfig, args: argparse.Namespace,
         raise ControllerError(f"--controller {name!r} is not a baseline ({', '.join(BASELINES)}); "
                               f"policy files are evaluated by the escort-eval command "
                               f"(escort_agent.eval_cli)")
+    if name.startswith(PAYLOAD_PREFIX):
+        name = name[len(PAYLOAD_PREFIX):]
+        if not name:
+            raise ControllerError("--controller payload:PATH needs the path of a payload policy")
     return load_policy(name, cfg, args)
 
 
@@ -114,7 +125,8 @@ def main(argv: list[str] | None = None, *, load_policy: PolicyLoader | None = No
         if not 0 <= args.seed < 2**63:
             raise ConfigError(f"--seed={args.seed} is invalid: expected an integer in [0, 2**63)")
         cfg = resolve_config(args)
-        if args.controller not in BASELINES and cfg.escorts.count == 0:
+        if args.controller not in BASELINES and not args.controller.startswith(PAYLOAD_PREFIX) \
+                and cfg.escorts.count == 0:
             raise ConfigError("a policy needs at least one escort: --escorts must be >= 1")
         controller, desc = make_controller(args.controller, cfg, args, load_policy)
     except (ConfigError, ControllerError, ValueError) as exc:

@@ -69,7 +69,7 @@ def test_points_are_cached_and_force_reruns(tmp_path, capsys):
     rc, err = _run(argv + ["--force"], capsys)
     assert rc == 0 and "4 points run, 0 cached" in err
     # a point is exactly what escort-eval gives for its command
-    from escort_sim import eval_cli
+    from escort_agent import eval_cli
 
     drl = json.loads(next((tmp_path / "points").glob("drl3_obs50_sigma0.3-*.json")).read_text())["result"]
     args = drl["command"].split()[1:]
