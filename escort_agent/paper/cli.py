@@ -118,6 +118,13 @@ def _machine() -> str:
     return f"{platform.machine()} {os.cpu_count()} cores, load average (1/5/15 min) at the end {load}"
 
 
+def _rel(path: Path) -> str:
+    try:
+        return str(Path(path).resolve().relative_to(REPO))
+    except ValueError:
+        return str(path)
+
+
 def _commit() -> str:
     try:
         return subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,
@@ -162,8 +169,12 @@ def main(argv: list[str] | None = None) -> int:
         entry["figures"] = [p.name for p in EXPERIMENTS[name].plot(entry, fig_dir)]
     meta = {"command": "escort-paper " + shlex.join(argv if argv is not None else sys.argv[1:]),
             "quick": s.quick, "episodes": s.episodes, "long_episodes": s.long_episodes, "seed": s.seed,
-            "policies": {n: str(models.path(n)) for n in MODELS}, "date": time.strftime("%Y-%m-%d %H:%M"),
+            "policies": {n: _rel(models.path(n)) for n in MODELS}, "date": time.strftime("%Y-%m-%d %H:%M"),
+            "present": {n: models.present(n) for n in MODELS},
+            "critics": {n: models.critic_path(n).is_file() for n in MODELS},
             "commit": _commit(), "counts": counts, "run_wall_s": counts["run_wall_s"],
+            "points_wall_s": round(sum((r or {}).get("wall_s", 0.0) for r in results.values()), 1),
+            "points_cpu_s": round(sum((r or {}).get("cpu_s", 0.0) for r in results.values()), 1),
             "total_wall_s": round(time.perf_counter() - t0, 1), "machine": _machine()}
     merged = runner.write_results(out / "results.json", entries, meta, EXPERIMENTS)
     if args.docs:

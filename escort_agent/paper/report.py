@@ -41,9 +41,12 @@ def render(results: dict, img_rel: str = "img") -> str:
             f"- policies: {', '.join(f'`{k}` = `{v}`' for k, v in meta.get('policies', {}).items())};",
             f"- run: {meta.get('date', '?')}, commit `{meta.get('commit', '?')}`, {meta.get('run_wall_s', '?')} s "
             f"for the points run now ({meta.get('counts', {}).get('ran', '?')} run, "
-            f"{meta.get('counts', {}).get('cached', '?')} from the cache); machine: {meta.get('machine', '?')}.", ""]
+            f"{meta.get('counts', {}).get('cached', '?')} from the cache); all points as stored: "
+            f"{meta.get('points_wall_s', '?')} s wall, {meta.get('points_cpu_s', '?')} s CPU (one thread); "
+            f"machine: {meta.get('machine', '?')}.", ""]
     out += [LEGEND, "",
             "Verdicts over all rows: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())) + ".", ""]
+    out += training_section(meta)
     for name in names:
         e = results[name]
         out += [f"## {e.get('title', name)} (`{name}`)", "", f"*Paper:* {e.get('paper', '')}", "",
@@ -55,6 +58,20 @@ def render(results: dict, img_rel: str = "img") -> str:
         for fig in e.get("figures", []):
             out += [f"![{name}]({img_rel}/paper_{Path(fig).name})", ""]
     return "\n".join(out).rstrip() + "\n"
+
+
+def training_section(meta: dict) -> list[str]:
+    from .models import MODELS
+
+    lines = ["## Policies", "", "| name | file | present | critic | what | made by |", "|---|---|---|---|---|---|"]
+    for name, m in MODELS.items():
+        made = (f"`escort-paper --train` = `escort-train {' '.join(m.train_args)} --out DIR/train/{name}`"
+                if m.train_args else "shipped by the training work (models/README.md)")
+        lines.append(f"| `{name}` | `{meta.get('policies', {}).get(name, m.file)}` | "
+                     f"{'yes' if meta.get('present', {}).get(name) else '**missing**'} | "
+                     f"{'yes' if meta.get('critics', {}).get(name) else 'no'} | {m.what} | {made} |")
+    return lines + ["", "A missing policy's rows read **not run**; rerun the same command once it ships (cached "
+                        "points are kept; points of a changed policy file rerun).", ""]
 
 
 def write(results: dict, path: Path, img_rel: str = "img") -> Path:
