@@ -25,9 +25,10 @@ EXPECTED_SCRIPTS = {
     "escort-record": "escort_sim.ros.record_node:main",
     "escort-agent": "escort_agent.ros.agent_node:main",
     "escort-train": "escort_agent.train:main",
+    "escort-paper": "escort_agent.paper.cli:main",
 }
-EXPECTED_PACKAGES = ["escort_sim", "escort_sim.ros", "escort_agent", "escort_agent.ros", "escort_msgs_py",
-                     "escort_rl"]
+EXPECTED_PACKAGES = ["escort_sim", "escort_sim.ros", "escort_agent", "escort_agent.ros", "escort_agent.paper",
+                     "escort_msgs_py", "escort_rl"]
 ENTRY_POINT_RE = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*$")
 
 

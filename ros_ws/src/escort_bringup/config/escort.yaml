@@ -20,6 +20,9 @@
       transform: false
       transform_freq: 0.5
       transform_max_radius: 2.5
+      control: "line"
+      goal_tolerance: 1.0
+      beacon_radius: 0.5
     obstacles:
       count: 50
       radius: 0.5
@@ -54,6 +57,7 @@
       collision: -1.0
       cordon_coef: 0.05
       cordon_radius: 5.0
+      progress: 1.0
     episode:
       max_steps: 500
 
