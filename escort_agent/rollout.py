@@ -92,7 +92,7 @@ class Collector:
         self.prepare = prepare
         self.features = features
         self.obs_np = env.reset()
-        B, E = env.num_envs, env.max_escorts
+        B, E = env.num_envs, env.num_agents  # escort slots, or 1 when the payload is the agent
         self.B, self.E, self.N = B, E, B * E
         self.obs_shape = tuple(env.obs_shape)
         self.timing = {"env_s": 0.0, "policy_s": 0.0}

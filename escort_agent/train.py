@@ -37,7 +37,8 @@ EXIT_BAD_INPUT = 2
 
 
 def team_overrides(spec: str) -> dict[str, object]:
-    """``"3"`` -> a fixed team of 3; ``"1-6"`` -> a random team size per episode with churn."""
+    """``"3"`` -> a fixed team of 3; ``"1-6"`` -> a random team size per episode with churn;
+    ``"0"`` -> no escorts (with ``payload.control=policy``: the payload is the agent)."""
     try:
         if "-" in spec:
             lo, hi = (int(x) for x in spec.split("-", 1))
@@ -46,9 +47,9 @@ def team_overrides(spec: str) -> dict[str, object]:
             return {"escorts.count": hi, "escorts.count_min": lo, "escorts.max_count": hi,
                     "escorts.churn_prob": 0.005}
         k = int(spec)
-        if k < 1:
+        if k < 0:
             raise ValueError
-        return {"escorts.count": k, "escorts.count_min": 0, "escorts.max_count": k}
+        return {"escorts.count": k, "escorts.count_min": 0, "escorts.max_count": max(k, 1)}
     except ValueError:
         raise ConfigError(f"--escorts {spec!r} is invalid: expected K (e.g. 3) or a range LO-HI (e.g. 1-6)") from None
 
@@ -89,6 +90,11 @@ def resolve(args: argparse.Namespace) -> tuple[SimConfig, TrainConfig]:
     if args.init is not None:
         tflags["init"] = args.init
     train = with_overrides(TrainConfig(), tflags)
+    if sim.payload.control == "policy" and (train.teacher or train.central_critic):
+        raise ConfigError("payload.control=policy trains the payload from scratch: set train.teacher= "
+                          "(no privileged teacher) and leave train.central_critic false")
+    if sim.escorts.count == 0 and sim.payload.control != "policy":
+        raise ConfigError("--escorts 0 trains nothing unless the payload is the agent (--set payload.control=policy)")
     return sim, train
 
 

@@ -25,8 +25,6 @@ class ConfigError(ValueError):
 
 PAYLOAD_CONTROLS = ("line", "policy")
 """Values of ``payload.control``."""
-PAYLOAD_POLICY_IMPLEMENTED = False
-"""The step kernels do not run ``payload.control = "policy"`` yet: it is refused, not ignored."""
 
 
 @dataclass(frozen=True)
@@ -189,8 +187,6 @@ def validate(cfg: SimConfig) -> None:
     _check(p.transform_max_radius >= p.radius, "payload.transform_max_radius", p.transform_max_radius,
            ">= payload.radius")
     _check(p.control in PAYLOAD_CONTROLS, "payload.control", p.control, f"one of {PAYLOAD_CONTROLS}")
-    _check(p.control != "policy" or PAYLOAD_POLICY_IMPLEMENTED, "payload.control", p.control,
-           "'line' (the payload-controlled mode is designed, docs/model.md, but not in the kernels yet)")
     if p.control == "policy":
         _check(e.count == 0 and e.count_min == 0, "escorts.count", e.count,
                "0 with payload.control='policy' (the payload is the only agent)")

@@ -50,7 +50,18 @@ class EscortEnv:
         self.max_escorts, self.num_obstacles, self.obs_shape = E, N, (H, 3 * R)
         self.state: EnvState = new_state(B, E, N, H, R)
         """The simulation state (the kernels' own arrays: copy what you keep)."""
-        self.obs, self.scans, self.active = self.state.obs, self.state.scans, self.state.active
+        self.payload_agent = cfg.payload.control == "policy"
+        """The payload drives itself and is the env's one agent (docs/model.md)."""
+        self.num_agents = 1 if self.payload_agent else E
+        """Agents per env, the second axis of ``obs``, ``active`` and the actions: the escort
+        slots, or 1 (the payload) with ``payload.control = "policy"``."""
+        if self.payload_agent:
+            S = self.state
+            self.obs, self.scans = S.payload_obs[:, None], S.payload_scans[:, None]
+            self.active = np.ones((B, 1), np.bool_)
+            self._escort_actions = np.zeros((B, E, 2), np.float32)
+        else:
+            self.obs, self.scans, self.active = self.state.obs, self.state.scans, self.state.active
         self.episode_ids = np.arange(B, dtype=np.int64)
         self.idle = np.zeros(B, np.bool_)
         team = np.zeros((B, E), np.bool_)
@@ -111,16 +122,18 @@ class EscortEnv:
     def step(self, actions: np.ndarray):
         """Advance every non-idle env one control period.
 
-        actions: (B, E, 2) world-frame velocities in m/s (norm clipped to escorts.max_speed;
-        non-finite entries become 0 and are counted in ``rejected_actions``).
+        actions: (B, A, 2) world-frame velocities in m/s of the ``A = num_agents`` agents (norm
+        clipped to escorts.max_speed, or payload.speed for the payload agent; non-finite entries
+        become 0 and are counted in ``rejected_actions``).
         Returns (obs, reward, terminated, truncated, info) — see docs/architecture.md.
         """
         if self._needs_reset:
             raise RuntimeError("call reset() before step()")
         a = np.asarray(actions)
-        expect = (self.num_envs, self.max_escorts, 2)
+        expect = (self.num_envs, self.num_agents, 2)
         if a.shape != expect:
-            raise ValueError(f"actions must have shape (B, E, 2) = {expect}, got {a.shape}")
+            raise ValueError(f"actions must have shape (B, {'1' if self.payload_agent else 'E'}, 2) = {expect}, "
+                             f"got {a.shape}")
         a = np.ascontiguousarray(a, dtype=np.float32)
         bad = ~np.isfinite(a).all(axis=-1)
         if bad.any():
@@ -129,6 +142,9 @@ class EscortEnv:
             a = a.copy()
             a[~np.isfinite(a)] = 0.0
             a[bad] = 0.0
+        if self.payload_agent:  # the command goes into the state; escort slots are empty
+            self.state.payload_vel[:] = a[:, 0]
+            a = self._escort_actions
         prev_ids = self.episode_ids.copy()
         # one env, or one numba thread: the serial twin (no parallel launch; bit-identical)
         kernel = kernels.step_kernel_serial if self.num_envs == 1 or nb.get_num_threads() == 1 else kernels.step_kernel
@@ -148,12 +164,17 @@ class EscortEnv:
             "done": out.done, "final_obs": out.final_obs, "final_active": out.final_active,
             "left": out.left, "episodes": episodes, "episode_ids": prev_ids,
         }
+        if self.payload_agent:
+            info.update(final_obs=out.final_payload_obs[:, None], final_active=self.active,
+                        left=np.zeros((self.num_envs, 1), np.bool_))
         return self.obs, out.reward, out.terminated, out.truncated, info
 
     # ------------------------------------------------------------------ team changes
     def add_escort(self, env_index: int, slot: int) -> bool:
         """Spawn escort ``slot`` mid-episode (2.5-3.5 m from the payload, overlap-free).
         Returns False if the slot is already active."""
+        if self.payload_agent:
+            raise RuntimeError("payload.control='policy': the payload is the only agent, escorts cannot join")
         b, k = self._check_env(env_index), self._check_slot(slot)
         if self.active[b, k]:
             return False
@@ -173,7 +194,10 @@ class EscortEnv:
     # ------------------------------------------------------------------ helpers
     @property
     def payload_vel(self) -> np.ndarray:
-        """(B, 2) payload velocity (constant along its line until it arrives)."""
+        """(B, 2) payload velocity (constant along its line until it arrives; the last period's
+        when it drives itself)."""
+        if self.payload_agent:
+            return self.state.payload_vel.copy()
         moving = (self.state.step < self.cfg.steps_to_goal)[:, None]
         return np.where(moving, self.state.payload_dir * np.float32(self.cfg.payload.speed), 0.0).astype(np.float32)
 

@@ -11,7 +11,9 @@ its own scheduling argument so and the two collide (a confusing typing error).
 
 Per control period (:func:`step_one`), for each running env:
   1. physics (:func:`escort_sim.physics.physics_period`): actions, sub-steps, collisions;
-  2. goal / time-limit checks, the team reward, cordon breach accounting;
+  2. goal / time-limit checks, the team reward, cordon breach accounting (with
+     ``payload.control = "policy"``: the goal is reached within ``payload.goal_tolerance`` and
+     the reward is the payload agent's progress term, docs/model.md);
   3. LiDAR scans and observation history of active escorts (:mod:`escort_sim.sensing`),
      then optional team churn (training);
   4. with auto-reset, a finished env records its episode and starts its next one in place
@@ -28,7 +30,7 @@ import numpy as np
 
 from .config import SimConfig
 from .metrics import Outcome
-from .physics import cordon_penalty, new_physics_scratch, physics_period
+from .physics import cordon_penalty, goal_distance_now, new_physics_scratch, physics_period
 from .rng import uniform
 from .sensing import sense_env, sense_one
 from .social_force import grid_dims
@@ -81,6 +83,10 @@ class KernelParams(NamedTuple):
     cordon_radius: float
     max_steps: int
     n_cells: int
+    payload_policy: bool
+    goal_tolerance: float
+    beacon_radius: float
+    r_progress: float
 
 
 def params_from_config(cfg: SimConfig) -> KernelParams:
@@ -102,6 +108,8 @@ def params_from_config(cfg: SimConfig) -> KernelParams:
         r_step=float(r.step), r_goal=float(r.goal), r_collision=float(r.collision),
         cordon_coef=float(r.cordon_coef), cordon_radius=float(r.cordon_radius),
         max_steps=int(cfg.episode.max_steps), n_cells=int(grid_dims(float(w.size), float(o.cutoff))),
+        payload_policy=p.control == "policy", goal_tolerance=float(p.goal_tolerance),
+        beacon_radius=float(p.beacon_radius), r_progress=float(r.progress),
     )
 
 
@@ -157,17 +165,23 @@ def step_one(b, actions, S, P, run, out):
         out.left[b, k] = False
     if run.idle[b]:
         return
+    d_before = goal_distance_now(b, S, P) if P.payload_policy else 0.0
     code = physics_period(b, actions, S, P, new_physics_scratch(E, N, P))
     S.step[b] += 1
-    r = P.r_step
     pen, inside = cordon_penalty(b, S, P)
-    r -= P.cordon_coef * pen
     if inside:
         S.breach_steps[b] += 1
+    if P.payload_policy:  # the payload agent: progress toward the goal, no step or cordon term
+        d_after = goal_distance_now(b, S, P)
+        r = P.r_progress * (d_before - d_after) / P.goal_distance
+        reached = d_after < P.goal_tolerance
+    else:
+        r = P.r_step - P.cordon_coef * pen
+        reached = S.step[b] >= P.steps_to_goal
     if code != Outcome.RUNNING:
         r += P.r_collision
         out.terminated[b] = True
-    elif S.step[b] >= P.steps_to_goal:
+    elif reached:
         code = Outcome.GOAL
         r += P.r_goal
         out.terminated[b] = True
@@ -189,6 +203,8 @@ def step_one(b, actions, S, P, run, out):
         if S.active[b, k]:
             n_active += 1
     out.final_obs[b] = S.obs[b]
+    if P.payload_policy:
+        out.final_payload_obs[b] = S.payload_obs[b]
     out.ep_outcome[b] = code
     out.ep_length[b] = S.step[b]
     out.ep_breach[b] = S.breach_steps[b]  # steps with a breach; the shell turns it into a percentage

@@ -1,10 +1,12 @@
 """One control period of motion for one env, collisions and the cordon term (numba, serial).
 
-Per period: escort velocities = actions (norm clipped), payload velocity = speed * direction;
-then ``substeps`` sub-steps of length h: social-force acceleration of the obstacles
-(+ white-noise fluctuation, Euler-Maruyama), speed cap, positions advance, the payload's
-position is exact in time and its radius follows the optional transform; collisions are
-checked after every sub-step and the first one ends the period.
+Per period: escort velocities = actions (norm clipped), payload velocity = speed * direction
+(or, with ``payload.control = "policy"``, its own command ``S.payload_vel``, norm clipped to
+``payload.speed``); then ``substeps`` sub-steps of length h: social-force acceleration of the
+obstacles (+ white-noise fluctuation, Euler-Maruyama), speed cap, positions advance, the
+payload's position is exact in time on its line (or integrated, ``x += h v``, when it drives
+itself) and its radius follows the optional transform; collisions are checked after every
+sub-step and the first one ends the period.
 """
 
 from __future__ import annotations
@@ -101,8 +103,13 @@ def physics_period(b, actions, S, P, scratch):
         else:
             escort_vel[b, k, 0] = 0.0
             escort_vel[b, k, 1] = 0.0
-    pvx = P.payload_speed * payload_dir[b, 0]
-    pvy = P.payload_speed * payload_dir[b, 1]
+    if P.payload_policy:
+        pvx, pvy = clip_speed(np.float64(S.payload_vel[b, 0]), np.float64(S.payload_vel[b, 1]), P.payload_speed)
+        S.payload_vel[b, 0] = pvx
+        S.payload_vel[b, 1] = pvy
+    else:
+        pvx = P.payload_speed * payload_dir[b, 0]
+        pvy = P.payload_speed * payload_dir[b, 1]
     # repulsion sources: escorts (+ payload when it exerts a social force)
     for k in range(E):
         src_valid[k] = active[b, k]
@@ -136,16 +143,25 @@ def physics_period(b, actions, S, P, scratch):
             if active[b, k]:
                 escort_pos[b, k, 0] = wrap_coord(escort_pos[b, k, 0] + h * escort_vel[b, k, 0], P.world)
                 escort_pos[b, k, 1] = wrap_coord(escort_pos[b, k, 1] + h * escort_vel[b, k, 1], P.world)
-        # the payload's position is exact in time (no drift): start + speed * t * dir
         t = (S.step[b] * P.substeps + s + 1) * h
-        dist = min(P.payload_speed * t, P.goal_distance)
-        payload_pos[b, 0] = wrap_coord(S.payload_start[b, 0] + dist * payload_dir[b, 0], P.world)
-        payload_pos[b, 1] = wrap_coord(S.payload_start[b, 1] + dist * payload_dir[b, 1], P.world)
+        if P.payload_policy:
+            payload_pos[b, 0] = wrap_coord(payload_pos[b, 0] + h * pvx, P.world)
+            payload_pos[b, 1] = wrap_coord(payload_pos[b, 1] + h * pvy, P.world)
+        else:  # the payload's position is exact in time (no drift): start + speed * t * dir
+            dist = min(P.payload_speed * t, P.goal_distance)
+            payload_pos[b, 0] = wrap_coord(S.payload_start[b, 0] + dist * payload_dir[b, 0], P.world)
+            payload_pos[b, 1] = wrap_coord(S.payload_start[b, 1] + dist * payload_dir[b, 1], P.world)
         S.payload_radius[b] = payload_radius_at(t, P)
         c = collision(b, S, P, S.payload_radius[b])
         if c != Outcome.RUNNING:
             return c
     return Outcome.RUNNING
+
+
+@nb.njit(cache=True)
+def goal_distance_now(b, S, P):
+    """Distance from the payload centre to the goal (nearest image)."""
+    return math.sqrt(dist2(S.payload_pos[b, 0], S.payload_pos[b, 1], S.goal[b, 0], S.goal[b, 1], P.world))
 
 
 @nb.njit(cache=True)

@@ -163,6 +163,9 @@ def reset_one(b, team, seed, episode_id, S, P):
                 spawn_escort(b, k, S, P)
     for k in range(E):
         S.fresh[b, k] = S.active[b, k]
+    S.payload_vel[b, 0] = 0.0
+    S.payload_vel[b, 1] = 0.0
+    S.payload_fresh[b] = True
     S.step[b] = 0
     S.breach_steps[b] = 0
     S.outcome[b] = Outcome.RUNNING

@@ -68,6 +68,16 @@ class EnvState(NamedTuple):
     """(B, E, 3, R) last LiDAR ranges in metres (+inf = no return); +inf for inactive slots."""
     fresh: np.ndarray
     """(B, E) bool: slot joined since its last scan (its whole history is filled from it)."""
+    payload_vel: np.ndarray
+    """(B, 2) with ``payload.control = "policy"``: the payload's commanded velocity (written by
+    ``EscortEnv.step``), norm clipped to ``payload.speed`` by the kernel = the velocity of the
+    last period; 0 at a reset. Unused (0) when the payload drives its straight line."""
+    payload_obs: np.ndarray
+    """(B, H, C) the payload's own observation history (``payload.control = "policy"``)."""
+    payload_scans: np.ndarray
+    """(B, 3, R) its last ranges: escorts / goal beacon / obstacles (+inf where unused)."""
+    payload_fresh: np.ndarray
+    """(B,) bool: its history is filled from the next scan (episode start)."""
 
 
 class StepOutputs(NamedTuple):
@@ -98,6 +108,8 @@ class StepOutputs(NamedTuple):
     """(B,) float32 its team return."""
     ep_escorts: np.ndarray
     """(B,) int32 escorts active at its end."""
+    final_payload_obs: np.ndarray
+    """(B, H, C) float32 the payload's last observation of envs that finished (payload agent)."""
 
 
 class Schedule(NamedTuple):
@@ -132,7 +144,9 @@ def new_state(B: int, E: int, N: int, H: int, R: int) -> EnvState:
         step=np.zeros(B, np.int32), breach_steps=np.zeros(B, np.int32), outcome=np.zeros(B, np.int8),
         episode_return=np.zeros(B, f32), rng=np.zeros(B, np.uint64),
         obs=np.zeros((B, E, H, 3 * R), f32), scans=np.full((B, E, 3, R), np.inf, f32),
-        fresh=np.zeros((B, E), np.bool_),
+        fresh=np.zeros((B, E), np.bool_), payload_vel=np.zeros((B, 2), f32),
+        payload_obs=np.zeros((B, H, 3 * R), f32), payload_scans=np.full((B, 3, R), np.inf, f32),
+        payload_fresh=np.zeros(B, np.bool_),
     )
 
 
@@ -144,4 +158,5 @@ def new_outputs(B: int, E: int, H: int, R: int) -> StepOutputs:
         final_active=np.zeros((B, E), np.bool_), left=np.zeros((B, E), np.bool_),
         ep_outcome=np.zeros(B, np.int8), ep_length=np.zeros(B, np.int32), ep_breach=np.zeros(B, np.int32),
         ep_return=np.zeros(B, f32), ep_escorts=np.zeros(B, np.int32),
+        final_payload_obs=np.zeros((B, H, 3 * R), f32),
     )
