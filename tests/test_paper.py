@@ -101,7 +101,7 @@ def test_train_dry_run_prints_the_commands(tmp_path, capsys):
                     str(empty)], capsys)
     assert rc == 0
     assert "escort-train --escorts 3 --obstacles 50" in err and "reward.cordon_coef=0" in err
-    assert f"--out {tmp_path / 'o' / 'train' / 'nocordon'}" in err
+    assert f"--out {tmp_path / 'o' / 'train' / 'nocordon' / 's0'}" in err
 
 
 def _tiny_policy(out: Path, *extra: str) -> Path:

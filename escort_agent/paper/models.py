@@ -36,8 +36,16 @@ class ModelSpec:
     """Team sizes the experiments run it at (checked against its training config)."""
     agent: str = "escort"
     """``"escort"`` (one shared policy per escort) or ``"payload"`` (the payload drives itself)."""
-    train_args: tuple[str, ...] = ()
-    """escort-train arguments that make it (``escort-paper --train``), without ``--out``."""
+    train_stages: tuple[tuple[str, ...], ...] = ()
+    """escort-train arguments of each training stage (``escort-paper --train``), without
+    ``--out``; a later stage starts from the previous one (``--init``, escort_agent/paper/training.py)."""
+
+    def train_text(self, out: str = "DIR/train") -> str:
+        """The stages as shell commands (the documented record)."""
+        runs = [f"{out}/{self.name}/s{i}" for i in range(len(self.train_stages))]
+        return " && ".join(
+            "escort-train " + " ".join(args) + (f" --init {runs[i - 1]}/checkpoint.pt" if i else "") + f" --out {runs[i]}"
+            for i, args in enumerate(self.train_stages))
 
 
 _DISTILL = ("--set", "train.distill_steps=3000000", "--set", "train.distill_beta_frac=0.8",
@@ -50,14 +58,23 @@ MODELS: dict[str, ModelSpec] = {m.name: m for m in (
     ModelSpec("variable", "escorts1-6_obs50.pt", "1-6 escorts, random team per episode, churn", (3, 4)),
     ModelSpec("nocordon", "escorts3_obs50_nocordon.pt",
               "3 escorts at 50 obstacles trained with reward.cordon_coef=0 (no cordon term)", (3,),
-              train_args=("--escorts", "3", "--obstacles", "50", "--total-steps", "8000000",
-                          "--set", "reward.cordon_coef=0") + _DISTILL),
+              train_stages=(("--escorts", "3", "--obstacles", "50", "--total-steps", "8000000",
+                             "--set", "reward.cordon_coef=0") + _DISTILL,)),
     ModelSpec("payload", "payload_drl.pt",
               "the payload alone, driving itself from its own LiDAR (payload.control=policy)", (0,),
               agent="payload",
-              train_args=("--escorts", "0", "--obstacles", "20", "--total-steps", "6000000",
-                          "--set", "payload.control=policy", "--set", "train.teacher=",
-                          "--set", "train.eval_every=300000", "--set", "train.threads=1")),
+              train_stages=(
+                  # 1: reach the goal on an empty field (learns to follow its beacon)
+                  ("--escorts", "0", "--obstacles", "0", "--total-steps", "30000", "--seed", "5",
+                   "--set", "payload.control=policy", "--set", "train.teacher=", "--set", "train.num_envs=32",
+                   "--set", "train.minibatch_size=1024", "--set", "train.lr=1e-3", "--set", "train.bf16=false",
+                   "--set", "train.eval_every=0", "--set", "train.eval_episodes=10", "--set", "train.eval_seed=6",
+                   "--set", "train.threads=1"),
+                  # 2: the same policy among 20 obstacles
+                  ("--escorts", "0", "--obstacles", "20", "--total-steps", "1500000", "--set", "payload.control=policy",
+                   "--set", "train.teacher=", "--set", "train.num_envs=128", "--set", "train.lr=5e-4",
+                   "--set", "train.finetune_log_std=-2.0", "--set", "train.eval_every=100000",
+                   "--set", "train.threads=1"))),
 )}
 
 
@@ -109,7 +126,7 @@ class ModelSet:
 
     def missing_message(self, name: str) -> str:
         m = MODELS[name]
-        how = (f"`escort-paper --train` makes it (escort-train {' '.join(m.train_args)})" if m.train_args
+        how = (f"`escort-paper --train` makes it ({m.train_text()})" if m.train_stages
                else "it is shipped in models/ by the training work")
         return f"policy {name!r} ({m.what}) is missing: no file {self.path(name)}; {how}"
 

@@ -65,8 +65,8 @@ def training_section(meta: dict) -> list[str]:
 
     lines = ["## Policies", "", "| name | file | present | critic | what | made by |", "|---|---|---|---|---|---|"]
     for name, m in MODELS.items():
-        made = (f"`escort-paper --train` = `escort-train {' '.join(m.train_args)} --out DIR/train/{name}`"
-                if m.train_args else "shipped by the training work (models/README.md)")
+        made = (f"`escort-paper --train` = `{m.train_text()}`"
+                if m.train_stages else "shipped by the training work (models/README.md)")
         lines.append(f"| `{name}` | `{meta.get('policies', {}).get(name, m.file)}` | "
                      f"{'yes' if meta.get('present', {}).get(name) else '**missing**'} | "
                      f"{'yes' if meta.get('critics', {}).get(name) else 'no'} | {m.what} | {made} |")
