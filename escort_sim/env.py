@@ -22,7 +22,7 @@ from .config import SimConfig
 from .metrics import EpisodeRecord, Outcome
 from .state import EnvState, Schedule, new_outputs, new_state
 
-__all__ = ["EscortEnv", "EnvState"]
+__all__ = ["EnvState", "EscortEnv"]
 
 
 class EscortEnv:

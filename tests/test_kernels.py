@@ -37,14 +37,14 @@ def _assert_same(a, b, what):
 
 
 CASES = {
-    "churn_autoreset_idle": (dict(**{"escorts.count": 4, "escorts.count_min": 1, "escorts.max_count": 5,
-                                     "escorts.churn_prob": 0.3, "obstacles.count": 25, "episode.max_steps": 12,
-                                     "lidar.n_beams": 64, "obstacles.fluctuation_std": 0.5}),
-                             dict(num_episodes=20)),
-    "fixed_team_collisions": (dict(**{"escorts.count": 3, "obstacles.count": 120, "lidar.n_beams": 64,
-                                      "payload.transform": True, "payload.social_force": True}), {}),
-    "respawn_team": (dict(**{"escorts.count": 2, "obstacles.count": 10, "episode.max_steps": 9,
-                             "lidar.n_beams": 32}), dict(spawn_escorts=False)),
+    "churn_autoreset_idle": ({"escorts.count": 4, "escorts.count_min": 1, "escorts.max_count": 5,
+                              "escorts.churn_prob": 0.3, "obstacles.count": 25, "episode.max_steps": 12,
+                              "lidar.n_beams": 64, "obstacles.fluctuation_std": 0.5},
+                             {"num_episodes": 20}),
+    "fixed_team_collisions": ({"escorts.count": 3, "obstacles.count": 120, "lidar.n_beams": 64,
+                               "payload.transform": True, "payload.social_force": True}, {}),
+    "respawn_team": ({"escorts.count": 2, "obstacles.count": 10, "episode.max_steps": 9,
+                      "lidar.n_beams": 32}, {"spawn_escorts": False}),
 }
 
 
