@@ -1,11 +1,9 @@
-"""The lockstep protocol (escort_sim.ros.lockstep) and the join/leave decisions
-(escort_sim.ros.membership) driven directly: no DDS, no rclpy, no clock."""
+"""The lockstep protocol (escort_sim.ros.lockstep) driven directly: no DDS, no rclpy, no clock.
+(The join/leave/ownership decisions: tests/test_membership.py.)"""
 
 from __future__ import annotations
 
 from escort_sim.ros.lockstep import StepArbiter, TickDecision, Verdict
-from escort_sim.ros.membership import (ACTIVE, EVICTED, PENDING, Discovered, Left, Refused, Rejoin,
-                                       Roster)
 
 DT = 200_000_000
 
@@ -104,81 +102,51 @@ def test_remove_completes_a_waiting_step():
     assert not b.remove(0)  # an empty step is not "complete": the idle pace takes over
 
 
-# --------------------------------------------------------------------------- membership
+# --------------------------------------------------------------------------- real-time stamps
 
-def _roster() -> Roster:
-    return Roster(4, join_timeout_s=2.0, escort_timeout_s=0.5)
+def test_realtime_stamps_must_answer_a_recent_published_step():
+    from escort_sim.ros.lockstep import realtime_verdict
 
-
-def test_discover_ready_join_and_clean_leave():
-    r = _roster()
-    assert r.graph({0: {"cmd_vel_stamped": {b"a"}}}, now=0.0) == [Discovered(0)]
-    assert r.get(0).state == PENDING
-    assert r.ready(0, matched=False, now=1.0) == (False, False)
-    assert r.ready(0, matched=True, now=1.1) == (True, False)
-    r.activated(0, now=1.1)
-    assert r.graph({0: {"cmd_vel_stamped": {b"a"}}}, now=1.2) == []
-    assert r.graph({}, now=1.3) == [Left(0, "shutdown", destroy=True)]
-    assert r.left(0, destroy=True) and r.get(0) is None
+    cur, age = 10 * DT, 5 * DT
+    assert realtime_verdict(cur, cur, None, age) == Verdict.ACCEPT
+    assert realtime_verdict(cur - DT, cur, cur - 2 * DT, age) == Verdict.ACCEPT   # one behind: fine
+    assert realtime_verdict(cur + DT, cur, None, age) == Verdict.STALE            # a future step
+    assert realtime_verdict(cur - 6 * DT, cur, None, age) == Verdict.LATE         # too old
+    assert realtime_verdict(cur - DT, cur, cur - DT, age) == Verdict.LATE         # not newer than applied
+    assert realtime_verdict(2**62, cur, None, age) == Verdict.STALE
 
 
-def test_join_timeout_forces_the_join():
-    r = _roster()
-    r.graph({2: {"cmd_vel": {b"x"}}}, now=0.0)
-    assert r.ready(2, matched=False, now=2.01) == (True, True)
-    assert r.ready(2, matched=False, now=2.02) == (True, False)  # once ready, stays ready
-
-
-def test_refused_ids_are_reported_once():
-    r = _roster()
-    assert r.graph({7: {"cmd_vel": {b"x"}}}, now=0.0) == [
-        Refused(7, "id 7 >= escorts.max_count=4", "refusing escort 7: ids must be < escorts.max_count=4")]
-    assert r.graph({7: {"cmd_vel": {b"x"}}}, now=0.1) == []
-    assert r.get(7) is None
-    r.graph({1: {"cmd_vel_stamped": {b"a"}}}, now=0.0)
-    r.activated(1, now=0.0)
-    d = r.graph({1: {"cmd_vel_stamped": {b"a", b"b"}}}, now=0.2)
-    assert [type(x) for x in d] == [Refused] and d[0].reason == "duplicate id 1"
-    assert r.graph({1: {"cmd_vel_stamped": {b"a", b"b"}}}, now=0.3) == []
-
-
-def test_watchdog_evicts_and_the_escort_rejoins():
-    r = _roster()
-    r.graph({0: {"cmd_vel_stamped": {b"a"}}}, now=0.0)
-    r.activated(0, now=0.0)
-    r.triple_sent(0, now=1.0)
-    r.triple_sent(0, now=1.2)  # the oldest unanswered triple counts
-    assert r.watchdog(now=1.4) == []
-    assert r.watchdog(now=1.51) == [Left(0, "timeout", destroy=False)]
-    assert r.left(0, destroy=False, stale_sub_gids={b"s"})
-    assert r.get(0).state == EVICTED and r.get(0).timeouts == 1 and r.get(0).stale_sub_gids == {b"s"}
-    # hung, then alive again: rejoins on its next command
-    assert r.command_received(0, now=2.0) == Rejoin(0, "it is answering again")
-    assert r.get(0).state == PENDING and not r.get(0).ready
-    # or: restarted (a new publisher instance appears while the old one lingers in the graph)
-    r.activated(0, now=2.5)
-    r.left(0, destroy=False)
-    assert r.graph({0: {"cmd_vel_stamped": {b"a"}}}, now=3.0) == []  # only the dead instance
-    assert r.graph({0: {"cmd_vel_stamped": {b"a", b"c"}}}, now=3.1) == [Rejoin(0, "a new instance appeared")]
-    assert r.in_state(PENDING) == [0] and r.in_state(ACTIVE) == []
-
-
-def test_command_clears_the_watchdog():
-    r = _roster()
-    r.graph({0: {"cmd_vel": {b"a"}}}, now=0.0)
-    r.activated(0, now=0.0)
-    r.triple_sent(0, now=1.0)
-    assert r.command_received(0, now=1.3) is None
-    assert r.watchdog(now=5.0) == [] and r.get(0).commands == 1
-
-
-def test_rejections_are_counted_and_thinned():
-    r = _roster()
-    r.graph({0: {"cmd_vel": {b"a"}}}, now=0.0)
-    got = [r.rejected(0, "late") for _ in range(250)]
-    assert [x.count for x in got[:3]] == [1, 2, 3] and r.get(0).rejected == {"late": 250}
-    published = [x.count for x in got if x.publish_event]
-    assert published == list(range(1, 21)) + [100, 200]
-    assert not any(x.warn for x in got)
-    first, second = r.rejected(0, "clipped", warn_once=True), r.rejected(0, "clipped", warn_once=True)
-    assert first.warn and not second.warn and first.publish_event and second.publish_event
+def test_an_answer_to_a_resent_triple_after_the_step_advanced_is_a_duplicate():
+    """On busy cores the answers sit unread while the triple is re-sent (0.1 s): each escort then
+    answers the step twice, and its second answer arrives after the step advanced. That is the
+    answer it already gave (ignored), not a late one (it used to be rejected as ``late``: one per
+    escort and step in tests/test_ros_inprocess.py::test_sim_and_three_agents_run_episodes)."""
+    a = _arbiter()
+    a.step_published(1 * DT, [0, 1], now=0.0)
+    assert a.tick(0.11).resend == (0, 1)  # neither answer has been read yet
+    assert a.command(0, 0.5, 0.0, stamp_ns=1 * DT).verdict == Verdict.ACCEPT
+    assert a.command(1, 0.0, 0.5, stamp_ns=1 * DT).complete
+    a.step_published(2 * DT, [0, 1], now=0.12)
+    for k in (0, 1):  # the answers to the re-sent triple of step 1
+        d = a.command(k, 9.0, 9.0, stamp_ns=1 * DT)
+        assert d.verdict == Verdict.DUPLICATE and not d.complete
+    assert a.replies == {}
+    # one re-send, one echo: a further answer naming step 1 is late
+    assert a.command(0, 9.0, 9.0, stamp_ns=1 * DT).verdict == Verdict.LATE
+    # step 2 was never re-sent: an answer echoing it after step 3 went out is late
+    assert a.command(0, 0.0, 0.0, stamp_ns=2 * DT).verdict == Verdict.ACCEPT
+    assert a.command(1, 0.0, 0.0, stamp_ns=2 * DT).complete
+    a.step_published(3 * DT, [0, 1], now=0.15)
+    assert a.command(0, 0.0, 0.0, stamp_ns=2 * DT).verdict == Verdict.LATE
+    # an answer to a step that went on without it is late
+    a.command(1, 0.0, 0.0, stamp_ns=3 * DT)
+    assert a.tick(1.3).timed_out == (0,)
+    a.step_published(4 * DT, [0, 1], now=1.3)
+    assert a.command(0, 0.0, 0.0, stamp_ns=3 * DT).verdict == Verdict.LATE
+    # rejoined: its old answers count for nothing
+    a.step_published(5 * DT, [0], now=1.4)
+    assert a.tick(1.51).resend == (0,)
+    assert a.command(0, 0.0, 0.0, stamp_ns=5 * DT).complete
+    a.step_published(6 * DT, [0], now=1.6)
+    a.reset(0)
+    assert a.command(0, 0.0, 0.0, stamp_ns=5 * DT).verdict == Verdict.LATE
