@@ -101,7 +101,25 @@ def test_train_dry_run_prints_the_commands(tmp_path, capsys):
                     str(empty)], capsys)
     assert rc == 0
     assert "escort-train --escorts 3 --obstacles 50" in err and "reward.cordon_coef=0" in err
-    assert f"--out {tmp_path / 'o' / 'train' / 'nocordon' / 's0'}" in err
+    assert f"--out {tmp_path / 'o' / 'train' / 'nocordon' / 's1'}" in err
+
+
+def test_a_present_start_checkpoint_stands_for_stage_0(tmp_path, monkeypatch):
+    from dataclasses import replace
+
+    from escort_agent.paper import models, training
+
+    spec = models.MODELS["nocordon"]
+    start = tmp_path / "distilled.pt"
+    monkeypatch.setitem(models.MODELS, "nocordon", replace(spec, start=str(start)))
+    cmds = training.commands("nocordon", tmp_path / "o")  # start missing: distil, then fine-tune from it
+    assert len(cmds) == 2 and "--init" not in cmds[0] and "train.distill_steps=3000000" in cmds[0]
+    assert cmds[1][cmds[1].index("--init") + 1] == str(tmp_path / "o" / "train" / "nocordon" / "s0" / "checkpoint.pt")
+    start.write_bytes(b"x")
+    (cmd,) = training.commands("nocordon", tmp_path / "o")  # start present: only the fine-tune, from it
+    assert cmd[cmd.index("--init") + 1] == str(start) and "reward.cordon_coef=0" in cmd
+    assert "train.distill_steps=0" in cmd and cmd[cmd.index("--out") + 1].endswith("s1")
+    assert f"skipped when {start} exists" in models.MODELS["nocordon"].train_text()
 
 
 def _tiny_policy(out: Path, *extra: str) -> Path:

@@ -39,17 +39,39 @@ class ModelSpec:
     train_stages: tuple[tuple[str, ...], ...] = ()
     """escort-train arguments of each training stage (``escort-paper --train``), without
     ``--out``; a later stage starts from the previous one (``--init``, escort_agent/paper/training.py)."""
+    start: str = ""
+    """A checkpoint (path relative to the repository) that stands for stage 0's output: when the
+    file exists, stage 0 is not run and stage 1 starts from it (``--init``)."""
+
+    def start_path(self) -> Path | None:
+        """:attr:`start` when it names an existing file, else None (stage 0 runs)."""
+        path = REPO / self.start if self.start else None
+        return path if path is not None and path.is_file() else None
 
     def train_text(self, out: str = "DIR/train") -> str:
         """The stages as shell commands (the documented record)."""
         runs = [f"{out}/{self.name}/s{i}" for i in range(len(self.train_stages))]
-        return " && ".join(
+        text = " && ".join(
             "escort-train " + " ".join(args) + (f" --init {runs[i - 1]}/checkpoint.pt" if i else "") + f" --out {runs[i]}"
             for i, args in enumerate(self.train_stages))
+        if self.start:
+            text += f" (stage 0 is skipped when {self.start} exists: stage 1 then starts from it)"
+        return text
 
 
 _DISTILL = ("--set", "train.distill_steps=3000000", "--set", "train.distill_beta_frac=0.8",
-            "--set", "train.eval_every=300000", "--set", "train.threads=1")
+            "--set", "train.eval_every=1000000", "--set", "train.threads=1")
+"""The distilled start: DAgger imitation of the interceptor (escort-train's default teacher), whose
+critic learns the teacher's returns under the standard reward (cordon term on). The run that made
+runs/distill_e3_ckpt.pt (a copy of its checkpoint.pt)."""
+_DISTILLED_START = "runs/distill_e3_ckpt.pt"
+_FINETUNE = ("--set", "train.teacher=", "--set", "train.distill_steps=0", "--set", "train.separate_critic=true",
+             "--set", "train.critic_warmup_steps=300000", "--set", "train.actor_lr_warmup_steps=300000",
+             "--set", "train.lr=1e-4", "--set", "train.norm_value=true", "--set", "train.ref_kl_coef=0.3",
+             "--set", "train.ref_kl_anneal_steps=1500000", "--set", "train.num_envs=128",
+             "--set", "train.minibatch_size=4096", "--set", "train.target_kl=0.02", "--set", "train.eval_every=300000",
+             "--set", "train.threads=1", "--set", "train.max_wall_s=14400")
+"""The standard PPO fine-tune from the distilled start (the RL work's recipe, runs/ft_common.txt)."""
 
 MODELS: dict[str, ModelSpec] = {m.name: m for m in (
     ModelSpec("drl1", "escorts1_obs30.pt", "1 escort, trained at 30 obstacles", (1,)),
@@ -57,9 +79,12 @@ MODELS: dict[str, ModelSpec] = {m.name: m for m in (
     ModelSpec("drl3", "escorts3_obs50.pt", "3 escorts, trained at 50 obstacles (the standard policy)", (3,)),
     ModelSpec("variable", "escorts1-6_obs50.pt", "1-6 escorts, random team per episode, churn", (3, 4)),
     ModelSpec("nocordon", "escorts3_obs50_nocordon.pt",
-              "3 escorts at 50 obstacles trained with reward.cordon_coef=0 (no cordon term)", (3,),
-              train_stages=(("--escorts", "3", "--obstacles", "50", "--total-steps", "8000000",
-                             "--set", "reward.cordon_coef=0") + _DISTILL,)),
+              "3 escorts at 50 obstacles: the shared distilled start (DAgger of the interceptor; its critic saw "
+              "the cordon reward), then the standard PPO fine-tune with reward.cordon_coef=0 (no cordon term)",
+              (3,), start=_DISTILLED_START,
+              train_stages=(("--escorts", "3", "--obstacles", "50", "--total-steps", "3000000") + _DISTILL,
+                            ("--escorts", "3", "--obstacles", "50", "--total-steps", "3000000") + _FINETUNE
+                            + ("--set", "reward.cordon_coef=0"))),
     ModelSpec("payload", "payload_drl.pt",
               "the payload alone, driving itself from its own LiDAR (payload.control=policy)", (0,),
               agent="payload",

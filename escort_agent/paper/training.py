@@ -1,7 +1,9 @@
 """``escort-paper --train``: the escort-train runs that make the policies the experiments need.
 
 Each trainable :class:`~escort_agent.paper.models.ModelSpec` has its escort-train stages; stage
-``i`` runs in ``DIR/train/<name>/s<i>`` and starts from stage ``i-1``'s checkpoint (``--init``).
+``i`` runs in ``DIR/train/<name>/s<i>`` and starts from stage ``i-1``'s checkpoint (``--init``);
+a spec's ``start`` checkpoint, when present, stands for stage 0 (the no-cordon policy fine-tunes
+the shared distilled start runs/distill_e3_ckpt.pt).
 The last stage's ``policy_best.pt`` (chosen on the in-training evaluation seed, never on the
 published seed 2) and the critic beside it are copied into the models directory under the
 spec's file name. Every command is written to
@@ -26,12 +28,18 @@ def trainable(names: list[str] | None = None) -> list[str]:
 
 
 def commands(name: str, out_dir: Path, extra: list[str] | None = None) -> list[list[str]]:
-    """One escort-train argv per stage; stage i > 0 starts from stage i-1's checkpoint."""
+    """One escort-train argv per stage to run; stage i > 0 starts from stage i-1's checkpoint.
+    When the spec's ``start`` checkpoint exists, stage 0 is not run and stage 1 starts from it."""
+    spec = MODELS[name]
     exe = Path(sys.executable).with_name("escort-train")
-    runs = [out_dir / "train" / name / f"s{i}" for i in range(len(MODELS[name].train_stages))]
-    return [[str(exe) if exe.exists() else "escort-train", *args, *(extra or []),
-             *(["--init", str(runs[i - 1] / "checkpoint.pt")] if i else []), "--out", str(runs[i]), "--no-progress"]
-            for i, args in enumerate(MODELS[name].train_stages)]
+    runs = [out_dir / "train" / name / f"s{i}" for i in range(len(spec.train_stages))]
+    inits = [None, *(run / "checkpoint.pt" for run in runs[:-1])]
+    first = 0
+    if spec.start_path() is not None and len(runs) > 1:
+        first, inits[1] = 1, spec.start_path()
+    return [[str(exe) if exe.exists() else "escort-train", *spec.train_stages[i], *(extra or []),
+             *(["--init", str(inits[i])] if inits[i] is not None else []), "--out", str(runs[i]), "--no-progress"]
+            for i in range(first, len(runs))]
 
 
 def _save(path: Path, record: list) -> None:
