@@ -72,6 +72,16 @@ def missing_note(ctx: Context, *pts) -> str:
     return "; ".join(dict.fromkeys(msgs)) or "point not in this run (density not in --quick's set)"
 
 
+def success_diff_row(ctx: Context, claim: str, paper: str, paper_value: float | None,
+                     first: list[EvalPoint], second: list[EvalPoint], n: int) -> dict:
+    """The row "success of ``first`` minus ``second`` at ``n`` obstacles" (missing when either is)."""
+    a, pa = at(ctx, first, n)
+    b, pb = at(ctx, second, n)
+    if a and b:
+        return row(claim, paper, paper_value, "rate_pp", *rate_diff(a, b))
+    return missing_row(claim, paper.split(" (")[0], missing_note(ctx, pa, pb))
+
+
 class Density(Experiment):
     name = "density"
     title = "Escort efficacy against obstacle density (Fig. 3 a-c)"
@@ -104,11 +114,8 @@ class Density(Experiment):
         rows.append(row(claim, "+68 pp", 0.68, "rate_pp", *best[1], note=f"at {best[0]} obstacles")
                     if best else missing_row(claim, "+68 pp", missing_note(ctx, *sp["DRL 2"])))
         for n in (50, 90):
-            a, pa = at(ctx, sp["DRL 3"], n)
-            b, pb = at(ctx, sp["static 5"], n)
-            claim = f"3 DRL minus 5 static escorts, {n} obstacles: success"
-            rows.append(row(claim, "≈ 0 (comparable)", 0.0, "rate_pp", *rate_diff(a, b)) if a and b
-                        else missing_row(claim, "≈ 0", missing_note(ctx, pa, pb)))
+            rows.append(success_diff_row(ctx, f"3 DRL minus 5 static escorts, {n} obstacles: success",
+                                         "≈ 0 (comparable)", 0.0, sp["DRL 3"], sp["static 5"], n))
         for k in (1, 2, 3):
             a, pa = at(ctx, sp[f"static {k}"], 50)
             b, pb = at(ctx, sp[f"DRL {k}"], 50)
@@ -158,11 +165,8 @@ class PayloadDRL(Experiment):
         rows = [row(claim, "≈ 2%", 0.02, "rate", *pooled_rate(above),
                     note=f"pooled over {sorted(p.obstacles for p in drl if p.obstacles > 20 and ctx.result(p))} obstacles")
                 if above else missing_row(claim, "≈ 2%", missing_note(ctx, *drl))]
-        a, pa = at(ctx, sp["DRL 1"], 30)
-        b, pb = at(ctx, drl, 30)
-        claim = "1 DRL escort minus payload DRL, 30 obstacles: success"
-        rows.append(row(claim, "+31 pp", 0.31, "rate_pp", *rate_diff(a, b)) if a and b
-                    else missing_row(claim, "+31 pp", missing_note(ctx, pa, pb)))
+        rows.append(success_diff_row(ctx, "1 DRL escort minus payload DRL, 30 obstacles: success", "+31 pp", 0.31,
+                                     sp["DRL 1"], drl, 30))
         return {"rows": rows, "series": {"payload DRL": curve(ctx, drl)}}
 
 
@@ -181,18 +185,13 @@ class PayloadSF(Experiment):
     def analyse(self, s: Settings, ctx: Context) -> dict:
         sp = series_points(s)
         rows = []
+        sf = sp["payload alone, social force (payload_sf)"]
         for n in (30, 50, 90):
-            a, pa = at(ctx, sp["payload alone, social force (payload_sf)"], n)
-            b, pb = at(ctx, sp["DRL 3"], n)
-            claim = f"payload social force minus 3 DRL escorts, {n} obstacles: success"
-            rows.append(row(claim, "≈ 0 (nearly as good)", 0.0, "rate_pp", *rate_diff(a, b)) if a and b
-                        else missing_row(claim, "≈ 0", missing_note(ctx, pa, pb)))
+            rows.append(success_diff_row(ctx, f"payload social force minus 3 DRL escorts, {n} obstacles: success",
+                                         "≈ 0 (nearly as good)", 0.0, sf, sp["DRL 3"], n))
         for n in (30, 50, 90):
-            a, pa = at(ctx, sp["payload alone, social force (payload_sf)"], n)
-            b, pb = at(ctx, sp["static 5"], n)
-            claim = f"diagnostic: payload social force minus 5 static escorts, {n} obstacles: success"
-            rows.append(row(claim, "–", None, "rate_pp", *rate_diff(a, b)) if a and b
-                        else missing_row(claim, "–", missing_note(ctx, pa, pb)))
+            rows.append(success_diff_row(ctx, f"diagnostic: payload social force minus 5 static escorts, {n} "
+                                         "obstacles: success", "–", None, sf, sp["static 5"], n))
         return {"rows": rows, "notes": [
                     "The paper finds 3 DRL escorts comparable to 5 static ones (Fig. 3b); the diagnostic rows compare "
                     "the payload's own social force with 5 static escorts, the paper's equal of its 3 DRL escorts."], "series": {"payload social force": curve(ctx, sp["payload alone, social force (payload_sf)"]),

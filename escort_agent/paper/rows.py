@@ -108,19 +108,13 @@ def fmt(value: Optional[float], unit: str) -> str:
         return "–"
     if math.isinf(value):
         return "∞" if value > 0 else "−∞"
-    if unit == "rate":
-        return f"{100 * value:.1f}"
-    if unit == "rate_pp":
-        return f"{100 * value:+.1f}"
-    if unit == "pct":
-        return f"{value:.1f}"
-    if unit == "pct_pp":
-        return f"{value:+.1f}"
-    if unit == "x":
-        return f"{value:.2f}"
-    if unit == "steps":
-        return f"{value:.0f}"
-    return f"{value:.3g}"
+    scale, spec = _FORMATS.get(unit, (1.0, ".3g"))
+    return format(scale * value, spec)
+
+
+_FORMATS = {"rate": (100.0, ".1f"), "rate_pp": (100.0, "+.1f"), "pct": (1.0, ".1f"), "pct_pp": (1.0, "+.1f"),
+            "x": (1.0, ".2f"), "steps": (1.0, ".0f")}
+"""unit -> (scale, format spec) of :func:`fmt`."""
 
 
 def fmt_row(r: dict) -> str:
