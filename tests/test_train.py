@@ -71,7 +71,8 @@ def test_variable_team_spec():
 
 
 @pytest.mark.parametrize("argv,match", [
-    (["--escorts", "0"], "--escorts '0' is invalid"),
+    (["--escorts", "0"], "--escorts 0 trains nothing unless the payload is the agent"),
+    (["--escorts", "-1"], "--escorts '-1' is invalid"),
     (["--escorts", "5-2"], "is invalid"),
     (["--set", "train.lr=-1"], "train.lr=-1.0 is invalid"),
     (["--set", "train.nope=1"], "unknown config key 'nope'"),
