@@ -6,8 +6,19 @@ import dataclasses
 
 import pytest
 
-from escort_sim.config import (ConfigError, SimConfig, config_hash, flatten, from_dict, from_flat, leaf_types,
-                               load_yaml, parse_set_args, to_dict, with_overrides)
+from escort_sim.config import (
+    ConfigError,
+    SimConfig,
+    config_hash,
+    flatten,
+    from_dict,
+    from_flat,
+    leaf_types,
+    load_yaml,
+    parse_set_args,
+    to_dict,
+    with_overrides,
+)
 
 
 def test_paper_defaults():
