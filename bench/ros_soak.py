@@ -25,7 +25,7 @@ import sys
 import tempfile
 import time
 
-from sigint_stops import Child, _params
+from sigint_stops import Child, _params, isolated_env
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -52,12 +52,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default="")
     args = ap.parse_args(argv)
 
-    from escort_sim.ros.runtime import prepare_environment
-
-    env = prepare_environment(dict(os.environ))
-    env.update(ROS_DOMAIN_ID=str(args.domain_id if args.domain_id is not None else 100 + os.getpid() % 50),
-               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
-    env.pop("ROS_STATIC_PEERS", None)
+    env = isolated_env(args.domain_id, base=100)
     py = sys.executable
     tmp = tempfile.mkdtemp(prefix="escort-soak-")
     summary_file = os.path.join(tmp, "summary.json")

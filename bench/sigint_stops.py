@@ -68,6 +68,18 @@ class Child:
         return "\n".join(line for _, line in self.lines[-n:])
 
 
+def isolated_env(domain_id: int | None, base: int) -> dict:
+    """The children's environment: the project's ROS setup, loopback discovery only, and a DDS
+    domain of their own (``domain_id``, or ``base + pid % 50``)."""
+    from escort_sim.ros.runtime import prepare_environment
+
+    env = prepare_environment(dict(os.environ))
+    env.update(ROS_DOMAIN_ID=str(domain_id if domain_id is not None else base + os.getpid() % 50),
+               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
+    env.pop("ROS_STATIC_PEERS", None)
+    return env
+
+
 def _params(d: dict) -> list[str]:
     out: list[str] = []
     for k, v in d.items():
@@ -115,12 +127,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default="", help="write the results here")
     args = ap.parse_args(argv)
 
-    from escort_sim.ros.runtime import prepare_environment
-
-    env = prepare_environment(dict(os.environ))
-    env.update(ROS_DOMAIN_ID=str(args.domain_id if args.domain_id is not None else 150 + os.getpid() % 50),
-               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
-    env.pop("ROS_STATIC_PEERS", None)
+    env = isolated_env(args.domain_id, base=150)
     py = sys.executable
     tmp = tempfile.mkdtemp(prefix="escort-stops-")
     policy = write_zero_policy(os.path.join(tmp, "zero.pt"))

@@ -31,6 +31,14 @@ from escort_sim.metrics import summarize
 SIM = SimConfig().replace(**{"escorts.count": 3, "escorts.max_count": 3, "obstacles.count": 50})
 
 
+def _timed_run(seconds: float, threads: int, ray_address: str | None = None, **kw) -> tuple[dict, float]:
+    """escort-train's loop for ``seconds`` of wall time (no evaluation): ``(result, samples/s)``."""
+    tc = TrainConfig(total_steps=10**9, max_wall_s=seconds, eval_every=0, eval_episodes=1, threads=threads, **kw)
+    with tempfile.TemporaryDirectory() as d:
+        res = train_ppo(SIM, tc, Path(d), progress=False, ray_address=ray_address)
+    return res, res["samples"] / res["wall_s"]
+
+
 def speed(seconds: float, threads: int) -> list[dict]:
     variants = [
         ("compact fp32, PPO", dict(arch="compact", bf16=False, teacher="")),
@@ -41,10 +49,7 @@ def speed(seconds: float, threads: int) -> list[dict]:
     ]
     rows = []
     for name, kw in variants:
-        tc = TrainConfig(total_steps=10**9, max_wall_s=seconds, eval_every=0, eval_episodes=1, threads=threads, **kw)
-        with tempfile.TemporaryDirectory() as d:
-            res = train_ppo(SIM, tc, Path(d), progress=False)
-        sps = res["samples"] / res["wall_s"]
+        res, sps = _timed_run(seconds, threads, **kw)
         tm = res["timing"]
         total = sum(tm.values()) or 1.0
         shares = {k[:-2]: round(100 * v / total, 1) for k, v in tm.items()}
@@ -58,11 +63,8 @@ def speed(seconds: float, threads: int) -> list[dict]:
 def ray_speed(seconds: float, workers: list[int], threads: int) -> list[dict]:
     rows = []
     for w in [0, *workers]:
-        tc = TrainConfig(total_steps=10**9, max_wall_s=seconds, eval_every=0, eval_episodes=1, threads=threads,
-                         teacher="", ray_workers=max(w, 1))
-        with tempfile.TemporaryDirectory() as d:
-            res = train_ppo(SIM, tc, Path(d), progress=False, ray_address="local" if w else None)
-        sps = res["samples"] / res["wall_s"]
+        res, sps = _timed_run(seconds, threads, ray_address="local" if w else None, teacher="",
+                              ray_workers=max(w, 1))
         name = f"Ray, {w} worker{'s' if w > 1 else ''}" if w else "in process (no Ray)"
         rows.append({"variant": name, "workers": w, "samples": res["samples"], "wall_s": res["wall_s"],
                      "samples_per_s": round(sps)})
