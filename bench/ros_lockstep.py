@@ -4,13 +4,17 @@ scan -> command latency (p50/p99) in real-time mode.
 
     .venv/bin/python bench/ros_lockstep.py                 # writes docs/performance.md
     .venv/bin/python bench/ros_lockstep.py --no-write --escorts 3 --steps 500
+    .venv/bin/python bench/ros_lockstep.py --no-write --record-pairs 3 --no-realtime   # recording cost
+    .venv/bin/python bench/ros_lockstep.py --no-write --escorts 3 --with-load         # headroom
 
 Every run goes through ``escort-launch`` (separate OS processes, untrained compact policy, so
 the policy inference is included), on its own ROS domain with LOCALHOST discovery. The
 simulator measures: steps/s from the first step to the last (start-up excluded), and per
 answered scan triple the wall time from publishing the step to receiving the escort's
-TwistStamped for that stamp (same clock, the simulator's). Results go into the
-"ROS 2 runtime" section of docs/performance.md (the rest of the file is kept).
+TwistStamped for that stamp (same clock, the simulator's). ``--record-pairs N``: N interleaved
+pairs of 3-escort runs without and with ``record:=PATH``; ``--with-load``: everything beside a
+2-thread torch job. Results go into the "ROS 2 runtime" section of docs/performance.md (the rest
+of the file is kept) unless ``--no-write``.
 """
 
 from __future__ import annotations
@@ -26,17 +30,37 @@ import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SECTION = "## ROS 2 runtime"
-TARGET_STEPS = 150.0
+TARGET_STEPS = 350.0
+TARGET_STEPS_6 = 200.0
+TARGET_STEPS_LOAD = 200.0
 TARGET_P99_MS = 20.0
 
 
+LOAD_SCRIPT = """
+import sys, time, torch
+torch.set_num_threads(2)
+a = torch.randn(1024, 1024)
+end = time.monotonic() + float(sys.argv[1])
+while time.monotonic() < end:
+    (a @ a).sum()
+"""
+"""The "another 2-thread job" of ``--with-load``: fp32 matmuls on two torch threads (a
+training update's kind of load), at normal priority, for the duration of the runs."""
+
+
+def start_load(seconds: float) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-c", LOAD_SCRIPT, str(seconds)])
+
+
 def run_launch(escorts: int, mode: str, steps: int, policy: str, domain: int, obstacles: int,
-               rate: float | None, timeout: float) -> dict:
+               rate: float | None, timeout: float, record: bool = False) -> dict:
     with tempfile.TemporaryDirectory(prefix="escort-bench-") as tmp:
         summary = os.path.join(tmp, "summary.json")
         argv = [sys.executable, "-m", "escort_agent.ros.launcher", "--escorts", str(escorts), "--obstacles",
                 str(obstacles), "--mode", mode, "--episodes", "0", "--policy", policy, "--domain-id", str(domain),
                 "--localhost", "--sim-arg", f"steps:={steps}", "--sim-arg", f"summary_file:={summary}"]
+        if record:
+            argv += ["--sim-arg", f"record:={os.path.join(tmp, 'run.mcap')}"]
         if rate is not None:
             argv += ["--rate", str(rate)]
         if mode == "realtime":  # measure the steady state: start when the whole team is up
@@ -94,16 +118,35 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=os.path.join(ROOT, "docs", "performance.md"))
     ap.add_argument("--no-write", action="store_true")
     ap.add_argument("--json", default=None, help="also write the raw results here")
+    ap.add_argument("--record-pairs", type=int, default=0, metavar="N",
+                    help="also N interleaved pairs of 3-escort lockstep runs without / with record:=PATH")
+    ap.add_argument("--with-load", action="store_true",
+                    help="run everything while another 2-thread job (torch matmuls) runs")
+    ap.add_argument("--no-realtime", action="store_true", help="skip the real-time latency run")
     args = ap.parse_args(argv)
+    if args.steps < 1 or args.record_pairs < 0 or any(k < 1 for k in args.escorts):
+        ap.error("--steps and --escorts must be >= 1, --record-pairs >= 0")
 
     sys.path.insert(0, ROOT)
-    from escort_agent.export import export_untrained
-    from escort_sim.config import SimConfig
-
     info = machine()
     print(f"machine: {info}", flush=True)
     domain0 = 120 + os.getpid() % 60
-    results = {"machine": info, "lockstep": {}, "realtime": None}
+    results = {"machine": info, "lockstep": {}, "realtime": None, "record_pairs": [],
+               "with_load": bool(args.with_load)}
+    load = start_load(3600) if args.with_load else None
+    try:
+        _runs(args, results, domain0)
+    finally:
+        if load is not None:
+            load.kill()
+            load.wait()
+    return _report(args, results, info)
+
+
+def _runs(args, results: dict, domain0: int) -> None:
+    from escort_agent.export import export_untrained
+    from escort_sim.config import SimConfig
+
     with tempfile.TemporaryDirectory(prefix="escort-bench-policy-") as tmp:
         policy = os.path.join(tmp, "untrained.pt")
         export_untrained(policy, SimConfig().replace(**{"obstacles.count": args.obstacles}), "compact")
@@ -115,6 +158,20 @@ def main(argv=None) -> int:
             print(f"lockstep, {k} escort(s): {s['steps_per_s']:.1f} steps/s ({s['steps']} steps, "
                   f"{len(s['episodes'])} episodes), round trip p50 {lat.get('p50', float('nan')):.2f} ms "
                   f"p99 {lat.get('p99', float('nan')):.2f} ms, timeouts {s['step_timeouts']}", flush=True)
+        for i in range(args.record_pairs):
+            pair = {}
+            for rec in (False, True):
+                s = run_launch(3, "lockstep", args.steps, policy, domain0 + 20 + 2 * i + rec, args.obstacles, None,
+                               timeout=120 + args.steps / 20, record=rec)
+                pair["record" if rec else "plain"] = s["steps_per_s"]
+                pair["recording" if rec else "_"] = s.get("recording")
+            pair.pop("_", None)
+            pair["ratio"] = pair["record"] / pair["plain"]
+            results["record_pairs"].append(pair)
+            print(f"pair {i + 1}: {pair['plain']:.0f} steps/s plain, {pair['record']:.0f} recording "
+                  f"({100 * (pair['ratio'] - 1):+.1f}%), recorder {pair['recording']}", flush=True)
+        if args.no_realtime:
+            return
         k = args.realtime_escorts
         s = run_launch(k, "realtime", args.realtime_steps, policy, domain0 + len(args.escorts), args.obstacles,
                        args.realtime_rate, timeout=120 + args.realtime_steps * 0.2 / args.realtime_rate * 2)
@@ -123,6 +180,8 @@ def main(argv=None) -> int:
         print(f"realtime x{args.realtime_rate}, {k} escorts: scan->TwistStamped latency p50 {lat['p50']:.2f} ms, "
               f"p99 {lat['p99']:.2f} ms, max {lat['max']:.2f} ms over {lat['n']} answers", flush=True)
 
+
+def _report(args, results: dict, info: str) -> int:
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(results, fh, indent=1, default=str)
@@ -133,17 +192,27 @@ def main(argv=None) -> int:
                     f"{lat.get('p99', float('nan')):.2f} | {s['steps']} steps, {len(s['episodes'])} episodes, "
                     f"{s['step_timeouts']} timeouts |")
     rt = results["realtime"]
-    lat = rt["latency_ms"]
-    rows.append(f"| realtime x{args.realtime_rate:g} | {args.realtime_escorts} | {rt['steps_per_s']:.0f} | "
-                f"{lat['p50']:.2f} | {lat['p99']:.2f} | {lat['n']} answers, max {lat['max']:.1f} ms |")
-    three = results["lockstep"].get(3)
     verdict = []
-    if three is not None:
-        v = three["steps_per_s"]
-        verdict.append(f"lockstep with 3 escorts: {v:.0f} steps/s against the >= {TARGET_STEPS:.0f} target "
-                       f"({'met' if v >= TARGET_STEPS else 'NOT met'})")
-    verdict.append(f"real-time p99 scan->command latency {lat['p99']:.1f} ms against the <= {TARGET_P99_MS:.0f} ms "
-                   f"target ({'met' if lat['p99'] <= TARGET_P99_MS else 'NOT met'})")
+    if rt is not None:
+        lat = rt["latency_ms"]
+        rows.append(f"| realtime x{args.realtime_rate:g} | {args.realtime_escorts} | {rt['steps_per_s']:.0f} | "
+                    f"{lat['p50']:.2f} | {lat['p99']:.2f} | {lat['n']} answers, max {lat['max']:.1f} ms |")
+    for k, target in ((3, TARGET_STEPS_LOAD if args.with_load else TARGET_STEPS), (6, None if args.with_load
+                                                                                 else TARGET_STEPS_6)):
+        s = results["lockstep"].get(k)
+        if s is not None and target is not None:
+            v = s["steps_per_s"]
+            verdict.append(f"lockstep with {k} escorts{' under load' if args.with_load else ''}: {v:.0f} steps/s "
+                           f"against the >= {target:.0f} target ({'met' if v >= target else 'NOT met'})")
+    if rt is not None:
+        verdict.append(f"real-time p99 scan->command latency {lat['p99']:.1f} ms against the <= "
+                       f"{TARGET_P99_MS:.0f} ms target ({'met' if lat['p99'] <= TARGET_P99_MS else 'NOT met'})")
+    for i, p in enumerate(results["record_pairs"]):
+        verdict.append(f"recording pair {i + 1}: {p['plain']:.0f} -> {p['record']:.0f} steps/s "
+                       f"({100 * (p['ratio'] - 1):+.1f}%; the target is within -10%), writer queue full "
+                       f"{(p.get('recording') or {}).get('queue_full', '?')} times")
+    if args.with_load:
+        verdict.append("every run above ran beside a 2-thread torch matmul job (`--with-load`)")
     text = f"""{SECTION}
 
 Measured by `bench/ros_lockstep.py` ({time.strftime('%Y-%m-%d')}) on {info}.
@@ -159,8 +228,7 @@ load (compare runs made together).
 |---|---|---|---|---|---|
 """ + "\n".join(rows) + "\n\n" + "\n".join(f"- {v}" for v in verdict) + f"""
 
-Command: `.venv/bin/python bench/ros_lockstep.py` (options: `--escorts 1 3 6 --steps {args.steps}
---realtime-rate {args.realtime_rate:g} --realtime-steps {args.realtime_steps}`).
+Command: `.venv/bin/python bench/ros_lockstep.py {' '.join(sys.argv[1:])}`.
 """
     print("\n" + text)
     if not args.no_write:

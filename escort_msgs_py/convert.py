@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import array
 import math
+from dataclasses import dataclass
 from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
@@ -158,54 +159,85 @@ def make_scan(ranges: np.ndarray, stamp: Any, frame_id: str, *,
                      range_min=range_min, scan_time=scan_time)
 
 
-def check_scan(msg: LaserScan, n_beams: int, range_max: float = DEFAULT_RANGE_MAX) -> None:
+@dataclass(frozen=True)
+class ScanView:
+    """What a node needs from one received LaserScan: from a message (:func:`scan_view`) or
+    read straight from its serialized bytes (:class:`escort_msgs_py.templates.ScanReader`)."""
+
+    stamp_ns: int
+    frame_id: str
+    angle_min: float
+    angle_max: float
+    angle_increment: float
+    scan_time: float
+    range_max: float
+    n_intensities: int
+    ranges: np.ndarray
+    """float32 ``(n,)``, a view of the message's (or the received bytes') buffer."""
+
+
+def scan_view(msg: LaserScan | ScanView) -> ScanView:
+    """A LaserScan -> :class:`ScanView` without copying the ranges (a ScanView is returned as is)."""
+    if isinstance(msg, ScanView):
+        return msg
+    r = msg.ranges
+    if isinstance(r, array.array) and r.typecode == "f":
+        ranges = np.frombuffer(r, dtype=np.float32)
+    else:  # pragma: no cover - the setter always stores array('f')
+        ranges = np.asarray(r, dtype=np.float32)
+    return ScanView(nanoseconds_from_stamp(msg.header.stamp), msg.header.frame_id, msg.angle_min, msg.angle_max,
+                    msg.angle_increment, msg.scan_time, msg.range_max, len(msg.intensities), ranges)
+
+
+def check_scan(msg: LaserScan | ScanView, n_beams: int, range_max: float = DEFAULT_RANGE_MAX) -> None:
     """Raise ValueError (naming the field, the value and what was expected) unless ``msg`` is
     a scan of ``n_beams`` beams with the project's angles and ``range_max``."""
-    where = f"LaserScan (frame_id={msg.header.frame_id!r})"
-    n = len(msg.ranges)
+    v = scan_view(msg)
+    where = f"LaserScan (frame_id={v.frame_id!r})"
+    n = len(v.ranges)
     if n != n_beams:
         raise ValueError(f"{where} has {n} ranges, expected n_beams={n_beams}")
     angle_min, angle_max, inc = scan_angles(n_beams)
-    for name, value, expected in (("angle_min", msg.angle_min, angle_min),
-                                  ("angle_increment", msg.angle_increment, inc),
-                                  ("angle_max", msg.angle_max, angle_max)):
+    for name, value, expected in (("angle_min", v.angle_min, angle_min),
+                                  ("angle_increment", v.angle_increment, inc),
+                                  ("angle_max", v.angle_max, angle_max)):
         if not abs(value - expected) <= ANGLE_TOLERANCE:
             raise ValueError(f"{where} has {name}={value!r}, expected {expected!r} "
                              f"(beam i at -pi + i*2*pi/{n_beams})")
-    if not abs(msg.range_max - range_max) <= 1e-5 * max(1.0, abs(range_max)):
-        raise ValueError(f"{where} has range_max={msg.range_max!r}, expected lidar.max_range={range_max!r}")
-    if len(msg.intensities) not in (0, n):
-        raise ValueError(f"{where} has {len(msg.intensities)} intensities, expected 0 or {n}")
+    if not abs(v.range_max - range_max) <= 1e-5 * max(1.0, abs(range_max)):
+        raise ValueError(f"{where} has range_max={v.range_max!r}, expected lidar.max_range={range_max!r}")
+    if v.n_intensities not in (0, n):
+        raise ValueError(f"{where} has {v.n_intensities} intensities, expected 0 or {n}")
 
 
-def scan_ranges(msg: LaserScan, n_beams: int | None = None,
+def scan_ranges(msg: LaserScan | ScanView, n_beams: int | None = None,
                 range_max: float | None = None) -> np.ndarray:
     """The ranges of ``msg`` as float32 ``(n,)`` without a copy (a view of the message buffer:
     it changes if the message is refilled).  With ``n_beams`` given, :func:`check_scan` first."""
+    v = scan_view(msg)
     if n_beams is not None:
-        check_scan(msg, n_beams, DEFAULT_RANGE_MAX if range_max is None else range_max)
-    ranges = msg.ranges
-    if isinstance(ranges, array.array) and ranges.typecode == "f":
-        return np.frombuffer(ranges, dtype=np.float32)
-    return np.asarray(ranges, dtype=np.float32)  # pragma: no cover - the setter always stores array('f')
+        check_scan(v, n_beams, DEFAULT_RANGE_MAX if range_max is None else range_max)
+    return v.ranges
 
 
-def scans_to_array(msgs: Sequence[LaserScan], n_beams: int, range_max: float = DEFAULT_RANGE_MAX,
+def scans_to_array(msgs: Sequence[LaserScan | ScanView], n_beams: int, range_max: float = DEFAULT_RANGE_MAX,
                    out: np.ndarray | None = None) -> np.ndarray:
-    """The (escorts, payload, obstacles) scan triple -> float32 ``(3, n_beams)`` ranges.
+    """The (escorts, payload, obstacles) scan triple (messages or :class:`ScanView`) -> float32
+    ``(3, n_beams)`` ranges.
 
     Checks each scan and that all three carry the same stamp (one step); ``out`` is reused
     when given.  The result feeds ``escort_sim.observation.ObservationHistory.push``."""
     if len(msgs) != len(topics.SCAN_TOPICS):
         raise ValueError(f"expected {len(topics.SCAN_TOPICS)} scans {topics.SCAN_TOPICS}, got {len(msgs)}")
-    stamps = [nanoseconds_from_stamp(m.header.stamp) for m in msgs]
+    views = [scan_view(m) for m in msgs]
+    stamps = [v.stamp_ns for v in views]
     if len(set(stamps)) != 1:
         raise ValueError(f"scan triple mixes steps: stamps {[s / NS_PER_S for s in stamps]} s "
                          f"for {topics.SCAN_TOPICS}")
     if out is None:
-        out = np.empty((len(msgs), n_beams), np.float32)
-    for i, m in enumerate(msgs):
-        out[i] = scan_ranges(m, n_beams, range_max)
+        out = np.empty((len(views), n_beams), np.float32)
+    for i, v in enumerate(views):
+        out[i] = scan_ranges(v, n_beams, range_max)
     return out
 
 

@@ -65,7 +65,7 @@ REQUIRED_FIELDS: dict[str, tuple[str, ...]] = {
 
 LEFT_REASONS = ("shutdown", "timeout", "ambiguous", "replaced")
 SUSPEND_REASONS = ("timeout", "ambiguous")
-REJECT_REASONS = ("nonfinite", "clipped", "late", "stale", "foreign", "ambiguous", "rate")
+REJECT_REASONS = ("nonfinite", "clipped", "late", "stale", "foreign", "ambiguous", "rate", "malformed")
 POLICY_FAULT_REASONS = ("nonfinite", "overspeed")
 REASONS: dict[str, tuple[str, ...]] = {ESCORT_LEFT: LEFT_REASONS, COMMAND_REJECTED: REJECT_REASONS,
                                        ESCORT_SUSPENDED: SUSPEND_REASONS, POLICY_FAULT: POLICY_FAULT_REASONS}

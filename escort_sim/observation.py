@@ -26,8 +26,10 @@ def normalize_scans(scans: np.ndarray, max_range: float, out: np.ndarray | None 
     if out is None:
         out = np.empty(flat.shape, np.float32)
     np.multiply(flat, np.float32(1.0 / max_range), out=out, casting="unsafe")
-    np.nan_to_num(out, copy=False, nan=1.0, posinf=1.0, neginf=0.0)
-    np.clip(out, 0.0, 1.0, out=out)
+    # fmin/fmax ignore NaN: NaN and +inf -> 1.0, -inf and negatives -> 0.0 (what nan_to_num +
+    # clip did, in two ufunc calls instead of numpy's Python-level nan_to_num)
+    np.fmin(out, np.float32(1.0), out=out)
+    np.fmax(out, np.float32(0.0), out=out)
     return out
 
 

@@ -11,6 +11,7 @@ import sys
 import textwrap
 import time
 
+import numpy as np
 import pytest
 
 from test_mcap_synth import (ESCORTS, build_recording, ros_equal, synth,  # noqa: F401
@@ -241,8 +242,10 @@ _KILL_SCRIPT = textwrap.dedent("""
     from sensor_msgs.msg import LaserScan
     from escort_msgs_py import convert, qos, topics as T
     import numpy as np
+    threaded = sys.argv[2] == "threaded"
     rec = McapRecorder(sys.argv[1], metadata={"escort_config": {"world.size": "50.0"}},
-                       flush_period_ns=1_000_000_000)
+                       flush_period_ns=1_000_000_000, threaded=threaded)
+    durable = 0  # messages sure to be on disk after a flush (threaded: the previous marker's)
     topic = T.escort_topic(0, T.SCAN_OBSTACLES)
     rec.register(topic, LaserScan, qos.SCAN_QOS)
     r = np.linspace(0.5, 7.5, 512).astype(np.float32)
@@ -254,12 +257,18 @@ _KILL_SCRIPT = textwrap.dedent("""
         msg = convert.make_scan(r, convert.stamp_from_nanoseconds(t), "escort_0/base_link")
         rec.write(topic, msg, t)
         n += 1
+        before = n
         if rec.maybe_flush(t):
-            print("FLUSHED", n, flush=True)
+            if threaded:  # maybe_flush waited for the previous marker, and queued this one
+                print("FLUSHED", durable, flush=True)
+                durable = before
+            else:
+                print("FLUSHED", n, flush=True)
 """)
 
 
-def test_sigkill_during_recording_then_recover(tmp_path):
+@pytest.mark.parametrize("mode", ["sync", "threaded"])
+def test_sigkill_during_recording_then_recover(tmp_path, mode):
     from escort_sim.ros.mcap_layout import RecordingError
     from escort_sim.ros.mcap_reader import open_recording
     from escort_sim.ros.mcap_scan import recover
@@ -268,7 +277,7 @@ def test_sigkill_during_recording_then_recover(tmp_path):
     path = str(tmp_path / "killed.mcap")
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.Popen([sys.executable, "-c", _KILL_SCRIPT, path], stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-c", _KILL_SCRIPT, path, mode], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env)
     flushed = 0
     deadline = time.monotonic() + 60
@@ -294,10 +303,73 @@ def test_sigkill_during_recording_then_recover(tmp_path):
     rep = recover(path, out)
     assert not rep.complete and rep.torn_at is not None
     rec = open_recording(out)
-    assert rec.message_count >= flushed > 0
+    assert rec.message_count >= flushed > 0, (rec.message_count, flushed)
     assert rec.metadata["escort_config"] == {"world.size": "50.0"}
     assert "escort_versions" in rec.metadata
     # the recovered messages are the first ones written, in order, none missing
     times = [lt for _t, _m, lt, _p in rec.iter_decoded()]
     assert times == [200_000_000 * (i + 1) for i in range(len(times))]
     assert main(["recover", path, str(tmp_path / "fixed2.mcap")]) == 0
+
+
+def test_threaded_writer_records_the_same_messages_and_reports_a_full_queue(tmp_path):
+    """threaded=True: the same file content as the synchronous writer; a full queue makes the
+    caller wait (counted, on_full called), never drops; close() writes what is queued; a failing
+    writer thread is raised to the next caller."""
+    import threading
+
+    from escort_sim.ros.mcap_reader import open_recording
+    from escort_sim.ros.recorder import McapRecorder, RecorderError
+    from sensor_msgs.msg import LaserScan
+
+    from escort_msgs_py import convert, qos, topics
+
+    topic = topics.escort_topic(0, topics.SCAN_OBSTACLES)
+    r = np.linspace(0.5, 7.5, 512).astype(np.float32)
+    sync = McapRecorder(str(tmp_path / "sync.mcap"))
+    fulls = []
+    thr = McapRecorder(str(tmp_path / "thr.mcap"), threaded=True, queue_size=4, on_full=fulls.append)
+    gate = threading.Event()
+    real_add = thr._add
+
+    def slow_add(*a):
+        gate.wait()
+        real_add(*a)
+
+    thr._add = slow_add  # the writer thread blocks until the gate opens: the queue fills
+    for rec in (sync, thr):
+        rec.register(topic, LaserScan, qos.SCAN_QOS)
+    opener = threading.Timer(0.3, gate.set)
+    opener.start()
+    for i in range(40):
+        t = (i + 1) * 200_000_000
+        msg = convert.make_scan(r + i, convert.stamp_from_nanoseconds(t), "escort_0/base_link")
+        for rec in (sync, thr):
+            rec.write(topic, msg, t)
+            rec.maybe_flush(t)
+    opener.join()
+    assert thr.queue_full >= 1 and fulls and thr.queue_wait_s > 0.1
+    sync.close()
+    thr.close()
+    a, b = open_recording(sync.path), open_recording(thr.path)
+    assert a.message_count == b.message_count == 40
+    da = [(lt, list(m.ranges)) for _t, m, lt, _p in a.iter_decoded()]
+    db = [(lt, list(m.ranges)) for _t, m, lt, _p in b.iter_decoded()]
+    assert da == db
+    with pytest.raises(RecorderError, match="closed"):
+        thr.write(topic, msg, 10**10)
+
+    bad = McapRecorder(str(tmp_path / "bad.mcap"), threaded=True)
+    bad.register(topic, LaserScan, qos.SCAN_QOS)
+
+    def broken(*a):
+        raise OSError(28, "No space left on device")
+
+    bad._add = broken
+    bad.write(topic, msg, 1)
+    with pytest.raises(RecorderError, match="No space left"):
+        bad.flush()
+    with pytest.raises(RecorderError, match="writer thread"):
+        bad.write(topic, msg, 2)
+    with pytest.raises(RecorderError, match="writer thread"):
+        bad.close()

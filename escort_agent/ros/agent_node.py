@@ -6,7 +6,9 @@ command; it never touches another escort's topics
 (``tests/test_ros_inprocess.py::test_graph_isolation`` checks the live graph).
 
 Per scan triple (three LaserScans with the same ``header.stamp``, matched exactly by
-:class:`ExactStampSync`):
+:class:`ExactStampSync`; the scans arrive serialized (``raw=True`` subscriptions) and are read by
+:class:`escort_msgs_py.templates.ScanReader`, the command goes out as wire-template bytes --
+no Python message is built on the hot path, docs/performance.md):
 
 1. ranges -> :class:`escort_sim.observation.ObservationHistory` (the env's own function), which
    is restarted when the stamps are not one control period apart (episode start: the simulator
@@ -53,7 +55,7 @@ import escort_msgs_py  # noqa: F401  (sets AMENT_PREFIX_PATH / RMW_IMPLEMENTATIO
 import torch
 from rclpy.node import Node
 
-from escort_msgs_py import convert, events, qos, topics
+from escort_msgs_py import convert, events, qos, templates, topics
 
 from escort_agent.ros.policy_health import NONFINITE, OVERSPEED, PolicyHealth
 from escort_agent.ros.sim_watch import SimWatch
@@ -187,6 +189,7 @@ class EscortAgentNode(Node):
         self.default_period_ns = round(self.cfg.world.dt * NS)
         self.history = ObservationHistory(lid.n_beams, lid.max_range, lid.history)
         self._ranges = np.empty((3, lid.n_beams), np.float32)
+        self.reader = templates.ScanReader(lid.n_beams)
         for _ in range(max(0, warmup)):  # TorchScript profiling runs happen before the first scan
             self.policy.act(np.zeros((lid.history, 3 * lid.n_beams), np.float32))
         self.sync = ExactStampSync(len(topics.SCAN_TOPICS))
@@ -198,6 +201,7 @@ class EscortAgentNode(Node):
         self._last_msg = None
         self.last_action = np.zeros(2, np.float32)
         self.frame_id = topics.base_frame(k)
+        self._cmd_out = templates.TwistStampedOut(self.frame_id)
         self.health = PolicyHealth(vals["max_bad_outputs"])
         self.sim_watch = SimWatch(vals["sim_loss_timeout"])
         self.failure: str | None = None
@@ -224,7 +228,7 @@ class EscortAgentNode(Node):
         self._pub = self.create_publisher(TwistStamped if self.stamped else Twist, self.command_topic, qos.CMD_QOS)
         self._events = self.create_publisher(String, topics.ESCORT_EVENTS, qos.EVENTS_QOS)
         self._subs = [
-            self.create_subscription(LaserScan, name, self._make_cb(i), qos.SCAN_QOS)
+            self.create_subscription(LaserScan, name, self._make_cb(i), qos.SCAN_QOS, raw=True)
             for i, name in enumerate(topics.SCAN_TOPICS)
         ]
         self.get_logger().info(
@@ -268,16 +272,29 @@ class EscortAgentNode(Node):
             self.get_logger().warning(f"{what}; waiting for it to come back (--exit-on-sim-loss to exit)")
 
     def _make_cb(self, channel: int):
-        def cb(msg) -> None:
-            st = msg.header.stamp
-            triple = self.sync.add(channel, st.sec * NS + st.nanosec, msg)
+        """The callback of scan channel ``channel``: serialized LaserScan bytes (or a message)."""
+        read = self.reader.read
+
+        def cb(data) -> None:
+            try:
+                view = read(data) if isinstance(data, bytes) else convert.scan_view(data)
+            except ValueError as exc:
+                self._bad_scan(exc)
+                return
+            triple = self.sync.add(channel, view.stamp_ns, view)
             if triple is not None:
                 self._on_triple(triple)
         return cb
 
+    def _bad_scan(self, exc: Exception) -> None:
+        self.bad_scans += 1
+        if self.bad_scans == 1:
+            self.get_logger().error(f"ignoring malformed scan triple: {exc}")
+
     def _on_triple(self, msgs) -> None:
-        st = msgs[0].header.stamp
-        stamp_ns = st.sec * NS + st.nanosec
+        """``msgs``: the triple as :class:`escort_msgs_py.convert.ScanView` (or LaserScan messages)."""
+        msgs = [convert.scan_view(m) for m in msgs]
+        stamp_ns = msgs[0].stamp_ns
         back = self.sim_watch.scans(time.monotonic())
         if back is not None:
             self.get_logger().info(f"simulator is back after {back.lost_s:.1f} s")
@@ -292,9 +309,7 @@ class EscortAgentNode(Node):
         try:
             convert.scans_to_array(msgs, self.n_beams, self.max_range, out=self._ranges)
         except ValueError as exc:
-            self.bad_scans += 1
-            if self.bad_scans == 1:
-                self.get_logger().error(f"ignoring malformed scan triple: {exc}")
+            self._bad_scan(exc)
             return
         period = round(float(msgs[0].scan_time) * NS) or self.default_period_ns
         last = self._last_stamp_ns
@@ -312,7 +327,7 @@ class EscortAgentNode(Node):
             self.health.check(None)
         self.last_action[:] = (vx, vy)
         if self.stamped:
-            out = convert.make_twist_stamped(vx, vy, st, self.frame_id)
+            out = self._cmd_out.fill(stamp_ns, vx, vy)
         else:
             out = convert.make_twist(vx, vy)
         self._last_msg = out

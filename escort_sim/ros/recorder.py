@@ -9,6 +9,15 @@ Chunked and compressed (zstd or lz4). :meth:`McapRecorder.maybe_flush` closes th
 and flushes the file once ``flush_period_ns`` of (sim) time has passed, so a SIGKILL loses at
 most that much; ``escort-replay recover`` salvages such a file.
 
+``threaded=True`` (the simulator's recorder): calls only check, count and queue; a writer thread
+adds the messages to the MCAP writer, compresses and flushes, while the simulator waits for its
+escorts' answers. The queue is bounded (``queue_size`` messages): when it is full the caller
+waits -- nothing is dropped -- and ``on_full(queued)`` reports it (the simulator logs a warning
+and counts it in its summary). A flush is a marker in the queue; :meth:`McapRecorder.maybe_flush`
+first waits until the previous marker has reached the disk, so a SIGKILL loses at most two flush
+periods (the simulator uses 0.5 s: at most 1 s of sim time, as without the thread). A failure of
+the writer thread (disk full, ...) is raised by the next call.
+
 Extra recorder-only channel: :data:`COMMAND_LOG_TOPIC` (std_msgs/String, one JSON object per
 received command: ``{"escort", "step", "recv_time_ns", "vx", "vy", "status"}``).
 Metadata records: ``escort_config`` (dotted config keys -> str) and ``escort_versions``.
@@ -20,8 +29,10 @@ import json
 import math
 import os
 import platform
+import queue
 import subprocess
 import threading
+import time
 from typing import Any, Mapping
 
 from escort_msgs_py.ros_env import ensure_ros_environment
@@ -97,11 +108,13 @@ class McapRecorder:
 
     ``metadata`` maps record names to ``{key: str}``; ``escort_versions`` is added if absent.
     Times are nanoseconds (the simulator passes sim time). Thread-safe (one lock).
+    ``threaded``, ``queue_size``, ``on_full``: see the module docstring.
     """
 
     def __init__(self, path: str, *, metadata: Mapping[str, Mapping[str, Any]] | None = None,
                  flush_period_ns: int = 1_000_000_000, compression: str = "zstd",
-                 chunk_size: int = 1 << 20) -> None:
+                 chunk_size: int = 1 << 20, threaded: bool = False, queue_size: int = 2048,
+                 on_full: Any = None) -> None:
         ensure_ros_environment()
         from mcap.writer import CompressionType, Writer
         from rclpy.serialization import serialize_message
@@ -111,6 +124,8 @@ class McapRecorder:
             raise RecorderError(f"compression={compression!r} is invalid: expected zstd, lz4 or none")
         if flush_period_ns <= 0:
             raise RecorderError(f"flush_period_ns={flush_period_ns!r} is invalid: expected > 0")
+        if threaded and int(queue_size) < 1:
+            raise RecorderError(f"queue_size={queue_size!r} is invalid: expected >= 1")
         self.path = str(path)
         self._serialize = serialize_message
         self._lock = threading.Lock()
@@ -132,6 +147,7 @@ class McapRecorder:
         self.flush_period_ns = int(flush_period_ns)
         self._last_flush_ns: int | None = None
         self._closed = False
+        self._closing = False
         self.bytes_flushed = 0
         self.n_flushes = 0
         records: dict[str, dict[str, str]] = {}
@@ -143,6 +159,61 @@ class McapRecorder:
             self._writer.add_metadata(name, data)
         # make the header and metadata durable right away
         self._fh.flush()
+        self.queue_full = 0
+        """How many times a write found the writer thread's queue full and waited."""
+        self.queue_wait_s = 0.0
+        """Total time writes waited for room in the queue."""
+        self._on_full = on_full
+        self._queue: queue.Queue | None = None
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+        self._flushed_marker = threading.Event()
+        self._flushed_marker.set()
+        if threaded:
+            self._queue = queue.Queue(maxsize=int(queue_size))
+            self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
+            self._thread.start()
+
+    @property
+    def threaded(self) -> bool:
+        return self._queue is not None
+
+    # ------------------------------------------------------------------ the writer thread
+    def _drain(self) -> None:
+        q = self._queue
+        while True:
+            item = q.get()
+            try:
+                if item is None:
+                    return
+                if self._error is not None:  # keep draining so no caller blocks; they get the error
+                    if item[0] == "f":
+                        item[1].set()
+                    continue
+                if item[0] == "m":
+                    self._add(*item[1:])
+                else:  # a flush marker
+                    self._flush_now()
+                    item[1].set()
+            except BaseException as exc:  # noqa: BLE001 - reported to the next caller
+                self._error = exc
+                if item is not None and item[0] == "f":
+                    item[1].set()
+            finally:
+                q.task_done()
+
+    def _put(self, item: tuple) -> None:
+        if self._error is not None:
+            raise RecorderError(f"the MCAP writer thread for {self.path!r} failed: {self._error!r}")
+        try:
+            self._queue.put_nowait(item)
+        except queue.Full:
+            self.queue_full += 1
+            if self._on_full is not None:
+                self._on_full(self._queue.qsize())
+            t0 = time.monotonic()
+            self._queue.put(item)
+            self.queue_wait_s += time.monotonic() - t0
 
     # ------------------------------------------------------------------ channels
     def register(self, topic: str, msg_type_class: type, qos_profile: Any = None,
@@ -190,7 +261,8 @@ class McapRecorder:
 
     def write_serialized(self, topic: str, data: bytes, log_time_ns: int,
                          publish_time_ns: int | None = None) -> None:
-        """Append already-serialized CDR bytes (e.g. from a raw subscription)."""
+        """Append already-serialized CDR bytes (e.g. from a raw subscription). ``data`` must
+        not change afterwards (``bytes`` cannot)."""
         with self._lock:
             entry = self._channels.get(topic)
             if entry is None:
@@ -203,10 +275,17 @@ class McapRecorder:
             t = int(log_time_ns)
             if t > self._now_ns:
                 self._now_ns = t
-            self._writer.add_message(channel_id=cid, log_time=t, data=data,
-                                     publish_time=t if publish_time_ns is None else int(publish_time_ns),
-                                     sequence=seq & 0xFFFFFFFF)
             self._counts[topic] += 1
+            pub_t = t if publish_time_ns is None else int(publish_time_ns)
+            if self._queue is None:
+                self._writer.add_message(channel_id=cid, log_time=t, data=data, publish_time=pub_t,
+                                         sequence=seq & 0xFFFFFFFF)
+                return
+        self._put(("m", cid, t, data, pub_t, seq & 0xFFFFFFFF))
+
+    def _add(self, cid: int, t: int, data: bytes, pub_t: int, seq: int) -> None:
+        with self._lock:
+            self._writer.add_message(channel_id=cid, log_time=t, data=data, publish_time=pub_t, sequence=seq)
 
     def record_command(self, escort_id: int, step_applied: int, recv_time_ns: int, vx: float,
                        vy: float, status: str) -> None:
@@ -252,12 +331,29 @@ class McapRecorder:
             return False
         if now - last < self.flush_period_ns and now >= last:
             return False
-        self.flush()
+        self.flush(wait=False)
         self._last_flush_ns = now
         return True
 
-    def flush(self) -> None:
-        """Finish the current chunk and push everything to the OS (survives a SIGKILL)."""
+    def flush(self, wait: bool = True) -> None:
+        """Finish the current chunk and push everything to the OS (survives a SIGKILL).
+        Threaded: queue a flush marker after the messages written so far, after waiting for the
+        previous marker to reach the disk; ``wait`` also waits for this one."""
+        if self._queue is None:
+            self._flush_now()
+            return
+        if self._closed:
+            return
+        self._flushed_marker.wait()
+        done = threading.Event()
+        self._flushed_marker = done
+        self._put(("f", done))
+        if wait:
+            done.wait()
+        if self._error is not None:
+            raise RecorderError(f"the MCAP writer thread for {self.path!r} failed: {self._error!r}")
+
+    def _flush_now(self) -> None:
         with self._lock:
             if self._closed:
                 return
@@ -266,22 +362,30 @@ class McapRecorder:
             self.bytes_flushed = self._fh.tell()
 
     def close(self) -> None:
-        """Write the summary and footer and close the file; idempotent."""
+        """Write everything still queued, then the summary and footer, and close the file;
+        idempotent. Raises RecorderError if the writer thread had failed."""
         with self._lock:
-            if self._closed:
+            if self._closed or self._closing:
                 return
+            self._closing = True  # no write is accepted from here on
+        if self._thread is not None and self._thread.is_alive():
+            self._queue.put(None)
+            self._thread.join()
+        with self._lock:
             self._closed = True
             try:
                 self._writer.finish()
             finally:
                 self._fh.close()
+        if self._error is not None:
+            raise RecorderError(f"the MCAP writer thread for {self.path!r} failed: {self._error!r}")
 
     @property
     def closed(self) -> bool:
         return self._closed
 
     def _check_open(self) -> None:
-        if self._closed:
+        if self._closed or self._closing:
             raise RecorderError(f"recorder for {self.path!r} is closed")
 
     def __enter__(self) -> "McapRecorder":

@@ -53,6 +53,12 @@ SPIN_PERIOD_S = 0.05
 TEARDOWN_TIMEOUT_S = 2.0
 """Longest ROS teardown (executors, nodes, rclpy shutdown) before the watchdog ends the process."""
 
+PROFILE_DIR_ENV = "ESCORT_PROFILE_DIR"
+"""When set, :func:`run` profiles the entry point's body with cProfile on the main thread's CPU
+clock and writes ``<dir>/<prog>-<pid>.prof`` before the teardown, and beside it
+``<prog>-<pid>.json``: the process's CPU seconds (all threads), the main thread's and the wall
+time of the body (``bench/ros_profile.py`` reads them)."""
+
 # --------------------------------------------------------------------------- DDS discovery
 
 FASTDDS_PROFILE_XML = """<?xml version="1.0" encoding="UTF-8" ?>
@@ -291,6 +297,7 @@ def run(prog: str, ros_argv: Sequence[str], body: Callable[[RosSession], int], *
     session = RosSession(prog)
     old = {s: signal.signal(s, session.request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
     rc = EXIT_FAILURE
+    profiler = _start_profiler()
     try:
         rc = body(session)
     except bad_input as exc:
@@ -302,11 +309,44 @@ def run(prog: str, ros_argv: Sequence[str], body: Callable[[RosSession], int], *
         # a second Ctrl-C during the teardown must not interrupt it half-way
         for s in old:
             signal.signal(s, signal.SIG_IGN)
+        _dump_profile(profiler, prog)
         bounded_teardown(prog, lambda: destroy_nodes_and_shutdown(
             session.nodes, [session.executor] if session.executor is not None else []), rc, backstop=exit_process)
         for s, h in old.items():
             signal.signal(s, h)
     return _finish(rc, exit_process)
+
+
+def _start_profiler():
+    """A running cProfile.Profile when :data:`PROFILE_DIR_ENV` is set, else None."""
+    if not os.environ.get(PROFILE_DIR_ENV):
+        return None
+    import cProfile
+
+    profiler = cProfile.Profile(time.thread_time)
+    profiler.start_wall = time.monotonic()
+    profiler.start_cpu = (os.times(), time.thread_time())
+    profiler.enable()
+    return profiler
+
+
+def _dump_profile(profiler, prog: str) -> None:
+    if profiler is None:
+        return
+    profiler.disable()
+    import json
+
+    (t0, th0), t1 = profiler.start_cpu, os.times()
+    usage = {"prog": prog, "wall_s": time.monotonic() - profiler.start_wall,
+             "process_cpu_s": (t1.user - t0.user) + (t1.system - t0.system),
+             "main_thread_cpu_s": time.thread_time() - th0}
+    out = os.path.join(os.environ[PROFILE_DIR_ENV], f"{prog}-{os.getpid()}.prof")
+    try:
+        profiler.dump_stats(out)
+        with open(out[:-len(".prof")] + ".json", "w", encoding="utf-8") as fh:
+            json.dump(usage, fh)
+    except OSError as exc:
+        print(f"{prog}: could not write the profile {out}: {exc}", file=sys.stderr)
 
 
 def _finish(rc: int, exit_process: bool) -> int:

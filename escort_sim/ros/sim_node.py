@@ -61,7 +61,7 @@ import escort_msgs_py  # noqa: F401  (sets AMENT_PREFIX_PATH / RMW_IMPLEMENTATIO
 from geometry_msgs.msg import Twist, TwistStamped
 from rclpy.node import Node
 
-from escort_msgs_py import convert, events, qos, topics
+from escort_msgs_py import convert, events, qos, templates, topics
 from escort_sim.env import EscortEnv
 from escort_sim.geometry import min_image_delta
 from escort_sim.metrics import EpisodeRecord
@@ -77,6 +77,9 @@ from escort_sim.ros.summary import build_summary, print_summary, summary_text, w
 
 NS = 1_000_000_000
 TICK_S = 0.005
+RECORD_FLUSH_NS = 500_000_000
+"""The recording's flush period in sim time: with the threaded writer a SIGKILL loses at most two
+periods (:mod:`escort_sim.ros.recorder`), so at most 1 s of sim time."""
 """Housekeeping timer: step timeouts, the watchdog, joins waiting for matched subscriptions."""
 
 
@@ -127,6 +130,7 @@ class EscortSimNode(Node):
         self.roster = Roster(self.E, join_timeout_s=s.join_timeout, escort_timeout_s=s.escort_timeout,
                              remove_after_s=s.escort_remove_timeout, commands_per_step=s.commands_per_step)
         self._actions = np.zeros((1, self.E, 2), np.float32)
+        self._twist_reader = templates.TwistStampedReader()
         self._latest: dict[int, tuple[float, float]] = {}  # realtime: each escort's latest command
         self._rt_stamp: dict[int, int] = {}  # realtime: the stamp of each escort's latest applied command
         self._rt_max_age_ns = round(s.escort_timeout * NS)
@@ -168,9 +172,17 @@ class EscortSimNode(Node):
                 "escort_run": {"seed": str(self.settings.seed), "mode": self.settings.mode,
                                "episodes": str(self.settings.episodes)}}
         try:
-            return McapRecorder(path, metadata=meta)
+            return McapRecorder(path, metadata=meta, threaded=True, flush_period_ns=RECORD_FLUSH_NS,
+                                on_full=self._recorder_full)
         except (RecorderError, OSError) as exc:
             raise ParamError(f"parameter record={path!r}: {exc}") from None
+
+    def _recorder_full(self, queued: int) -> None:
+        """The recorder's writer thread fell behind: the step waits (nothing is dropped)."""
+        n = self.recorder.queue_full if self.recorder is not None else 1
+        if n == 1 or n % 100 == 0:
+            self.get_logger().warning(f"recording: the MCAP writer queue is full ({queued} messages); the "
+                                      f"simulator waits for it (time {n}; nothing is dropped)")
 
     # ================================================================ compatibility views
     @property
@@ -216,7 +228,7 @@ class EscortSimNode(Node):
                                      event_callbacks=cbs),
             self.create_subscription(TwistStamped, topics.escort_topic(k, topics.CMD_VEL_STAMPED),
                                      lambda m, k=k: self._on_cmd(k, m, topics.CMD_VEL_STAMPED), qos.CMD_QOS,
-                                     event_callbacks=cbs),
+                                     event_callbacks=cbs, raw=True),  # bytes: TwistStampedReader
         ]
 
     def _relay_event(self, k: int, msg) -> None:
@@ -357,7 +369,12 @@ class EscortSimNode(Node):
             self._reject(k, check.source.value, math.nan, math.nan, 0, record=False)
             return
         recv_ns = time.time_ns()
-        raw_vx, raw_vy = convert.twist_xy(msg)
+        try:
+            cmd = self._twist_reader.read(msg) if isinstance(msg, bytes) else templates.twist_view(msg)
+        except ValueError:
+            self._reject(k, "malformed", math.nan, math.nan, recv_ns, record=False)
+            return
+        raw_vx, raw_vy = cmd.vx, cmd.vy
         if check.wake is not None:
             # Alive again (it was hung): back in the team; this answer to an old triple is not applied.
             self._carry_out(check.wake)
@@ -370,7 +387,7 @@ class EscortSimNode(Node):
         if status != convert.VELOCITY_OK:
             self._reject(k, status, raw_vx, raw_vy, recv_ns)
         applied = "applied" if status == convert.VELOCITY_OK else status
-        st = convert.nanoseconds_from_stamp(msg.header.stamp) if stamped else None
+        st = cmd.stamp_ns if stamped else None
         if not self.lockstep:
             if st is not None:
                 v = realtime_verdict(st, self.stamp_ns, self._rt_stamp.get(k), self._rt_max_age_ns)
@@ -571,7 +588,11 @@ class EscortSimNode(Node):
             stop_reason=self.stop_reason, wall_s=time.monotonic() - self.start_wall, run_s=run_s,
             latency=self.latency,
             rejected={**self.roster.foreign, **{k: m.rejected for k, m in self.roster.members.items()}},
-            env_rejected_actions=self.env.rejected_actions)
+            env_rejected_actions=self.env.rejected_actions,
+            recording=None if self.recorder is None else {
+                "path": self.recorder.path, "messages": sum(self.recorder.counts.values()),
+                "flushes": self.recorder.n_flushes, "queue_full": self.recorder.queue_full,
+                "queue_wait_s": round(self.recorder.queue_wait_s, 3)})
 
     def summary_text(self) -> str:
         return summary_text(self.summary())

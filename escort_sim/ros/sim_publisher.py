@@ -2,10 +2,14 @@
 
 :class:`SimPublisher` owns the simulator node's publishers: the global ones (payload, obstacles,
 clock, TF, events, markers) and, per escort, three scan publishers and an odometry publisher.
-With a recorder, each message is serialized once, published as bytes and written to the MCAP
-file at the step's sim time. It converts env state to messages (``escort_msgs_py.convert``,
-``escort_msgs_py.tf``) and nothing else: which escorts get a triple, and when, is decided by
-the node.
+The per-step messages (scans, odometry, obstacles, /clock, /tf) are wire templates
+(:mod:`escort_msgs_py.templates`): serialized once, their numbers written in place every step and
+the bytes published as they are (rclpy's ``publish_raw``), which cost a fraction of building and
+converting Python messages (docs/performance.md); the bytes decode to exactly the messages of
+``escort_msgs_py.convert`` / ``escort_msgs_py.tf`` (tests/test_wire.py). With a recorder, the same
+bytes are written to the MCAP file at the step's sim time (rare messages -- events, markers,
+/tf_static -- are serialized once for both). It converts env state to messages and nothing else:
+which escorts get a triple, and when, is decided by the node.
 
 TF (REP 105, :mod:`escort_msgs_py.tf`): ``/tf_static`` carries ``map -> odom`` once at start
 (transient local: a viewer or recorder that connects later still gets it); ``/tf`` carries
@@ -28,7 +32,7 @@ from sensor_msgs.msg import LaserScan
 from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
-from escort_msgs_py import convert, events, qos, tf, topics
+from escort_msgs_py import convert, events, qos, templates, tf, topics
 
 PUB_WALL_KEEP = 32
 """Publication wall times kept for latency measurement (the most recent stamps)."""
@@ -37,8 +41,10 @@ PUB_WALL_KEEP = 32
 @dataclass
 class EscortPublishers:
     scan: list = field(default_factory=list)       # one LaserScan publisher per channel
-    scan_msgs: list = field(default_factory=list)  # the last triple (re-sent as is)
+    scan_out: list = field(default_factory=list)   # one templates.ScanOut per channel
+    scan_last: list = field(default_factory=list)  # the last triple's bytes (re-sent as is)
     odom: Any = None
+    odom_out: Any = None
 
 
 class SimPublisher:
@@ -57,7 +63,10 @@ class SimPublisher:
         self.clock = self._publisher(Clock, topics.CLOCK, qos.CLOCK_QOS)
         self.events = self._publisher(String, topics.EVENTS, qos.EVENTS_QOS)
         self.tf = self._publisher(tf.TFMessage, topics.TF, qos.TF_QOS)
-        self._tf_msg = tf.TransformsBuilder(cfg.escorts.max_count)
+        self._tf_out = templates.TransformsOut(cfg.escorts.max_count)
+        self._payload_out = templates.OdometryOut(topics.ODOM_FRAME, topics.PAYLOAD_FRAME)
+        self._obstacles_out = templates.PoseArrayOut(cfg.obstacles.count)
+        self._clock_out = templates.ClockOut()
         self.tf_static = self._publisher(tf.TFMessage, topics.TF_STATIC, qos.TF_STATIC_QOS)
         self.publish(self.tf_static, tf.static_transforms_message(0), 0)
         self.markers = self._publisher(MarkerArray, topics.MARKERS, qos.MARKERS_QOS) if markers else None
@@ -74,11 +83,12 @@ class SimPublisher:
         return pub
 
     def publish(self, pub, msg, t_ns: int) -> None:
-        """Publish ``msg`` (and record it at ``t_ns`` when recording)."""
+        """Publish ``msg`` -- a message, or the serialized bytes of one -- and record it at
+        ``t_ns`` when recording."""
         if self.recorder is None:
             pub.publish(msg)
             return
-        data = self._serialize(msg)
+        data = msg if isinstance(msg, bytes) else self._serialize(msg)
         pub.publish(data)
         self.recorder.write_serialized(pub.topic_name, data, t_ns)
 
@@ -93,10 +103,14 @@ class SimPublisher:
     # ------------------------------------------------------------------ escorts
     def add_escort(self, k: int) -> None:
         pubs = EscortPublishers()
+        lid = self.cfg.lidar
         for rel in topics.SCAN_TOPICS:
             pubs.scan.append(self._publisher(LaserScan, topics.escort_topic(k, rel), qos.SCAN_QOS))
-            pubs.scan_msgs.append(LaserScan())
+            pubs.scan_out.append(templates.ScanOut(topics.base_frame(k), lid.n_beams, range_max=lid.max_range,
+                                                   scan_time=self.cfg.world.dt))
+            pubs.scan_last.append(None)
         pubs.odom = self._publisher(Odometry, topics.escort_topic(k, topics.ODOM), qos.ODOM_QOS)
+        pubs.odom_out = templates.OdometryOut(topics.ODOM_FRAME, topics.base_frame(k))
         self.escorts[k] = pubs
 
     def remove_escort(self, k: int) -> None:
@@ -112,8 +126,9 @@ class SimPublisher:
         """The escort's last triple again (same stamp; not recorded twice)."""
         pubs = self.escorts.get(k)
         if pubs is not None:
-            for pub, msg in zip(pubs.scan, pubs.scan_msgs):
-                pub.publish(msg)
+            for pub, data in zip(pubs.scan, pubs.scan_last):
+                if data is not None:
+                    pub.publish(data)
 
     def marker_joined(self, k: int) -> None:
         self._markers_deleted.discard(k)
@@ -127,34 +142,30 @@ class SimPublisher:
         """Publish env 0's state as step ``stamp_ns``: the scan triple of every escort in
         ``answering`` (none for an episode's final state), odometry and TF of every escort in
         ``in_world``, the payload, obstacles, clock and (rate limited) markers."""
-        stamp = convert.stamp_from_nanoseconds(stamp_ns)
         state = env.state
         self._pub_wall[stamp_ns] = now
         if len(self._pub_wall) > 2 * PUB_WALL_KEEP:
             for old in sorted(self._pub_wall)[:-PUB_WALL_KEEP]:
                 del self._pub_wall[old]
-        dt = self.cfg.world.dt
-        rmax = self.cfg.lidar.max_range
         scans = env.scans[0]
         for k in answering:
             pubs = self.escorts[k]
-            frame = topics.base_frame(k)
-            for c in range(len(topics.SCAN_TOPICS)):
-                msg = convert.fill_scan(pubs.scan_msgs[c], scans[k, c], stamp, frame, range_max=rmax, scan_time=dt)
-                self.publish(pubs.scan[c], msg, stamp_ns)
+            for c, out in enumerate(pubs.scan_out):
+                data = pubs.scan_last[c] = out.fill(stamp_ns, scans[k, c])
+                self.publish(pubs.scan[c], data, stamp_ns)
         shown = [k for k in in_world if k in self.escorts]
+        pos, vel = state.escort_pos[0], state.escort_vel[0]
         for k in shown:
-            self.publish(self.escorts[k].odom, convert.make_odometry(
-                state.escort_pos[0, k], state.escort_vel[0, k], stamp, topics.ODOM_FRAME, topics.base_frame(k)),
-                stamp_ns)
-        self.publish(self.payload, convert.make_odometry(state.payload_pos[0], env.payload_vel[0], stamp,
-                                                         topics.ODOM_FRAME, topics.PAYLOAD_FRAME), stamp_ns)
+            pubs = self.escorts[k]
+            self.publish(pubs.odom, pubs.odom_out.fill(stamp_ns, pos[k], vel[k]), stamp_ns)
+        self.publish(self.payload, self._payload_out.fill(stamp_ns, state.payload_pos[0], env.payload_vel[0]), stamp_ns)
         mask = np.zeros(state.escort_pos.shape[1], bool)
         mask[shown] = True
-        self.publish(self.tf, self._tf_msg.fill(stamp, state.escort_pos[0], mask, state.payload_pos[0]), stamp_ns)
-        self.publish(self.obstacles, convert.make_pose_array(state.obstacle_pos[0], stamp), stamp_ns)
-        self.publish(self.clock, Clock(clock=stamp), stamp_ns)
+        self.publish(self.tf, self._tf_out.fill(stamp_ns, pos, mask, state.payload_pos[0]), stamp_ns)
+        self.publish(self.obstacles, self._obstacles_out.fill(stamp_ns, state.obstacle_pos[0]), stamp_ns)
+        self.publish(self.clock, self._clock_out.fill(stamp_ns), stamp_ns)
         if self.markers is not None and now - self._last_markers_wall >= self.markers_period:
+            stamp = convert.stamp_from_nanoseconds(stamp_ns)
             self._last_markers_wall = now
             removed = sorted(self._markers_deleted)
             self._markers_deleted.clear()

@@ -16,9 +16,11 @@ SUMMARY_END = "=== end of summary ==="
 
 def build_summary(records: Sequence[EpisodeRecord], *, steps: int, step_timeouts: int, resends: int,
                   stop_reason: str, wall_s: float, run_s: float, latency: LatencyHistogram,
-                  rejected: Mapping[int, Mapping[str, int]], env_rejected_actions: int) -> dict[str, Any]:
-    """The JSON-ready summary of a run (``latency``: scan -> command, per accepted answer)."""
-    return {
+                  rejected: Mapping[int, Mapping[str, int]], env_rejected_actions: int,
+                  recording: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The JSON-ready summary of a run (``latency``: scan -> command, per accepted answer;
+    ``recording``: the recorder's counters when recording)."""
+    out = {
         "stats": summarize(records),
         "episodes": [r.to_dict() for r in records],
         "steps": steps,
@@ -31,6 +33,9 @@ def build_summary(records: Sequence[EpisodeRecord], *, steps: int, step_timeouts
         "rejected": {k: dict(v) for k, v in rejected.items() if v},
         "env_rejected_actions": int(env_rejected_actions),
     }
+    if recording is not None:
+        out["recording"] = dict(recording)
+    return out
 
 
 def summary_text(s: Mapping[str, Any]) -> str:
@@ -49,6 +54,10 @@ def summary_text(s: Mapping[str, Any]) -> str:
     if lat.get("n"):
         lines.append(f"scan->command latency: p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms "
                      f"({lat['n']} answers)")
+    rec = s.get("recording")
+    if rec:
+        lines.append(f"recording: {rec['messages']} messages, {rec['flushes']} flushes, writer queue full "
+                     f"{rec['queue_full']} times ({rec['queue_wait_s']:.2f} s waited)")
     return "\n".join(lines)
 
 

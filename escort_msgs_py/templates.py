@@ -1,0 +1,321 @@
+"""The project's hot messages as wire templates (:mod:`escort_msgs_py.wire`), and the fast scan
+reader.
+
+Outgoing (the simulator every step, an escort per answer): each class builds its constant part
+with the message function of :mod:`escort_msgs_py.convert` / :mod:`escort_msgs_py.tf` -- so the
+bytes decode to exactly the message that function builds (``tests/test_wire.py``) -- and
+``fill(...)`` writes the changing numbers and returns the serialized bytes, ready for
+``Publisher.publish`` and the recorder.
+
+Incoming: :class:`ScanReader` reads a raw (``raw=True`` subscription) LaserScan into a
+:class:`~escort_msgs_py.convert.ScanView` without building a message, and
+:class:`TwistStampedReader` a command into a :class:`TwistView`.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from escort_msgs_py import convert, tf, topics
+from escort_msgs_py.convert import ScanView, scan_view
+from escort_msgs_py.wire import Field, WireError, WireTemplate
+
+NS = 1_000_000_000
+_STAMP = {"sec": Field("header.stamp.sec", "<i4"), "nanosec": Field("header.stamp.nanosec", "<u4")}
+
+
+def _finite(a: np.ndarray, what: str) -> None:
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{what} must be finite, got {a.tolist()}")
+
+
+class ScanOut:
+    """One escort channel's LaserScan (:func:`convert.fill_scan`): ``fill(stamp_ns, ranges)``."""
+
+    def __init__(self, frame_id: str, n_beams: int, *, range_max: float, scan_time: float) -> None:
+        msg = convert.make_scan(np.zeros(n_beams, np.float32), 0, frame_id, range_max=range_max, scan_time=scan_time)
+        self.tpl = WireTemplate(msg, {**_STAMP, "ranges": Field("ranges", "<f4", n_beams)},
+                                layout_key=("scan", len(frame_id.encode()), n_beams))
+        self._ranges = self.tpl.views["ranges"]
+
+    def fill(self, stamp_ns: int, ranges: np.ndarray) -> bytes:
+        self.tpl.set_stamp(stamp_ns)
+        self._ranges[:] = ranges
+        return self.tpl.to_bytes()
+
+
+class OdometryOut:
+    """Planar odometry (:func:`convert.make_odometry`): ``fill(stamp_ns, pos_xy, vel_xy)``."""
+
+    def __init__(self, frame_id: str, child_frame_id: str) -> None:
+        msg = convert.make_odometry((0.0, 0.0), (0.0, 0.0), 0, frame_id, child_frame_id)
+        self.tpl = WireTemplate(msg, {**_STAMP, "x": Field("pose.pose.position.x", "<f8"),
+                                      "y": Field("pose.pose.position.y", "<f8"),
+                                      "vx": Field("twist.twist.linear.x", "<f8"),
+                                      "vy": Field("twist.twist.linear.y", "<f8")},
+                                layout_key=("odom", len(frame_id.encode()), len(child_frame_id.encode())))
+        v = self.tpl.views
+        self._xy, self._vxy = (v["x"], v["y"]), (v["vx"], v["vy"])
+
+    def fill(self, stamp_ns: int, pos_xy: Any, vel_xy: Any) -> bytes:
+        self.tpl.set_stamp(stamp_ns)
+        self._xy[0][0], self._xy[1][0] = pos_xy[0], pos_xy[1]
+        self._vxy[0][0], self._vxy[1][0] = vel_xy[0], vel_xy[1]
+        return self.tpl.to_bytes()
+
+
+class PoseArrayOut:
+    """The obstacles' PoseArray of a fixed count (:func:`convert.make_pose_array`):
+    ``fill(stamp_ns, positions (N, 2))``."""
+
+    def __init__(self, count: int, frame_id: str = topics.MAP_FRAME) -> None:
+        self.count = int(count)
+        msg = convert.make_pose_array(np.zeros((self.count, 2)), 0, frame_id)
+        fields = dict(_STAMP)
+        if self.count:
+            fields["x"] = Field("poses[*].position.x", "<f8", self.count)
+            fields["y"] = Field("poses[*].position.y", "<f8", self.count)
+        self.tpl = WireTemplate(msg, fields)
+
+    def fill(self, stamp_ns: int, positions: np.ndarray) -> bytes:
+        pos = np.asarray(positions).reshape(-1, 2)
+        if pos.shape[0] != self.count:
+            raise ValueError(f"positions must have shape ({self.count}, 2), got {np.shape(positions)}")
+        self.tpl.set_stamp(stamp_ns)
+        if self.count:
+            self.tpl.views["x"][:] = pos[:, 0]
+            self.tpl.views["y"][:] = pos[:, 1]
+        return self.tpl.to_bytes()
+
+
+class ClockOut:
+    """``rosgraph_msgs/Clock``: ``fill(stamp_ns)``."""
+
+    def __init__(self) -> None:
+        from rosgraph_msgs.msg import Clock
+
+        self.tpl = WireTemplate(Clock(), {"sec": Field("clock.sec", "<i4"), "nanosec": Field("clock.nanosec", "<u4")})
+
+    def fill(self, stamp_ns: int) -> bytes:
+        self.tpl.set_stamp(stamp_ns)
+        return self.tpl.to_bytes()
+
+
+class TwistStampedOut:
+    """An escort's command (:func:`convert.make_twist_stamped`): ``fill(stamp_ns, vx, vy)``."""
+
+    def __init__(self, frame_id: str) -> None:
+        msg = convert.make_twist_stamped(0.0, 0.0, 0, frame_id)
+        self.tpl = WireTemplate(msg, {**_STAMP, "vx": Field("twist.linear.x", "<f8"),
+                                      "vy": Field("twist.linear.y", "<f8")})
+
+    def fill(self, stamp_ns: int, vx: float, vy: float) -> bytes:
+        self.tpl.set_stamp(stamp_ns)
+        self.tpl.views["vx"][0] = vx
+        self.tpl.views["vy"][0] = vy
+        return self.tpl.to_bytes()
+
+
+class TransformsOut:
+    """``/tf`` of one step (:func:`tf.transforms_message`): ``fill(stamp_ns, escort_pos (E, 2),
+    active (E,), payload_pos (2,))``. One template per set of active slots (they change only
+    when escorts join or leave), at most ``keep`` kept."""
+
+    def __init__(self, max_count: int, keep: int = 16) -> None:
+        self.max_count = int(max_count)
+        self.keep = int(keep)
+        self._by_slots: dict[tuple[int, ...], WireTemplate] = {}
+
+    def _template(self, slots: tuple[int, ...]) -> WireTemplate:
+        tpl = self._by_slots.get(slots)
+        if tpl is None:
+            mask = np.zeros(self.max_count, bool)
+            mask[list(slots)] = True
+            msg = tf.transforms_message(0, np.zeros((self.max_count, 2)), mask, np.zeros(2))
+            for tr in msg.transforms:  # one stamp object per transform (they share one)
+                tr.header.stamp = type(tr.header.stamp)()
+            fields = {}
+            for i in range(len(slots) + 1):  # frame ids differ in length: one field per transform
+                t = f"transforms[{i}]."
+                fields.update({f"sec{i}": Field(t + "header.stamp.sec", "<i4"),
+                               f"nanosec{i}": Field(t + "header.stamp.nanosec", "<u4"),
+                               f"x{i}": Field(t + "transform.translation.x", "<f8"),
+                               f"y{i}": Field(t + "transform.translation.y", "<f8")})
+            tpl = WireTemplate(msg, fields, layout_key=("tf", tuple(len(topics.base_frame(k)) for k in slots)))
+            v = tpl.views
+            tpl.per_transform = [(v[f"sec{i}"], v[f"nanosec{i}"], v[f"x{i}"], v[f"y{i}"]) for i in range(len(slots) + 1)]
+            if len(self._by_slots) >= self.keep:
+                self._by_slots.pop(next(iter(self._by_slots)))
+            self._by_slots[slots] = tpl
+        return tpl
+
+    def fill(self, stamp_ns: int, escort_pos: np.ndarray, active: np.ndarray, payload_pos: np.ndarray) -> bytes:
+        mask = np.asarray(active, bool)
+        if mask.shape != (self.max_count,):
+            raise ValueError(f"active must have shape (E,) = ({self.max_count},), got {mask.shape}")
+        slots = tuple(np.flatnonzero(mask).tolist())
+        xy = np.empty((len(slots) + 1, 2), np.float64)
+        xy[:-1] = np.asarray(escort_pos)[list(slots)]
+        xy[-1] = payload_pos
+        _finite(xy, "escort_pos of the active slots and payload_pos")
+        tpl = self._template(slots)
+        s, ns = divmod(int(stamp_ns), NS)
+        for (vs, vns, vx, vy), (x, y) in zip(tpl.per_transform, xy.tolist()):
+            vs[0], vns[0], vx[0], vy[0] = s, ns, x, y
+        return tpl.to_bytes()
+
+
+# ----------------------------------------------------------------------------- incoming
+
+
+_SCAN_FIELDS = ("angle_min", "angle_max", "angle_increment", "scan_time", "range_max")
+_U32 = struct.Struct("<I")
+_STAMP_STRUCT = struct.Struct("<iI")
+_F7 = struct.Struct("<7f")
+"""LaserScan's seven float32 fields, angle_min ... range_max, follow one another on the wire."""
+
+
+@dataclass(frozen=True)
+class _ScanLayout:
+    size: int
+    ranges: int
+    floats: int
+    rel: list
+    """Byte offsets of :data:`_SCAN_FIELDS` from angle_min's."""
+
+
+class ScanReader:
+    """Serialized LaserScan bytes -> :class:`~escort_msgs_py.convert.ScanView`.
+
+    The layout of a scan with ``n_beams`` ranges, no intensities and a frame id of a given
+    length is probed once per length (:class:`~escort_msgs_py.wire.WireTemplate`); bytes that
+    fit it (size, the ranges count and an empty intensities field all checked) are read with
+    ``struct`` and ``np.frombuffer``; anything else -- another beam count, intensities, a
+    malformed size -- goes through ``rclpy.serialization.deserialize_message``, so a scan is
+    never misread, and the checks downstream see its real fields. Raises ValueError for bytes
+    that do not deserialize."""
+
+    def __init__(self, n_beams: int) -> None:
+        self.n_beams = int(n_beams)
+        self._layouts: dict[int, _ScanLayout] = {}
+        self._frames: dict[bytes, str] = {}
+        self.slow = 0
+        """Scans read through the deserializing path."""
+
+    def _layout(self, frame_len: int) -> _ScanLayout:
+        lay = self._layouts.get(frame_len)
+        if lay is None:
+            msg = convert.make_scan(np.zeros(self.n_beams, np.float32), 0, "x" * (frame_len - 1))
+            fields = {**_STAMP, **{n: Field(n, "<f4") for n in _SCAN_FIELDS},
+                      "ranges": Field("ranges", "<f4", self.n_beams)}
+            tpl = WireTemplate(msg, fields, layout_key=("scan-in", frame_len, self.n_beams))
+            off = {n: tpl.offset(n) for n in fields}
+            rel = [off[n] - off["angle_min"] for n in _SCAN_FIELDS]
+            if (off["sec"], off["nanosec"]) != (4, 8) or not all(0 <= o <= 24 and o % 4 == 0 for o in rel):
+                raise WireError(f"unexpected LaserScan layout {off} (the reader assumes the CDR of "
+                                f"Jazzy's sensor_msgs/LaserScan)")
+            lay = _ScanLayout(len(tpl.buf), off["ranges"], off["angle_min"], [off[n] - off["angle_min"] for n in _SCAN_FIELDS])
+            if len(self._layouts) < 64:
+                self._layouts[frame_len] = lay
+        return lay
+
+    def read(self, data: bytes) -> ScanView:
+        if len(data) >= 20:
+            frame_len = _U32.unpack_from(data, 12)[0]  # CDR string length, NUL included
+            if 1 <= frame_len <= 256 and 16 + frame_len <= len(data):
+                lay = self._layout(frame_len)
+                r = lay.ranges
+                if (lay.size == len(data) and data[16 + frame_len - 1] == 0
+                        and _U32.unpack_from(data, r - 4)[0] == self.n_beams
+                        and _U32.unpack_from(data, r + 4 * self.n_beams)[0] == 0):
+                    return self._fast(data, lay, frame_len)
+        return self._slow(data)
+
+    def _fast(self, data: bytes, lay: _ScanLayout, frame_len: int) -> ScanView:
+        sec, nsec = _STAMP_STRUCT.unpack_from(data, 4)
+        block = _F7.unpack_from(data, lay.floats)  # angle_min ... range_max, contiguous floats
+        raw = data[16:16 + frame_len - 1]
+        frame = self._frames.get(raw)
+        if frame is None:
+            frame = raw.decode("utf-8", "replace")
+            if len(self._frames) < 64:
+                self._frames[raw] = frame
+        ranges = np.frombuffer(data, np.float32, self.n_beams, lay.ranges)
+        o = lay.rel
+        return ScanView(sec * NS + nsec, frame, block[o[0] // 4], block[o[1] // 4], block[o[2] // 4],
+                        block[o[3] // 4], block[o[4] // 4], 0, ranges)
+
+    def _slow(self, data: bytes) -> ScanView:
+        from rclpy.serialization import deserialize_message
+        from sensor_msgs.msg import LaserScan
+
+        self.slow += 1
+        try:
+            msg = deserialize_message(data, LaserScan)
+        except Exception as exc:  # noqa: BLE001 - rclpy raises a bare RuntimeError-like error
+            raise ValueError(f"a LaserScan that does not deserialize ({len(data)} bytes): {exc}") from None
+        return scan_view(msg)
+
+
+@dataclass(frozen=True)
+class TwistView:
+    """A received velocity command: ``stamp_ns`` (None for a plain Twist), ``vx``, ``vy``."""
+
+    stamp_ns: int | None
+    vx: float
+    vy: float
+
+
+def twist_view(msg: Any) -> TwistView:
+    """A Twist or TwistStamped message -> :class:`TwistView`."""
+    vx, vy = convert.twist_xy(msg)
+    header = getattr(msg, "header", None)
+    return TwistView(None if header is None else convert.nanoseconds_from_stamp(header.stamp), vx, vy)
+
+
+_F64X2 = struct.Struct("<2d")
+
+
+class TwistStampedReader:
+    """Serialized TwistStamped bytes -> :class:`TwistView` (the simulator's command path), with
+    the layout probed per frame id length like :class:`ScanReader`; other sizes are
+    deserialized. Raises ValueError for bytes that do not deserialize."""
+
+    def __init__(self) -> None:
+        self._layouts: dict[int, tuple[int, int]] = {}  # frame length -> (size, offset of linear.x)
+        self.slow = 0
+
+    def _layout(self, frame_len: int) -> tuple[int, int]:
+        lay = self._layouts.get(frame_len)
+        if lay is None:
+            msg = convert.make_twist_stamped(0.0, 0.0, 0, "x" * (frame_len - 1))
+            tpl = WireTemplate(msg, {**_STAMP, "vx": Field("twist.linear.x", "<f8"), "vy": Field("twist.linear.y", "<f8")},
+                               layout_key=("twist-in", frame_len))
+            if (tpl.offset("sec"), tpl.offset("nanosec")) != (4, 8) or tpl.offset("vy") != tpl.offset("vx") + 8:
+                raise WireError("unexpected TwistStamped layout (the reader assumes Jazzy's CDR)")
+            lay = (len(tpl.buf), tpl.offset("vx"))
+            if len(self._layouts) < 64:
+                self._layouts[frame_len] = lay
+        return lay
+
+    def read(self, data: bytes) -> TwistView:
+        if len(data) >= 20:
+            frame_len = _U32.unpack_from(data, 12)[0]
+            if 1 <= frame_len <= 256 and 16 + frame_len <= len(data):
+                size, vx_at = self._layout(frame_len)
+                if size == len(data) and data[16 + frame_len - 1] == 0:
+                    sec, nsec = _STAMP_STRUCT.unpack_from(data, 4)
+                    vx, vy = _F64X2.unpack_from(data, vx_at)
+                    return TwistView(sec * NS + nsec, vx, vy)
+        from geometry_msgs.msg import TwistStamped
+        from rclpy.serialization import deserialize_message
+
+        self.slow += 1
+        try:
+            return twist_view(deserialize_message(data, TwistStamped))
+        except Exception as exc:  # noqa: BLE001
+            raise ValueError(f"a TwistStamped that does not deserialize ({len(data)} bytes): {exc}") from None
