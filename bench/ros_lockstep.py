@@ -52,6 +52,36 @@ def start_load(seconds: float) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-c", LOAD_SCRIPT, str(seconds)])
 
 
+FLOOD_SCRIPT = """
+import sys, time
+import escort_msgs_py
+import rclpy
+from geometry_msgs.msg import Twist
+rclpy.init()
+node = rclpy.create_node("flooder")
+pub = node.create_publisher(Twist, "/escort_0/cmd_vel", 10)
+msg = Twist()
+msg.linear.x = 1.0
+period = 1.0 / float(sys.argv[1])
+n, t0 = 0, time.monotonic()
+end = t0 + float(sys.argv[2])
+while time.monotonic() < end:
+    pub.publish(msg)
+    n += 1
+    delay = t0 + n * period - time.monotonic()
+    if delay > 0:
+        time.sleep(delay)
+print(f"flood: {n} Twist in {time.monotonic() - t0:.1f} s", flush=True)
+"""
+"""``--flood HZ``: a foreign node publishing plain Twist on escort 0's ``cmd_vel`` at HZ (the
+issue-11 hijack attempt); the simulator must reject it without losing the lockstep rate."""
+
+
+def start_flood(hz: float, seconds: float, domain: int) -> subprocess.Popen:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    return subprocess.Popen([sys.executable, "-c", FLOOD_SCRIPT, str(hz), str(seconds)], cwd=ROOT, env=env)
+
+
 def run_launch(escorts: int, mode: str, steps: int, policy: str, domain: int, obstacles: int,
                rate: float | None, timeout: float, record: bool = False) -> dict:
     with tempfile.TemporaryDirectory(prefix="escort-bench-") as tmp:
@@ -123,6 +153,8 @@ def main(argv=None) -> int:
     ap.add_argument("--with-load", action="store_true",
                     help="run everything while another 2-thread job (torch matmuls) runs")
     ap.add_argument("--no-realtime", action="store_true", help="skip the real-time latency run")
+    ap.add_argument("--flood", type=float, default=0.0, metavar="HZ",
+                    help="also a 3-escort lockstep run while a foreign node floods escort 0's cmd_vel at HZ")
     args = ap.parse_args(argv)
     if args.steps < 1 or args.record_pairs < 0 or any(k < 1 for k in args.escorts):
         ap.error("--steps and --escorts must be >= 1, --record-pairs >= 0")
@@ -158,6 +190,20 @@ def _runs(args, results: dict, domain0: int) -> None:
             print(f"lockstep, {k} escort(s): {s['steps_per_s']:.1f} steps/s ({s['steps']} steps, "
                   f"{len(s['episodes'])} episodes), round trip p50 {lat.get('p50', float('nan')):.2f} ms "
                   f"p99 {lat.get('p99', float('nan')):.2f} ms, timeouts {s['step_timeouts']}", flush=True)
+        if args.flood > 0:
+            dom = domain0 + 40
+            flood = start_flood(args.flood, 30 + args.steps / 50, dom)
+            try:
+                time.sleep(2.0)
+                s = run_launch(3, "lockstep", args.steps, policy, dom, args.obstacles, None,
+                               timeout=120 + args.steps / 20)
+            finally:
+                flood.kill()
+                flood.wait()
+            results["flood"] = {"hz": args.flood, "steps_per_s": s["steps_per_s"], "rejected": s.get("rejected"),
+                                "step_timeouts": s["step_timeouts"]}
+            print(f"flood {args.flood:g} Hz on escort 0's cmd_vel: {s['steps_per_s']:.0f} steps/s, "
+                  f"rejected {s.get('rejected')}, timeouts {s['step_timeouts']}", flush=True)
         for i in range(args.record_pairs):
             pair = {}
             for rec in (False, True):
@@ -211,6 +257,10 @@ def _report(args, results: dict, info: str) -> int:
         verdict.append(f"recording pair {i + 1}: {p['plain']:.0f} -> {p['record']:.0f} steps/s "
                        f"({100 * (p['ratio'] - 1):+.1f}%; the target is within -10%), writer queue full "
                        f"{(p.get('recording') or {}).get('queue_full', '?')} times")
+    if results.get("flood"):
+        f = results["flood"]
+        verdict.append(f"3-escort lockstep while a foreign node floods escort 0's cmd_vel at {f['hz']:g} Hz: "
+                       f"{f['steps_per_s']:.0f} steps/s, rejected {f['rejected']}, {f['step_timeouts']} timeouts")
     if args.with_load:
         verdict.append("every run above ran beside a 2-thread torch matmul job (`--with-load`)")
     text = f"""{SECTION}

@@ -41,6 +41,31 @@ def rss_mb(pid: int) -> float | None:
     return None
 
 
+def plot(result: dict, path: str) -> None:
+    """RSS of both processes against finished episodes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pts = [p for p in result["curve"] if p["episodes"] > 0]
+    fig, ax = plt.subplots(figsize=(6.4, 3.4), dpi=110)
+    ep = [p["episodes"] for p in pts]
+    ax.plot(ep, [p["sim_rss_mb"] for p in pts], label="escort-sim")
+    ax.plot(ep, [p["agent_rss_mb"] for p in pts], label="escort-agent")
+    ax.set_xlabel("episodes finished")
+    ax.set_ylabel("RSS (MB)")
+    ax.set_title(f"lockstep soak: {result['episodes_done']} episodes, {result['steps']} steps, "
+                 f"{result['run_s'] / 60:.0f} min")
+    ax.set_ylim(0, max(p["agent_rss_mb"] for p in pts) * 1.25)
+    ax.legend(loc="lower right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    print(f"wrote {path}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--episodes", type=int, default=1000)
@@ -50,7 +75,15 @@ def main(argv=None) -> int:
     ap.add_argument("--max-growth-mb", type=float, default=20.0)
     ap.add_argument("--domain-id", type=int, default=None)
     ap.add_argument("--json", default="")
+    ap.add_argument("--plot", default="", help="draw the RSS curve into this PNG")
+    ap.add_argument("--from-json", default="", help="only draw --plot from a saved --json result")
     args = ap.parse_args(argv)
+    if args.from_json:
+        if not args.plot:
+            ap.error("--from-json needs --plot")
+        with open(args.from_json, encoding="utf-8") as fh:
+            plot(json.load(fh), args.plot)
+        return 0
 
     env = isolated_env(args.domain_id, base=100)
     py = sys.executable
@@ -116,6 +149,8 @@ def main(argv=None) -> int:
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(result, fh, indent=1)
+    if args.plot:
+        plot(result, args.plot)
     ok = done == args.episodes and growth is not None and growth < args.max_growth_mb
     return 0 if ok else 1
 

@@ -102,41 +102,6 @@ def transforms_message(stamp: Any, escort_pos: Any, active: Any, payload_pos: An
     return TFMessage(transforms=out)
 
 
-class TransformsBuilder:
-    """:func:`transforms_message` for a publisher that sends one every step: the same message,
-    with the same ``TransformStamped`` objects per slot, refilled in place (about a quarter of the
-    CPU time of building a new one; each message is published before the next fill). Same
-    arguments, checks and result."""
-
-    def __init__(self, max_count: int) -> None:
-        self._escort = [_planar(topics.ODOM_FRAME, topics.base_frame(k), 0.0, 0.0, _stamp(0)) for k in range(max_count)]
-        self._payload = _planar(topics.ODOM_FRAME, topics.PAYLOAD_FRAME, 0.0, 0.0, _stamp(0))
-        self._msg = TFMessage()
-
-    def fill(self, stamp: Any, escort_pos: Any, active: Any, payload_pos: Any) -> TFMessage:
-        mask = np.asarray(active, dtype=bool)
-        if mask.shape != (len(self._escort),):
-            raise ValueError(f"active must have shape (E,) = ({len(self._escort)},), got {mask.shape}")
-        slots = np.flatnonzero(mask).tolist()
-        pos = _finite_xy(np.asarray(escort_pos)[slots], (len(slots), 2), "escort_pos of the active slots").tolist()
-        px, py = _finite_xy(payload_pos, (2,), "payload_pos").tolist()
-        t = _stamp(stamp)
-        out = []
-        for k, (x, y) in zip(slots, pos):
-            tr = self._escort[k]
-            tr.header.stamp = t
-            tr.transform.translation.x = x
-            tr.transform.translation.y = y
-            out.append(tr)
-        tr = self._payload
-        tr.header.stamp = t
-        tr.transform.translation.x = px
-        tr.transform.translation.y = py
-        out.append(tr)
-        self._msg.transforms = out
-        return self._msg
-
-
 def decode(msg: TFMessage) -> dict[str, FrameTransform]:
     """Child frame id -> :class:`FrameTransform` for every transform in ``msg``."""
     out = {}

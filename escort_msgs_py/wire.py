@@ -24,6 +24,7 @@ of every element of a sequence of fixed-size messages, at a constant stride).
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 from typing import Any, Mapping
 
@@ -219,3 +220,14 @@ class WireTemplate:
         s, ns = divmod(int(stamp_ns), 1_000_000_000)
         self.views[sec][0] = s
         self.views[nanosec][0] = ns
+
+
+_CDR_LE = b"\x00\x01\x00\x00"
+"""The CDR encapsulation header of little-endian plain CDR, as rclpy writes it."""
+
+
+def string_cdr(text: str) -> bytes:
+    """A ``std_msgs/String`` serialized (what ``serialize_message(String(data=text))`` returns):
+    the header, the byte length with its NUL, the UTF-8 bytes, the NUL."""
+    raw = text.encode("utf-8")
+    return _CDR_LE + struct.pack("<I", len(raw) + 1) + raw + b"\x00"

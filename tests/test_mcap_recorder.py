@@ -314,8 +314,8 @@ def test_sigkill_during_recording_then_recover(tmp_path, mode):
 
 def test_threaded_writer_records_the_same_messages_and_reports_a_full_queue(tmp_path):
     """threaded=True: the same file content as the synchronous writer; a full queue makes the
-    caller wait (counted, on_full called), never drops; close() writes what is queued; a failing
-    writer thread is raised to the next caller."""
+    caller wait (counted, on_full called), never drops; close() writes what is queued or not yet
+    committed; a failing writer thread is raised to the next caller."""
     import threading
 
     from escort_sim.ros.mcap_reader import open_recording
@@ -346,13 +346,16 @@ def test_threaded_writer_records_the_same_messages_and_reports_a_full_queue(tmp_
         msg = convert.make_scan(r + i, convert.stamp_from_nanoseconds(t), "escort_0/base_link")
         for rec in (sync, thr):
             rec.write(topic, msg, t)
+            rec.commit()  # one batch a message here (the simulator commits once a step)
             rec.maybe_flush(t)
     opener.join()
     assert thr.queue_full >= 1 and fulls and thr.queue_wait_s > 0.1
+    for rec in (sync, thr):  # written but never committed: close() still writes it
+        rec.write(topic, msg, 41 * 200_000_000)
     sync.close()
     thr.close()
     a, b = open_recording(sync.path), open_recording(thr.path)
-    assert a.message_count == b.message_count == 40
+    assert a.message_count == b.message_count == 41
     da = [(lt, list(m.ranges)) for _t, m, lt, _p in a.iter_decoded()]
     db = [(lt, list(m.ranges)) for _t, m, lt, _p in b.iter_decoded()]
     assert da == db
@@ -367,6 +370,7 @@ def test_threaded_writer_records_the_same_messages_and_reports_a_full_queue(tmp_
 
     bad._add = broken
     bad.write(topic, msg, 1)
+    bad.commit()
     with pytest.raises(RecorderError, match="No space left"):
         bad.flush()
     with pytest.raises(RecorderError, match="writer thread"):

@@ -169,18 +169,20 @@ def test_build_script_fails_clearly(tmp_path):
     assert (tmp_path / "build" / "broken_msgs-build.log").is_file()
 
 
-def test_transforms_builder_equals_transforms_message():
-    """The simulator's per-step builder reuses its messages: every fill decodes exactly as a
+def test_transforms_template_equals_transforms_message():
+    """The simulator's per-step /tf (escort_msgs_py.templates.TransformsOut) decodes exactly as a
     freshly built transforms_message, whatever the previous fill held."""
+    from escort_msgs_py.templates import TransformsOut
+
     rng = np.random.default_rng(1)
-    b = tf.TransformsBuilder(5)
+    b = TransformsOut(5)
     for i in range(6):
         pos = (rng.random((5, 2)) * 50).astype(np.float32)
         active = rng.random(5) < 0.6
         payload = (rng.random(2) * 50).astype(np.float32)
-        got = b.fill(convert.stamp_from_nanoseconds(i * 200_000_000), pos, active, payload)
+        got = deserialize_message(b.fill(i * 200_000_000, pos, active, payload), tf.TFMessage)
         want = tf.transforms_message(convert.stamp_from_nanoseconds(i * 200_000_000), pos, active, payload)
-        assert tf.decode(deserialize_message(serialize_message(got), tf.TFMessage)) == tf.decode(want)
+        assert tf.decode(got) == tf.decode(want)
     with pytest.raises(ValueError, match="shape"):
         b.fill(0, np.zeros((4, 2)), np.ones(4, bool), np.zeros(2))
     with pytest.raises(ValueError, match="finite"):

@@ -127,3 +127,13 @@ def test_check_scan_accepts_views_and_messages_alike():
     out = convert.scans_to_array([good, convert.scan_view(good), templates.ScanReader(R).read(
         serialize_message(good))], R, 8.0)
     assert out.shape == (3, R) and np.all(out == 1.0)
+
+
+def test_string_cdr_is_what_rclpy_serializes():
+    from std_msgs.msg import String
+
+    from escort_msgs_py.wire import string_cdr
+
+    for text in ("", "x", '{"escort":0,"vx":null}', "ü" * 7, "a" * 1000):
+        assert string_cdr(text) == serialize_message(String(data=text))
+        assert deserialize_message(string_cdr(text), String).data == text

@@ -9,11 +9,14 @@ Chunked and compressed (zstd or lz4). :meth:`McapRecorder.maybe_flush` closes th
 and flushes the file once ``flush_period_ns`` of (sim) time has passed, so a SIGKILL loses at
 most that much; ``escort-replay recover`` salvages such a file.
 
-``threaded=True`` (the simulator's recorder): calls only check, count and queue; a writer thread
-adds the messages to the MCAP writer, compresses and flushes, while the simulator waits for its
-escorts' answers. The queue is bounded (``queue_size`` messages): when it is full the caller
-waits -- nothing is dropped -- and ``on_full(queued)`` reports it (the simulator logs a warning
-and counts it in its summary). A flush is a marker in the queue; :meth:`McapRecorder.maybe_flush`
+``threaded=True`` (the simulator's recorder): calls only check, count and collect the bytes (no
+copy: they are the published ``bytes``); :meth:`McapRecorder.commit` (the simulator calls it once
+a step, after publishing) hands the collected batch to a writer thread in one queue item, and the
+thread adds the messages to the MCAP writer, compresses and flushes while the simulator waits
+for its escorts' answers. The thread gives the GIL back after every message (``time.sleep(0)``),
+so the simulator's callbacks never wait for a whole batch. The queue is bounded (``queue_size``
+batches): when it is full the caller waits -- nothing is dropped -- and ``on_full(queued)``
+reports it (the simulator logs a warning and counts it in its summary). A flush is a marker in the queue; :meth:`McapRecorder.maybe_flush`
 first waits until the previous marker has reached the disk, so a SIGKILL loses at most two flush
 periods (the simulator uses 0.5 s: at most 1 s of sim time, as without the thread). A failure of
 the writer thread (disk full, ...) is raised by the next call.
@@ -36,6 +39,7 @@ import time
 from typing import Any, Mapping
 
 from escort_msgs_py.ros_env import ensure_ros_environment
+from escort_msgs_py.wire import string_cdr
 from escort_sim.ros.mcap_layout import COMMAND_LOG_TOPIC, META_VERSIONS, MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING
 from escort_sim.ros.mcap_qos import qos_to_yaml
 from escort_sim.ros.mcap_types import schema_text, type_hash, type_name_of
@@ -113,7 +117,7 @@ class McapRecorder:
 
     def __init__(self, path: str, *, metadata: Mapping[str, Mapping[str, Any]] | None = None,
                  flush_period_ns: int = 1_000_000_000, compression: str = "zstd",
-                 chunk_size: int = 1 << 20, threaded: bool = False, queue_size: int = 2048,
+                 chunk_size: int = 1 << 20, threaded: bool = False, queue_size: int = 256,
                  on_full: Any = None) -> None:
         ensure_ros_environment()
         from mcap.writer import CompressionType, Writer
@@ -169,6 +173,7 @@ class McapRecorder:
         self._error: BaseException | None = None
         self._flushed_marker = threading.Event()
         self._flushed_marker.set()
+        self._batch: list[tuple] = []
         if threaded:
             self._queue = queue.Queue(maxsize=int(queue_size))
             self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
@@ -190,8 +195,10 @@ class McapRecorder:
                     if item[0] == "f":
                         item[1].set()
                     continue
-                if item[0] == "m":
-                    self._add(*item[1:])
+                if item[0] == "b":
+                    for entry in item[1]:
+                        self._add(*entry)
+                        time.sleep(0)  # give the GIL back: the simulator's callbacks come first
                 else:  # a flush marker
                     self._flush_now()
                     item[1].set()
@@ -270,6 +277,8 @@ class McapRecorder:
                 raise RecorderError(f"topic {topic!r} is not registered with the recorder "
                                     f"(call register(topic, type, qos) first)")
             self._check_open()
+            if self._error is not None:
+                raise RecorderError(f"the MCAP writer thread for {self.path!r} failed: {self._error!r}")
             cid = entry[0]
             seq = self._seq[cid] = self._seq[cid] + 1
             t = int(log_time_ns)
@@ -281,7 +290,20 @@ class McapRecorder:
                 self._writer.add_message(channel_id=cid, log_time=t, data=data, publish_time=pub_t,
                                          sequence=seq & 0xFFFFFFFF)
                 return
-        self._put(("m", cid, t, data, pub_t, seq & 0xFFFFFFFF))
+            self._batch.append((cid, t, data, pub_t, seq & 0xFFFFFFFF))
+            full = len(self._batch) >= 1024
+        if full:
+            self.commit()
+
+    def commit(self) -> None:
+        """Threaded: hand the messages written since the last commit to the writer thread (one
+        queue item). A no-op for the synchronous recorder."""
+        if self._queue is None:
+            return
+        with self._lock:
+            batch, self._batch = self._batch, []
+        if batch:
+            self._put(("b", batch))
 
     def _add(self, cid: int, t: int, data: bytes, pub_t: int, seq: int) -> None:
         with self._lock:
@@ -312,8 +334,8 @@ class McapRecorder:
         payload = {"escort": int(escort_id), "step": int(step_applied),
                    "recv_time_ns": int(recv_time_ns), "vx": num(vx), "vy": num(vy),
                    "status": str(status)}
-        msg = String(data=json.dumps(payload, separators=(",", ":")))
-        self.write(COMMAND_LOG_TOPIC, msg, self._now_ns)
+        self.write_serialized(COMMAND_LOG_TOPIC, string_cdr(json.dumps(payload, separators=(",", ":"))),
+                              self._now_ns)
 
     @property
     def now_ns(self) -> int:
@@ -342,8 +364,9 @@ class McapRecorder:
         if self._queue is None:
             self._flush_now()
             return
-        if self._closed:
+        if self._closed or self._closing:
             return
+        self.commit()
         self._flushed_marker.wait()
         done = threading.Event()
         self._flushed_marker = done
@@ -369,6 +392,10 @@ class McapRecorder:
                 return
             self._closing = True  # no write is accepted from here on
         if self._thread is not None and self._thread.is_alive():
+            with self._lock:
+                batch, self._batch = self._batch, []
+            if batch:
+                self._queue.put(("b", batch))
             self._queue.put(None)
             self._thread.join()
         with self._lock:

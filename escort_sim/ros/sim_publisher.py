@@ -92,6 +92,10 @@ class SimPublisher:
         pub.publish(data)
         self.recorder.write_serialized(pub.topic_name, data, t_ns)
 
+    def _wanted(self, pub) -> bool:
+        """Record everything; publish a per-step topic only when a subscription has matched."""
+        return self.recorder is not None or pub.get_subscription_count() > 0
+
     def event(self, kind: str, *, t: float, step: int, stamp_ns: int, **fields) -> dict:
         """Publish one event; returns it as a dict (with the wall time of publication)."""
         msg = events.make_event_msg(kind, t=t, step=step, **fields)
@@ -153,18 +157,29 @@ class SimPublisher:
             for c, out in enumerate(pubs.scan_out):
                 data = pubs.scan_last[c] = out.fill(stamp_ns, scans[k, c])
                 self.publish(pubs.scan[c], data, stamp_ns)
+        # Ground truth, /tf, /clock and markers are volatile (markers: the complete scene each
+        # time): published only when someone listens (a message nobody has matched is lost
+        # anyway), always built and recorded when recording.
+        wanted = self._wanted
         shown = [k for k in in_world if k in self.escorts]
         pos, vel = state.escort_pos[0], state.escort_vel[0]
         for k in shown:
             pubs = self.escorts[k]
-            self.publish(pubs.odom, pubs.odom_out.fill(stamp_ns, pos[k], vel[k]), stamp_ns)
-        self.publish(self.payload, self._payload_out.fill(stamp_ns, state.payload_pos[0], env.payload_vel[0]), stamp_ns)
-        mask = np.zeros(state.escort_pos.shape[1], bool)
-        mask[shown] = True
-        self.publish(self.tf, self._tf_out.fill(stamp_ns, pos, mask, state.payload_pos[0]), stamp_ns)
-        self.publish(self.obstacles, self._obstacles_out.fill(stamp_ns, state.obstacle_pos[0]), stamp_ns)
-        self.publish(self.clock, self._clock_out.fill(stamp_ns), stamp_ns)
-        if self.markers is not None and now - self._last_markers_wall >= self.markers_period:
+            if wanted(pubs.odom):
+                self.publish(pubs.odom, pubs.odom_out.fill(stamp_ns, pos[k], vel[k]), stamp_ns)
+        if wanted(self.payload):
+            self.publish(self.payload, self._payload_out.fill(stamp_ns, state.payload_pos[0], env.payload_vel[0]),
+                         stamp_ns)
+        if wanted(self.tf):
+            mask = np.zeros(state.escort_pos.shape[1], bool)
+            mask[shown] = True
+            self.publish(self.tf, self._tf_out.fill(stamp_ns, pos, mask, state.payload_pos[0]), stamp_ns)
+        if wanted(self.obstacles):
+            self.publish(self.obstacles, self._obstacles_out.fill(stamp_ns, state.obstacle_pos[0]), stamp_ns)
+        if wanted(self.clock):
+            self.publish(self.clock, self._clock_out.fill(stamp_ns), stamp_ns)
+        if (self.markers is not None and now - self._last_markers_wall >= self.markers_period
+                and wanted(self.markers)):
             stamp = convert.stamp_from_nanoseconds(stamp_ns)
             self._last_markers_wall = now
             removed = sorted(self._markers_deleted)
@@ -175,6 +190,7 @@ class SimPublisher:
                                            removed_escorts=removed, delete_all=int(state.step[0]) == 0)
             self.publish(self.markers, m, stamp_ns)
         if self.recorder is not None:
+            self.recorder.commit()  # the step's messages (and the commands before it) to the writer thread
             self.recorder.maybe_flush(stamp_ns)
 
     def published_at(self, stamp_ns: int) -> float | None:
