@@ -35,7 +35,7 @@ SIM_PARTS = [  # (label, [(file fragment, function name), ...]) -- inclusive tim
     ("publish (rclpy: conversion + DDS write)", [("rclpy/publisher.py", "publish")]),
     ("markers (10 Hz)", [("escort_msgs_py/convert.py", "markers_from_state")]),
     ("recorder calls", [("escort_sim/ros/recorder.py", "write_serialized")]),
-    ("command bookkeeping", [("escort_sim/ros/sim_node.py", "_on_cmd")]),
+    ("node logic (commands, lockstep, episodes)", [("escort_sim/ros/sim_node.py", "_on_cmd")]),
 ]
 AGENT_PARTS = [
     ("scan read (bytes -> view)", [("escort_msgs_py/templates.py", "read")]),
@@ -47,6 +47,7 @@ AGENT_PARTS = [
     ("command build", [("escort_msgs_py/templates.py", "fill"), ("escort_msgs_py/convert.py", "make_twist_stamped")]),
     ("publish (rclpy: conversion + DDS write)", [("rclpy/publisher.py", "publish")]),
 ]
+NODE = "node logic (commands, lockstep, episodes)"
 TOP = {"escort-sim": ("escort_sim/ros/runtime.py", "spin"), "escort-agent": ("escort_sim/ros/runtime.py",
                                                                                   "spin")}
 
@@ -60,11 +61,12 @@ def _cum_any(stats: pstats.Stats, pairs) -> float:
 
 
 def _exclusive(stats: pstats.Stats, parts, steps: int, top: tuple[str, str]) -> list[tuple[str, float]]:
-    """Per-step CPU (us) of each part; "command bookkeeping" minus what it calls of the others."""
+    """Per-step CPU (us) of each part; the node logic is ``_on_cmd`` (which runs the step once the
+    team has answered) minus the other parts it calls."""
     vals = {label: _cum_any(stats, pairs) for label, pairs in parts}
-    if "command bookkeeping" in vals:  # _on_cmd runs the step: take the rest out
-        vals["command bookkeeping"] -= sum(v for k, v in vals.items() if k != "command bookkeeping")
-        vals["command bookkeeping"] = max(vals["command bookkeeping"], 0.0)
+    if NODE in vals:  # _on_cmd runs the step: take the rest out
+        vals[NODE] -= sum(v for k, v in vals.items() if k != NODE)
+        vals[NODE] = max(vals[NODE], 0.0)
     total = _cum(stats, *top)
     rest = max(total - sum(vals.values()), 0.0)
     out = [(k, 1e6 * v / steps) for k, v in vals.items()]

@@ -24,48 +24,20 @@ import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from escort_agent.ros.captured import CapturedProcess  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 QUIET = {"obstacles.count": 0, "payload.speed": 0.001, "episode.max_steps": 1000000}
 
 
-class Child:
-    """A child process in its own session; its output lines, with arrival times, kept in memory."""
+class Child(CapturedProcess):
+    """A ROS child of these benches (run from the repository root)."""
 
     def __init__(self, name: str, argv: list[str], env: dict) -> None:
-        self.name = name
-        self.lines: list[tuple[float, str]] = []
-        self.p = subprocess.Popen(argv, env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                  text=True, start_new_session=True)
-        self._t = threading.Thread(target=self._read, daemon=True)
-        self._t.start()
-
-    def _read(self) -> None:
-        for line in self.p.stdout:
-            self.lines.append((time.monotonic(), line.rstrip("\n")))
-
-    def wait_line(self, text: str, timeout: float, after: float = 0.0) -> float | None:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            for t, line in list(self.lines):
-                if t >= after and text in line:
-                    return t
-            if self.p.poll() is not None:
-                return None
-            time.sleep(0.02)
-        return None
-
-    def signal(self, sig: int) -> None:
-        if self.p.poll() is None:
-            try:
-                os.killpg(self.p.pid, sig)
-            except ProcessLookupError:
-                pass
-
-    def tail(self, n: int = 30) -> str:
-        return "\n".join(line for _, line in self.lines[-n:])
+        super().__init__(name, argv, env, cwd=ROOT)
 
 
 def isolated_env(domain_id: int | None, base: int) -> dict:

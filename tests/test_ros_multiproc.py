@@ -21,6 +21,8 @@ pytestmark = [pytest.mark.ros, pytest.mark.multiproc]
 rclpy = pytest.importorskip("rclpy")
 torch = pytest.importorskip("torch")
 
+from escort_agent.ros.captured import CapturedProcess  # noqa: E402
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # A quiet world: no obstacles, a crawling payload, a very long episode -- nothing ends the
 # episode during the test, so "the episode goes on" is exact.
@@ -43,63 +45,30 @@ def write_zero_policy(path: str, cfg) -> str:
     return path
 
 
-class Proc:
-    """A child process whose output lines are collected with their arrival time."""
+class Proc(CapturedProcess):
+    """A child of these tests: waiting for a line that does not come is a test failure."""
 
     def __init__(self, name: str, argv: list[str], env: dict) -> None:
-        self.name = name
-        self.lines: list[tuple[float, str]] = []
-        self.p = subprocess.Popen(argv, env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                  text=True, start_new_session=True)
-        self._t = threading.Thread(target=self._read, daemon=True)
-        self._t.start()
-
-    def _read(self) -> None:
-        for line in self.p.stdout:
-            self.lines.append((time.monotonic(), line.rstrip("\n")))
-
-    def first(self, text: str, after: float = 0.0) -> float | None:
-        for t, line in list(self.lines):
-            if t >= after and text in line:
-                return t
-        return None
+        super().__init__(name, argv, env, cwd=ROOT)
 
     def wait_line(self, text: str, timeout: float, after: float = 0.0) -> float:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            t = self.first(text, after)
-            if t is not None:
-                return t
-            if self.p.poll() is not None:
-                time.sleep(0.2)
-                t = self.first(text, after)
-                if t is not None:
-                    return t
-                raise AssertionError(f"{self.name} exited ({self.p.returncode}) before printing {text!r}:\n"
-                                     + self.output())
-            time.sleep(0.02)
-        raise AssertionError(f"{self.name} did not print {text!r} within {timeout} s:\n" + self.output())
+        t = super().wait_line(text, timeout, after)
+        if t is not None:
+            return t
+        state = f"exited ({self.p.returncode}) before printing" if self.p.poll() is not None else \
+            f"did not print within {timeout} s"
+        raise AssertionError(f"{self.name} {state} {text!r}:\n" + self.output())
 
     def output(self) -> str:
-        return "\n".join(line for _, line in self.lines[-60:])
+        return self.tail(60)
 
     def kill(self, sig=signal.SIGKILL) -> None:
-        if self.p.poll() is None:
-            try:
-                os.killpg(self.p.pid, sig)
-            except ProcessLookupError:
-                pass
+        self.signal(sig)
 
     def stop(self, timeout: float = 10.0) -> int:
-        if self.p.poll() is None:
-            self.kill(signal.SIGINT)
-            try:
-                self.p.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                self.kill(signal.SIGKILL)
-                self.p.wait(timeout=5)
+        rc = super().stop(timeout)
         self._t.join(timeout=2)
-        return self.p.returncode
+        return rc
 
 
 def _p(d: dict) -> list[str]:
