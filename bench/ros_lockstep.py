@@ -63,6 +63,7 @@ pub = node.create_publisher(Twist, "/escort_0/cmd_vel", 10)
 msg = Twist()
 msg.linear.x = 1.0
 period = 1.0 / float(sys.argv[1])
+time.sleep(float(sys.argv[3]))  # after the escorts' id checks (a flood before them is refused)
 n, t0 = 0, time.monotonic()
 end = t0 + float(sys.argv[2])
 while time.monotonic() < end:
@@ -77,13 +78,21 @@ print(f"flood: {n} Twist in {time.monotonic() - t0:.1f} s", flush=True)
 issue-11 hijack attempt); the simulator must reject it without losing the lockstep rate."""
 
 
+FLOOD_DELAY_S = 4.0
+"""The flood starts this long after the launch (the escorts' 1 s id check is over: an escort that
+hears commands on its topics before it starts refuses its id, exit 2) and the first step waits
+:data:`FLOOD_START_DELAY_S`, so every step of the run is flooded."""
+FLOOD_START_DELAY_S = 6.0
+
+
 def start_flood(hz: float, seconds: float, domain: int) -> subprocess.Popen:
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    return subprocess.Popen([sys.executable, "-c", FLOOD_SCRIPT, str(hz), str(seconds)], cwd=ROOT, env=env)
+    return subprocess.Popen([sys.executable, "-c", FLOOD_SCRIPT, str(hz), str(seconds), str(FLOOD_DELAY_S)],
+                            cwd=ROOT, env=env)
 
 
 def run_launch(escorts: int, mode: str, steps: int, policy: str, domain: int, obstacles: int,
-               rate: float | None, timeout: float, record: bool = False) -> dict:
+               rate: float | None, timeout: float, record: bool = False, extra: tuple = ()) -> dict:
     with tempfile.TemporaryDirectory(prefix="escort-bench-") as tmp:
         summary = os.path.join(tmp, "summary.json")
         argv = [sys.executable, "-m", "escort_agent.ros.launcher", "--escorts", str(escorts), "--obstacles",
@@ -91,6 +100,8 @@ def run_launch(escorts: int, mode: str, steps: int, policy: str, domain: int, ob
                 "--localhost", "--sim-arg", f"steps:={steps}", "--sim-arg", f"summary_file:={summary}"]
         if record:
             argv += ["--sim-arg", f"record:={os.path.join(tmp, 'run.mcap')}"]
+        for item in extra:
+            argv += ["--sim-arg", item]
         if rate is not None:
             argv += ["--rate", str(rate)]
         if mode == "realtime":  # measure the steady state: start when the whole team is up
@@ -192,11 +203,10 @@ def _runs(args, results: dict, domain0: int) -> None:
                   f"p99 {lat.get('p99', float('nan')):.2f} ms, timeouts {s['step_timeouts']}", flush=True)
         if args.flood > 0:
             dom = domain0 + 40
-            flood = start_flood(args.flood, 30 + args.steps / 50, dom)
+            flood = start_flood(args.flood, 60 + args.steps / 50, dom)
             try:
-                time.sleep(2.0)
                 s = run_launch(3, "lockstep", args.steps, policy, dom, args.obstacles, None,
-                               timeout=120 + args.steps / 20)
+                               timeout=120 + args.steps / 20, extra=(f"start_delay:={FLOOD_START_DELAY_S}",))
             finally:
                 flood.kill()
                 flood.wait()

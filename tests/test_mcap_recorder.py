@@ -330,13 +330,13 @@ def test_threaded_writer_records_the_same_messages_and_reports_a_full_queue(tmp_
     fulls = []
     thr = McapRecorder(str(tmp_path / "thr.mcap"), threaded=True, queue_size=4, on_full=fulls.append)
     gate = threading.Event()
-    real_add = thr._add
+    real_add = thr._add_batch
 
-    def slow_add(*a):
+    def slow_add(batch):
         gate.wait()
-        real_add(*a)
+        real_add(batch)
 
-    thr._add = slow_add  # the writer thread blocks until the gate opens: the queue fills
+    thr._add_batch = slow_add  # the writer thread blocks until the gate opens: the queue fills
     for rec in (sync, thr):
         rec.register(topic, LaserScan, qos.SCAN_QOS)
     opener = threading.Timer(0.3, gate.set)
@@ -368,7 +368,7 @@ def test_threaded_writer_records_the_same_messages_and_reports_a_full_queue(tmp_
     def broken(*a):
         raise OSError(28, "No space left on device")
 
-    bad._add = broken
+    bad._add_batch = broken
     bad.write(topic, msg, 1)
     bad.commit()
     with pytest.raises(RecorderError, match="No space left"):

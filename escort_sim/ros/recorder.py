@@ -13,13 +13,14 @@ most that much; ``escort-replay recover`` salvages such a file.
 copy: they are the published ``bytes``); :meth:`McapRecorder.commit` (the simulator calls it once
 a step, after publishing) hands the collected batch to a writer thread in one queue item, and the
 thread adds the messages to the MCAP writer, compresses and flushes while the simulator waits
-for its escorts' answers. The thread gives the GIL back after every message (``time.sleep(0)``),
-so the simulator's callbacks never wait for a whole batch. The queue is bounded (``queue_size``
-batches): when it is full the caller waits -- nothing is dropped -- and ``on_full(queued)``
-reports it (the simulator logs a warning and counts it in its summary). A flush is a marker in the queue; :meth:`McapRecorder.maybe_flush`
-first waits until the previous marker has reached the disk, so a SIGKILL loses at most two flush
-periods (the simulator uses 0.5 s: at most 1 s of sim time, as without the thread). A failure of
-the writer thread (disk full, ...) is raised by the next call.
+for its escorts' answers. The queue is bounded (``queue_size`` batches): when it is full the caller
+waits -- nothing is dropped -- and ``on_full(queued)`` reports it (the simulator logs a warning
+and counts it in its summary). A flush is a marker in the queue, and every later
+:meth:`McapRecorder.maybe_flush` call first waits until that marker has reached the disk (normally
+long done): a SIGKILL loses at most ``flush_period_ns`` plus the time between two
+``maybe_flush`` calls. The simulator calls it once a step with a period of 1 s minus one step
+(``world.dt``), so it loses at most 1 s of sim time, as without the thread. A failure of the
+writer thread (disk full, ...) is raised by the next call.
 
 Extra recorder-only channel: :data:`COMMAND_LOG_TOPIC` (std_msgs/String, one JSON object per
 received command: ``{"escort", "step", "recv_time_ns", "vx", "vy", "status"}``).
@@ -171,8 +172,7 @@ class McapRecorder:
         self._queue: queue.Queue | None = None
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
-        self._flushed_marker = threading.Event()
-        self._flushed_marker.set()
+        self._pending_marker: threading.Event | None = None
         self._batch: list[tuple] = []
         if threaded:
             self._queue = queue.Queue(maxsize=int(queue_size))
@@ -196,9 +196,7 @@ class McapRecorder:
                         item[1].set()
                     continue
                 if item[0] == "b":
-                    for entry in item[1]:
-                        self._add(*entry)
-                        time.sleep(0)  # give the GIL back: the simulator's callbacks come first
+                    self._add_batch(item[1])
                 else:  # a flush marker
                     self._flush_now()
                     item[1].set()
@@ -305,9 +303,12 @@ class McapRecorder:
         if batch:
             self._put(("b", batch))
 
-    def _add(self, cid: int, t: int, data: bytes, pub_t: int, seq: int) -> None:
+    def _add_batch(self, batch: list[tuple]) -> None:
+        """The writer thread: one step's messages under one lock hold (handing the GIL over
+        after every message cost the lockstep more than the batch's ~0.3 ms)."""
         with self._lock:
-            self._writer.add_message(channel_id=cid, log_time=t, data=data, publish_time=pub_t, sequence=seq)
+            for cid, t, data, pub_t, seq in batch:
+                self._writer.add_message(channel_id=cid, log_time=t, data=data, publish_time=pub_t, sequence=seq)
 
     def record_command(self, escort_id: int, step_applied: int, recv_time_ns: int, vx: float,
                        vy: float, status: str) -> None:
@@ -347,6 +348,10 @@ class McapRecorder:
         """Flush (close the chunk, write it, flush the file) if ``flush_period_ns`` has passed
         since the last flush (or time went backwards). Returns True if it flushed."""
         now = int(now_ns)
+        if self._pending_marker is not None:  # the previous flush is on disk before we go on
+            self._pending_marker.wait()
+            self._pending_marker = None
+            self._raise_writer_error()
         last = self._last_flush_ns
         if last is None:
             self._last_flush_ns = now
@@ -359,20 +364,25 @@ class McapRecorder:
 
     def flush(self, wait: bool = True) -> None:
         """Finish the current chunk and push everything to the OS (survives a SIGKILL).
-        Threaded: queue a flush marker after the messages written so far, after waiting for the
-        previous marker to reach the disk; ``wait`` also waits for this one."""
+        Threaded: queue a flush marker after the messages written so far (after waiting for the
+        previous one); ``wait`` waits for this one too, else the next :meth:`maybe_flush` does."""
         if self._queue is None:
             self._flush_now()
             return
         if self._closed or self._closing:
             return
         self.commit()
-        self._flushed_marker.wait()
+        if self._pending_marker is not None:
+            self._pending_marker.wait()
         done = threading.Event()
-        self._flushed_marker = done
+        self._pending_marker = done
         self._put(("f", done))
         if wait:
             done.wait()
+            self._pending_marker = None
+        self._raise_writer_error()
+
+    def _raise_writer_error(self) -> None:
         if self._error is not None:
             raise RecorderError(f"the MCAP writer thread for {self.path!r} failed: {self._error!r}")
 

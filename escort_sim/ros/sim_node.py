@@ -77,10 +77,10 @@ from escort_sim.ros.summary import build_summary, print_summary, summary_text, w
 
 NS = 1_000_000_000
 TICK_S = 0.005
-RECORD_FLUSH_NS = 500_000_000
-"""The recording's flush period in sim time: with the threaded writer a SIGKILL loses at most two
-periods (:mod:`escort_sim.ros.recorder`), so at most 1 s of sim time."""
 """Housekeeping timer: step timeouts, the watchdog, joins waiting for matched subscriptions."""
+RECORD_LOSS_NS = 1_000_000_000
+"""The most sim time a SIGKILLed recording may lose: the threaded writer's flush period is this
+minus one step (:mod:`escort_sim.ros.recorder`)."""
 
 
 def _single_numba_thread() -> None:
@@ -172,7 +172,8 @@ class EscortSimNode(Node):
                 "escort_run": {"seed": str(self.settings.seed), "mode": self.settings.mode,
                                "episodes": str(self.settings.episodes)}}
         try:
-            return McapRecorder(path, metadata=meta, threaded=True, flush_period_ns=RECORD_FLUSH_NS,
+            period = max(RECORD_LOSS_NS - round(self.cfg.world.dt * NS), round(self.cfg.world.dt * NS))
+            return McapRecorder(path, metadata=meta, threaded=True, flush_period_ns=period,
                                 on_full=self._recorder_full)
         except (RecorderError, OSError) as exc:
             raise ParamError(f"parameter record={path!r}: {exc}") from None
@@ -181,7 +182,7 @@ class EscortSimNode(Node):
         """The recorder's writer thread fell behind: the step waits (nothing is dropped)."""
         n = self.recorder.queue_full if self.recorder is not None else 1
         if n == 1 or n % 100 == 0:
-            self.get_logger().warning(f"recording: the MCAP writer queue is full ({queued} messages); the "
+            self.get_logger().warning(f"recording: the MCAP writer queue is full ({queued} steps waiting); the "
                                       f"simulator waits for it (time {n}; nothing is dropped)")
 
     # ================================================================ compatibility views

@@ -82,19 +82,23 @@ class SimPublisher:
             self.recorder.register(pub.topic_name, msg_type, profile)
         return pub
 
-    def publish(self, pub, msg, t_ns: int) -> None:
+    def publish(self, pub, msg, t_ns: int, *, heard: bool | None = None) -> None:
         """Publish ``msg`` -- a message, or the serialized bytes of one -- and record it at
-        ``t_ns`` when recording."""
+        ``t_ns`` when recording. ``heard=False``: record only (nobody subscribes)."""
         if self.recorder is None:
             pub.publish(msg)
             return
         data = msg if isinstance(msg, bytes) else self._serialize(msg)
-        pub.publish(data)
+        if heard is not False:
+            pub.publish(data)
         self.recorder.write_serialized(pub.topic_name, data, t_ns)
 
-    def _wanted(self, pub) -> bool:
-        """Record everything; publish a per-step topic only when a subscription has matched."""
-        return self.recorder is not None or pub.get_subscription_count() > 0
+    def _heard(self, pub) -> bool | None:
+        """For a per-step topic: True when a subscription has matched, False when none has but
+        the message is recorded, None when it is neither published nor recorded (not built)."""
+        if pub.get_subscription_count() > 0:
+            return True
+        return False if self.recorder is not None else None
 
     def event(self, kind: str, *, t: float, step: int, stamp_ns: int, **fields) -> dict:
         """Publish one event; returns it as a dict (with the wall time of publication)."""
@@ -158,28 +162,29 @@ class SimPublisher:
                 data = pubs.scan_last[c] = out.fill(stamp_ns, scans[k, c])
                 self.publish(pubs.scan[c], data, stamp_ns)
         # Ground truth, /tf, /clock and markers are volatile (markers: the complete scene each
-        # time): published only when someone listens (a message nobody has matched is lost
-        # anyway), always built and recorded when recording.
-        wanted = self._wanted
+        # time): published only when a subscription has matched (a message nobody has matched is
+        # lost anyway), built and recorded whenever recording.
+        heard = self._heard
         shown = [k for k in in_world if k in self.escorts]
         pos, vel = state.escort_pos[0], state.escort_vel[0]
         for k in shown:
             pubs = self.escorts[k]
-            if wanted(pubs.odom):
-                self.publish(pubs.odom, pubs.odom_out.fill(stamp_ns, pos[k], vel[k]), stamp_ns)
-        if wanted(self.payload):
+            if (h := heard(pubs.odom)) is not None:
+                self.publish(pubs.odom, pubs.odom_out.fill(stamp_ns, pos[k], vel[k]), stamp_ns, heard=h)
+        if (h := heard(self.payload)) is not None:
             self.publish(self.payload, self._payload_out.fill(stamp_ns, state.payload_pos[0], env.payload_vel[0]),
-                         stamp_ns)
-        if wanted(self.tf):
+                         stamp_ns, heard=h)
+        if (h := heard(self.tf)) is not None:
             mask = np.zeros(state.escort_pos.shape[1], bool)
             mask[shown] = True
-            self.publish(self.tf, self._tf_out.fill(stamp_ns, pos, mask, state.payload_pos[0]), stamp_ns)
-        if wanted(self.obstacles):
-            self.publish(self.obstacles, self._obstacles_out.fill(stamp_ns, state.obstacle_pos[0]), stamp_ns)
-        if wanted(self.clock):
-            self.publish(self.clock, self._clock_out.fill(stamp_ns), stamp_ns)
+            self.publish(self.tf, self._tf_out.fill(stamp_ns, pos, mask, state.payload_pos[0]), stamp_ns, heard=h)
+        if (h := heard(self.obstacles)) is not None:
+            self.publish(self.obstacles, self._obstacles_out.fill(stamp_ns, state.obstacle_pos[0]), stamp_ns,
+                         heard=h)
+        if (h := heard(self.clock)) is not None:
+            self.publish(self.clock, self._clock_out.fill(stamp_ns), stamp_ns, heard=h)
         if (self.markers is not None and now - self._last_markers_wall >= self.markers_period
-                and wanted(self.markers)):
+                and (h := heard(self.markers)) is not None):
             stamp = convert.stamp_from_nanoseconds(stamp_ns)
             self._last_markers_wall = now
             removed = sorted(self._markers_deleted)
@@ -188,7 +193,7 @@ class SimPublisher:
                                            escort_radius=self.cfg.escorts.radius,
                                            cordon_radius=self.cfg.reward.cordon_radius,
                                            removed_escorts=removed, delete_all=int(state.step[0]) == 0)
-            self.publish(self.markers, m, stamp_ns)
+            self.publish(self.markers, m, stamp_ns, heard=h)
         if self.recorder is not None:
             self.recorder.commit()  # the step's messages (and the commands before it) to the writer thread
             self.recorder.maybe_flush(stamp_ns)
