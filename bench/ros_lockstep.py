@@ -78,11 +78,11 @@ print(f"flood: {n} Twist in {time.monotonic() - t0:.1f} s", flush=True)
 issue-11 hijack attempt); the simulator must reject it without losing the lockstep rate."""
 
 
-FLOOD_DELAY_S = 4.0
+FLOOD_DELAY_S = 7.0
 """The flood starts this long after the launch (the escorts' 1 s id check is over: an escort that
 hears commands on its topics before it starts refuses its id, exit 2) and the first step waits
 :data:`FLOOD_START_DELAY_S`, so every step of the run is flooded."""
-FLOOD_START_DELAY_S = 6.0
+FLOOD_START_DELAY_S = 10.0
 
 
 def start_flood(hz: float, seconds: float, domain: int) -> subprocess.Popen:
