@@ -184,8 +184,19 @@ class _ScanLayout:
     size: int
     ranges: int
     floats: int
-    rel: list
-    """Byte offsets of :data:`_SCAN_FIELDS` from angle_min's."""
+    index: tuple[int, ...]
+    """Where each of :data:`_SCAN_FIELDS` is among the seven floats read at ``floats``."""
+
+
+def _frame_len(data: bytes) -> int | None:
+    """The CDR length (NUL included) of the frame id right after a header stamp, when the bytes
+    can hold it and end it with a NUL; else None (the caller deserializes instead)."""
+    if len(data) < 20:
+        return None
+    n = _U32.unpack_from(data, 12)[0]
+    if 1 <= n <= 256 and 16 + n <= len(data) and data[16 + n - 1] == 0:
+        return n
+    return None
 
 
 class ScanReader:
@@ -218,21 +229,19 @@ class ScanReader:
             if (off["sec"], off["nanosec"]) != (4, 8) or not all(0 <= o <= 24 and o % 4 == 0 for o in rel):
                 raise WireError(f"unexpected LaserScan layout {off} (the reader assumes the CDR of "
                                 f"Jazzy's sensor_msgs/LaserScan)")
-            lay = _ScanLayout(len(tpl.buf), off["ranges"], off["angle_min"], [off[n] - off["angle_min"] for n in _SCAN_FIELDS])
+            lay = _ScanLayout(len(tpl.buf), off["ranges"], off["angle_min"], tuple(o // 4 for o in rel))
             if len(self._layouts) < 64:
                 self._layouts[frame_len] = lay
         return lay
 
     def read(self, data: bytes) -> ScanView:
-        if len(data) >= 20:
-            frame_len = _U32.unpack_from(data, 12)[0]  # CDR string length, NUL included
-            if 1 <= frame_len <= 256 and 16 + frame_len <= len(data):
-                lay = self._layout(frame_len)
-                r = lay.ranges
-                if (lay.size == len(data) and data[16 + frame_len - 1] == 0
-                        and _U32.unpack_from(data, r - 4)[0] == self.n_beams
-                        and _U32.unpack_from(data, r + 4 * self.n_beams)[0] == 0):
-                    return self._fast(data, lay, frame_len)
+        frame_len = _frame_len(data)
+        if frame_len is not None:
+            lay = self._layout(frame_len)
+            r = lay.ranges
+            if (lay.size == len(data) and _U32.unpack_from(data, r - 4)[0] == self.n_beams
+                    and _U32.unpack_from(data, r + 4 * self.n_beams)[0] == 0):
+                return self._fast(data, lay, frame_len)
         return self._slow(data)
 
     def _fast(self, data: bytes, lay: _ScanLayout, frame_len: int) -> ScanView:
@@ -245,9 +254,9 @@ class ScanReader:
             if len(self._frames) < 64:
                 self._frames[raw] = frame
         ranges = np.frombuffer(data, np.float32, self.n_beams, lay.ranges)
-        o = lay.rel
-        return ScanView(sec * NS + nsec, frame, block[o[0] // 4], block[o[1] // 4], block[o[2] // 4],
-                        block[o[3] // 4], block[o[4] // 4], 0, ranges)
+        i = lay.index
+        return ScanView(sec * NS + nsec, frame, block[i[0]], block[i[1]], block[i[2]], block[i[3]], block[i[4]], 0,
+                        ranges)
 
     def _slow(self, data: bytes) -> ScanView:
         from rclpy.serialization import deserialize_message
@@ -303,14 +312,13 @@ class TwistStampedReader:
         return lay
 
     def read(self, data: bytes) -> TwistView:
-        if len(data) >= 20:
-            frame_len = _U32.unpack_from(data, 12)[0]
-            if 1 <= frame_len <= 256 and 16 + frame_len <= len(data):
-                size, vx_at = self._layout(frame_len)
-                if size == len(data) and data[16 + frame_len - 1] == 0:
-                    sec, nsec = _STAMP_STRUCT.unpack_from(data, 4)
-                    vx, vy = _F64X2.unpack_from(data, vx_at)
-                    return TwistView(sec * NS + nsec, vx, vy)
+        frame_len = _frame_len(data)
+        if frame_len is not None:
+            size, vx_at = self._layout(frame_len)
+            if size == len(data):
+                sec, nsec = _STAMP_STRUCT.unpack_from(data, 4)
+                vx, vy = _F64X2.unpack_from(data, vx_at)
+                return TwistView(sec * NS + nsec, vx, vy)
         from geometry_msgs.msg import TwistStamped
         from rclpy.serialization import deserialize_message
 

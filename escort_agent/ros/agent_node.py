@@ -292,8 +292,7 @@ class EscortAgentNode(Node):
             self.get_logger().error(f"ignoring malformed scan triple: {exc}")
 
     def _on_triple(self, msgs) -> None:
-        """``msgs``: the triple as :class:`escort_msgs_py.convert.ScanView` (or LaserScan messages)."""
-        msgs = [convert.scan_view(m) for m in msgs]
+        """``msgs``: the triple as :class:`escort_msgs_py.convert.ScanView` (what the callbacks pass)."""
         stamp_ns = msgs[0].stamp_ns
         back = self.sim_watch.scans(time.monotonic())
         if back is not None:

@@ -179,10 +179,6 @@ class McapRecorder:
             self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
             self._thread.start()
 
-    @property
-    def threaded(self) -> bool:
-        return self._queue is not None
-
     # ------------------------------------------------------------------ the writer thread
     def _drain(self) -> None:
         q = self._queue
@@ -208,8 +204,7 @@ class McapRecorder:
                 q.task_done()
 
     def _put(self, item: tuple) -> None:
-        if self._error is not None:
-            raise RecorderError(f"the MCAP writer thread for {self.path!r} failed: {self._error!r}")
+        self._raise_writer_error()
         try:
             self._queue.put_nowait(item)
         except queue.Full:
@@ -275,8 +270,7 @@ class McapRecorder:
                 raise RecorderError(f"topic {topic!r} is not registered with the recorder "
                                     f"(call register(topic, type, qos) first)")
             self._check_open()
-            if self._error is not None:
-                raise RecorderError(f"the MCAP writer thread for {self.path!r} failed: {self._error!r}")
+            self._raise_writer_error()
             cid = entry[0]
             seq = self._seq[cid] = self._seq[cid] + 1
             t = int(log_time_ns)
@@ -414,8 +408,7 @@ class McapRecorder:
                 self._writer.finish()
             finally:
                 self._fh.close()
-        if self._error is not None:
-            raise RecorderError(f"the MCAP writer thread for {self.path!r} failed: {self._error!r}")
+        self._raise_writer_error()
 
     @property
     def closed(self) -> bool:
