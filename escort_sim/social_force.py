@@ -234,12 +234,14 @@ def _sort_into_cells(pos, vel, e_des, dt_e, cell_w, n, grid):
 
 
 @nb.njit(cache=True, inline="always")
-def _gather_near(lo, hi, skip, xi, yi, pts, cut2, world_size, near, m):
+def _gather_near(lo, hi, skip, xi, yi, offx, offy, pts, cut2, near, m):
     """Append the sorted positions lo..hi-1 (but ``skip``) closer than the cutoff to near[m:]
-    with their nearest-image r = x_i - x_p; branch-free (the count advances by the test)."""
+    with r = x_i - x_p - off, where ``off`` (0 or +-world_size per axis) is the image shift of
+    the neighbouring cell run (see :func:`_gather_grid`); branch-free (the count advances by
+    the test)."""
     for p in range(lo, hi):
-        rx = min_image(xi - pts[p, 0], world_size)
-        ry = min_image(yi - pts[p, 1], world_size)
+        rx = (xi - pts[p, 0]) - offx
+        ry = (yi - pts[p, 1]) - offy
         near[m, 0] = rx
         near[m, 1] = ry
         near[m, 2] = p
@@ -319,24 +321,82 @@ def _source_forces_grid(pos, e_des, src_pos, src_vel, src_valid, V0, sigma, dt_e
 
 
 @nb.njit(cache=True, inline="always")
+def _wrap_run(c, n, world_size):
+    """Neighbouring cell index c in [-1, n] wrapped into [0, n), and the image shift of its
+    obstacles seen from the centre cell (0.0, or +-world_size when c wrapped)."""
+    if c < 0:
+        return c + n, -world_size
+    if c >= n:
+        return c - n, world_size
+    return c, 0.0
+
+
+@nb.njit(cache=True, inline="always")
 def _gather_grid(i, xi, yi, n, cut2, world_size, grid):
     """Candidates of obstacle i within the cutoff from the sorted grid, in the fixed order:
     columns cx-1, cx, cx+1, each from row cy-1 to cy+1 (one contiguous run of sorted positions
     unless the column wraps in y), descending index within a cell. Fills grid.near[:m] (r, row of
-    grid.pts = sorted position); returns m."""
+    grid.pts = sorted position); returns m.
+
+    The nearest image comes from the cell adjacency instead of a per-pair ``min_image``: an
+    obstacle in a wrapped neighbour run is shifted by the world size (``x_i - x_p - off``, the
+    same operations as ``min_image``'s one correction). With cells of width w >= cutoff and n >= 3
+    cells per side this is the nearest image of every pair within the cutoff (a different
+    image is at least (n - 1) w >= 2 cutoff away in that axis), so the accepted candidates and
+    their r are the same to the bit as with ``min_image``."""
     start, pts, near = grid.cell_start, grid.pts, grid.near
     cy = grid.cell_y[i]
     me = grid.rank[i]
     m = 0
     for ox in range(-1, 2):
-        row = _wrap_cell(grid.cell_x[i] + ox, n) * n
+        cx, offx = _wrap_run(grid.cell_x[i] + ox, n, world_size)
+        row = cx * n
         if cy >= 1 and cy + 1 < n:
-            m = _gather_near(start[row + cy - 1], start[row + cy + 2], me, xi, yi, pts, cut2, world_size, near, m)
+            m = _gather_near(start[row + cy - 1], start[row + cy + 2], me, xi, yi, offx, 0.0, pts, cut2, near, m)
         else:
             for oy in range(-1, 2):
-                c = row + _wrap_cell(cy + oy, n)
-                m = _gather_near(start[c], start[c + 1], me, xi, yi, pts, cut2, world_size, near, m)
+                c, offy = _wrap_run(cy + oy, n, world_size)
+                m = _gather_near(start[row + c], start[row + c + 1], me, xi, yi, offx, offy, pts, cut2, near, m)
     return m
+
+
+_VIEW_MARGIN = 1e-9
+"""Relative margin of the cheap out-of-view test in :func:`_weighted_pair_force` (the exact
+test differs from it by a few ulps of rounding, ~1e-15)."""
+
+
+@nb.njit(cache=True, inline="always")
+def _weighted_pair_force(rx, ry, sx, sy, V0, sigma, ex, ey, cos_phi, out_weight):
+    """``_view_weight(e, f) * f`` with ``f = _pair_force(r, s)``, the same to the bit, cheaper
+    for a source that is clearly out of view when out-of-view sources count for nothing
+    (``out_weight == 0``, the default): f = coef * g with coef > 0 and
+    g = r/|r| + (r - s)/|r - s|, so the cone test on g decides the one on f except within
+    rounding of the cone's edge; such a pair is skipped before the semi-minor axis, its exp and
+    two divisions, and every pair near the edge gets the exact test on f."""
+    n1 = math.sqrt(rx * rx + ry * ry)
+    dx = rx - sx
+    dy = ry - sy
+    n2 = math.sqrt(dx * dx + dy * dy)
+    if n1 < EPS_DIST or n2 < EPS_DIST:
+        return 0.0, 0.0
+    gx = rx / n1 + dx / n2
+    gy = ry / n1 + dy / n2
+    if out_weight == 0.0 and cos_phi > -1.0:
+        a = -(ex * gx + ey * gy)
+        if a < (cos_phi - _VIEW_MARGIN) * math.sqrt(gx * gx + gy * gy):
+            return 0.0, 0.0  # out of view by more than rounding: weight 0
+    q = n1 + n2
+    b2 = q * q - (sx * sx + sy * sy)
+    if b2 <= 0.0:
+        return 0.0, 0.0
+    b = 0.5 * math.sqrt(b2)
+    if b < EPS_DIST:
+        return 0.0, 0.0
+    coef = (V0 / sigma) * math.exp(-b / sigma) * q / (4.0 * b)
+    fx = coef * gx
+    fy = coef * gy
+    wgt = _view_weight(ex, ey, fx, fy, cos_phi, out_weight)
+    return wgt * fx, wgt * fy
 
 
 @nb.njit(cache=True, inline="always")
@@ -346,10 +406,10 @@ def _near_forces(m, near, pts, ex, ey, V0, sigma, cos_phi, out_weight):
     ay = 0.0
     for q in range(m):
         p = int(near[q, 2])
-        fx, fy = _pair_force(near[q, 0], near[q, 1], pts[p, 2], pts[p, 3], V0, sigma)
-        wgt = _view_weight(ex, ey, fx, fy, cos_phi, out_weight)
-        ax += wgt * fx
-        ay += wgt * fy
+        fx, fy = _weighted_pair_force(near[q, 0], near[q, 1], pts[p, 2], pts[p, 3], V0, sigma, ex, ey, cos_phi,
+                                      out_weight)
+        ax += fx
+        ay += fy
     return ax, ay
 
 

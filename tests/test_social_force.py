@@ -21,6 +21,9 @@ from escort_sim.social_force import (
     _cell_index,
     _gather_grid,
     _obstacle_repulsion,
+    _pair_force,
+    _view_weight,
+    _weighted_pair_force,
     _sort_into_cells,
     _source_forces_grid,
     _source_forces_one,
@@ -382,6 +385,37 @@ def test_source_forces_through_the_grid_equal_the_plain_sums_in_float64(world, c
                                         np.float64(e[i, 1]), src_pos, src_vel, src_valid, 7.8, 1.0, DT_E,
                                         cutoff * cutoff, cos_phi, 0.5, world)
             assert grid.src_acc[i, 0] == ax and grid.src_acc[i, 1] == ay, (trial, i)
+
+
+@pytest.mark.parametrize("angle", [200.0, 120.0, 300.0, 360.0])
+@pytest.mark.parametrize("weight", [0.0, 0.5])
+def test_weighted_pair_force_equals_weight_times_force_to_the_bit(angle, weight):
+    """The cheap out-of-view exit (out_weight 0) changes no result: random pairs, and pairs
+    whose source lies within ~1e-12 rad of the cone's edge (where only the exact test decides)."""
+    rng = np.random.default_rng(int(angle) + int(10 * weight))
+    cos_phi = math.cos(math.radians(angle / 2.0))
+    half = math.radians(angle / 2.0)
+    cases = []
+    for _ in range(3000):
+        r = rng.uniform(-5, 5, 2)
+        s = rng.normal(0, 0.5, 2) * rng.integers(0, 2)
+        phi = rng.uniform(0, 2 * math.pi)
+        cases.append((r, s, np.array([math.cos(phi), math.sin(phi)])))
+    for _ in range(3000):  # e rotated so that -g sits on the cone's edge, +- a few ulps of angle
+        r = rng.uniform(-5, 5, 2)
+        s = rng.normal(0, 0.5, 2)
+        g = r / np.linalg.norm(r) + (r - s) / np.linalg.norm(r - s)
+        toward = math.atan2(-g[1], -g[0])
+        phi = toward + rng.choice([-1.0, 1.0]) * half + rng.normal(0, 1e-12)
+        cases.append((r, s, np.array([math.cos(phi), math.sin(phi)])))
+    edge_kept = 0
+    for r, s, e in cases:
+        fx, fy = _pair_force(r[0], r[1], s[0], s[1], 7.8, 1.0)
+        w = _view_weight(e[0], e[1], fx, fy, cos_phi, weight)
+        gx, gy = _weighted_pair_force(r[0], r[1], s[0], s[1], 7.8, 1.0, e[0], e[1], cos_phi, weight)
+        assert (gx, gy) == (w * fx, w * fy), (r, s, e)  # (+0.0 == -0.0: a sum does not tell them apart)
+        edge_kept += w == 1.0
+    assert 0 < edge_kept < len(cases) if angle < 360.0 else edge_kept == len(cases)
 
 
 @nb.njit
