@@ -13,7 +13,7 @@ import pytest
 
 from escort_agent.paper import cli
 from escort_agent.paper.exp_robustness import paper_to_ours
-from escort_agent.paper.loss_gain import settle, times
+from escort_agent.paper.loss_gain import initial_positioning, settle, times
 from escort_agent.paper.registry import EXPERIMENTS
 from escort_agent.paper.stats import BETTER, REPRODUCED, WORSE, diff_ci, ratio_ci, verdict
 
@@ -203,3 +203,17 @@ def test_settling_times_on_synthetic_curves():
     assert 5 <= got["loss"] <= 9 and 5 <= got["gain"] <= 9
     assert 14 <= got["initial"] <= 20
     assert np.isnan(settle(np.ones(50), np.zeros(50), 10, 50))  # a lasting offset never settles
+
+
+def test_initial_positioning_of_one_curve_with_bootstrap():
+    """One team's own plateau as the target; the bootstrap over per-run curves brackets it."""
+    T = 400
+    base = np.full(T, 90.0)
+    base[:20] = np.linspace(170, 90, 20)
+    rng = np.random.default_rng(0)
+    runs = base + rng.normal(0.0, 2.0, (60, T))
+    got = initial_positioning(base, runs, end=125)
+    assert got["steps"] == times({"fixed 3": base, "fixed 4": base, "4 -> 3 -> 4": base}, 125, 250)["initial"]
+    assert 14 <= got["steps"] <= 20 and got["boot_valid"] >= 20
+    assert got["lo"] <= got["steps"] <= got["hi"]
+    assert initial_positioning(base)["lo"] is None  # no runs: no interval

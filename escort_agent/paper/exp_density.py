@@ -155,19 +155,38 @@ class PayloadDRL(Experiment):
 
     def tasks(self, s: Settings) -> list:
         sp = series_points(s)
-        return sp["payload alone, DRL (payload_drl)"] + [p for p in sp["DRL 1"] if p.obstacles == 30]
+        return (sp["payload alone, DRL (payload_drl)"] + sp["payload alone, straight line (none)"]
+                + [p for p in sp["DRL 1"] if p.obstacles == 30])
 
     def analyse(self, s: Settings, ctx: Context) -> dict:
         sp = series_points(s)
         drl = sp["payload alone, DRL (payload_drl)"]
-        above = [ctx.result(p) for p in drl if p.obstacles > 20 and ctx.result(p)]
-        claim = "payload DRL, above 20 obstacles: success"
-        rows = [row(claim, "≈ 2%", 0.02, "rate", *pooled_rate(above),
-                    note=f"pooled over {sorted(p.obstacles for p in drl if p.obstacles > 20 and ctx.result(p))} obstacles")
-                if above else missing_row(claim, "≈ 2%", missing_note(ctx, *drl))]
+        straight = sp["payload alone, straight line (none)"]
+        rows = []
+        for pts, claim, paper, val in ((drl, "payload DRL, above 20 obstacles: success", "≈ 2%", 0.02),
+                                       (straight, "diagnostic: payload driving straight (`none`), above 20 "
+                                                  "obstacles: success", "–", None)):
+            done = [p for p in pts if p.obstacles > 20 and ctx.result(p)]
+            rows.append(row(claim, paper, val, "rate", *pooled_rate([ctx.result(p) for p in done]),
+                            note=f"pooled over {sorted(p.obstacles for p in done)} obstacles")
+                        if done else missing_row(claim, paper, missing_note(ctx, *pts)))
         rows.append(success_diff_row(ctx, "1 DRL escort minus payload DRL, 30 obstacles: success", "+31 pp", 0.31,
                                      sp["DRL 1"], drl, 30))
-        return {"rows": rows, "series": {"payload DRL": curve(ctx, drl)}}
+        notes = []
+        pairs = [(p.obstacles, ctx.result(p), ctx.result(q)) for p, q in zip(drl, straight)
+                 if 0 < p.obstacles <= 50 and ctx.result(p) and ctx.result(q)]
+        if pairs:
+            worse = sum(rate_diff(a, b)[0] < 0 for _, a, b in pairs)
+            notes.append(
+                "Measured against the payload that does not avoid at all (driving straight, `none`), same "
+                "episodes: " + ", ".join(f"{n} obstacles {100 * rate(a)[0]:.0f}% vs {100 * rate(b)[0]:.0f}%"
+                                         for n, a, b in pairs)
+                + f" (payload DRL vs straight; DRL lower at {worse} of {len(pairs)} densities). "
+                "Where the learned payload is below the straight line, the payload-DRL row measures the policy "
+                "(its training: docs/training.md), not the task; the straight-driving payload's pooled success "
+                "above 20 obstacles is the diagnostic row.")
+        return {"rows": rows, "notes": notes,
+                "series": {"payload DRL": curve(ctx, drl), "payload straight (none)": curve(ctx, straight)}}
 
 
 class PayloadSF(Experiment):
@@ -192,7 +211,28 @@ class PayloadSF(Experiment):
         for n in (30, 50, 90):
             rows.append(success_diff_row(ctx, f"diagnostic: payload social force minus 5 static escorts, {n} "
                                          "obstacles: success", "–", None, sf, sp["static 5"], n))
-        return {"rows": rows, "notes": [
-                    "The paper finds 3 DRL escorts comparable to 5 static ones (Fig. 3b); the diagnostic rows compare "
-                    "the payload's own social force with 5 static escorts, the paper's equal of its 3 DRL escorts."], "series": {"payload social force": curve(ctx, sp["payload alone, social force (payload_sf)"]),
-                                         "DRL 3": curve(ctx, sp["DRL 3"])}}
+        notes = ["The paper finds 3 DRL escorts comparable to 5 static ones (Fig. 3b); the diagnostic rows compare "
+                 "the payload's own social force with 5 static escorts, the paper's equal of its 3 DRL escorts."]
+        parts, sf_like_static, drl_above_static = [], [], []
+        for n in (30, 50, 90):
+            a, b, c = (at(ctx, sp[k], n)[0] for k in ("payload alone, social force (payload_sf)", "static 5",
+                                                          "DRL 3"))
+            if a and b and c:
+                parts.append(f"{n} obstacles: payload social force {100 * rate(a)[0]:.0f}%, 5 static "
+                             f"{100 * rate(b)[0]:.0f}%, 3 DRL {100 * rate(c)[0]:.0f}%")
+                _, lo, hi = rate_diff(a, b)
+                sf_like_static.append(lo <= 0.0 <= hi)
+                drl_above_static.append(rate_diff(c, b)[1] > 0.0)
+        if parts:
+            notes.append(
+                "Measured decomposition (same episodes): " + "; ".join(parts) + ". The payload's own social force "
+                + ("does as well as 5 static escorts at every density (each diagnostic interval contains 0)"
+                   if all(sf_like_static) else
+                   f"matches 5 static escorts at {sum(sf_like_static)} of {len(parts)} densities")
+                + ", and 3 DRL escorts beat 5 static ones (interval above 0) at "
+                + f"{sum(drl_above_static)} of {len(parts)} densities, where the paper has them comparable: "
+                "with the paper's chain payload social force ≈ 3 DRL ≈ 5 static, a worse row here says that our "
+                "3 DRL escorts are stronger than the paper's, not that the payload's social force is weaker.")
+        return {"rows": rows, "notes": notes,
+                "series": {"payload social force": curve(ctx, sp["payload alone, social force (payload_sf)"]),
+                           "DRL 3": curve(ctx, sp["DRL 3"])}}

@@ -3,6 +3,7 @@ and gain with the variable-team policy, and the critics' value maps."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +12,7 @@ from escort_sim.eval_hooks import TeamEvent
 
 from .experiment import Context, Experiment, Settings
 from .exp_density import missing_note, point
-from .loss_gain import CURVES, HOW, repositioning
+from .loss_gain import CURVES, HOW, initial_positioning, repositioning
 from .maps import ValueMapTask
 from .points import EvalPoint
 from .rows import breach_mean, breach_reduction_ratio, missing_row, rate, rate_ratio, row
@@ -74,6 +75,21 @@ class NoCordon(Experiment):
 LOSS_STEP, GAIN_STEP = 125, 250
 
 
+def _reference_note(ref: dict, policy_steps: float) -> list[str]:
+    """What the privileged interceptor's initial positioning says about the policy's (measured)."""
+    if "cordon" not in ref or "gap" not in ref or not all(math.isfinite(x) for x in
+                                                           (ref["cordon"]["steps"], ref["gap"]["steps"], policy_steps)):
+        return []
+    head = (f"Measured reference for the initial positioning: the privileged interceptor (true positions; in "
+            f"formation within {ref['gap']['steps']:.0f} steps by the angular gap) takes {ref['cordon']['steps']:.0f} "
+            f"steps on the cordon-reward reading, the policy {policy_steps:.0f}")
+    if ref["cordon"]["steps"] >= 0.5 * policy_steps:
+        return [head + ": most of the cordon reading is the time the crowd takes to reach the cordon after "
+                "spawning at least 4.6 m away, which no escort team sets."]
+    return [head + ": the privileged team settles the cordon term much sooner, so the policy's initial "
+            "positioning itself is slower."]
+
+
 class LossGain(Experiment):
     name = "loss_gain"
     title = "Escort loss and gain, 4 -> 3 -> 4 (Fig. 7)"
@@ -94,8 +110,13 @@ class LossGain(Experiment):
                            events=(TeamEvent(LOSS_STEP, "remove", 3), TeamEvent(GAIN_STEP, "add", 3)))
         return fixed3, fixed4, switch
 
+    def _reference(self, s: Settings) -> EvalPoint:
+        """The privileged interceptor, fixed 4: its cordon curve times the crowd with escorts that
+        are in place at once."""
+        return EvalPoint("interceptor", 4, 90, s.long_episodes, s.seed, trace=True)
+
     def tasks(self, s: Settings) -> list:
-        return list(self._pts(s))
+        return [*self._pts(s), self._reference(s)]
 
     def analyse(self, s: Settings, ctx: Context) -> dict:
         pts = self._pts(s)
@@ -124,6 +145,17 @@ class LossGain(Experiment):
                     times[kind][key]["hi"], higher_is_better=False,
                     note=f"{times[kind][key]['boot_valid']}/300 bootstrap curves settled")
                 for kind, key, claim, paper, val in claims]
+        ref = ctx.result(self._reference(s))
+        ref_times = {}
+        if ref and ref["traces"]["cordon"]["n"] >= 2:
+            for kind, label in (("cordon", "cordon reward"), ("gap", "formation's largest angular gap")):
+                t = ref["traces"][kind]
+                ref_times[kind] = rt = initial_positioning(np.asarray(t["mean"], np.float64),
+                                                           np.asarray(t["runs"], np.float64), LOSS_STEP)
+                rows.append(row(f"diagnostic: privileged interceptor, fixed 4, initial positioning ({label})", "–",
+                                None, "steps", rt["steps"], rt["lo"], rt["hi"], higher_is_better=False,
+                                note=f"{rt['boot_valid']}/300 bootstrap curves settled; "
+                                     f"{ref['traces']['cordon']['n']} successful runs"))
         return {"rows": rows, "series": series, "successes": n_ok, "times": times,
                 "success_rates": {nm: rate(r)[0] for nm, r in zip(CURVES, res)},
                 "notes": [f"Times: {HOW}.",
@@ -131,7 +163,9 @@ class LossGain(Experiment):
                           "falls as the crowd arrives; the paper's curve rises \"to the maximum reward\". The "
                           "formation's largest angular gap, measured in the same runs, shows when the escorts are "
                           "in place; the cordon-reward reading times the crowd as much as the escorts.",
-                          "Successful runs per curve: " + ", ".join(f"{k} {v}" for k, v in n_ok.items()) + "."]}
+                          "Successful runs per curve: " + ", ".join(f"{k} {v}" for k, v in n_ok.items()) + "."]
+                + _reference_note(ref_times, times["cordon"]["initial"]["steps"]),
+                "reference_times": ref_times}
 
     def plot(self, entry: dict, out_dir: Path) -> list[Path]:
         from .figures import loss_gain_figure

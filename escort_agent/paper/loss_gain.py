@@ -97,5 +97,24 @@ def repositioning(curves: dict[str, np.ndarray], loss: int, gain: int,
     return out
 
 
+def initial_positioning(curve: np.ndarray, runs: np.ndarray | None = None, end: int = 125,
+                        seed: int = 0) -> dict:
+    """``{"steps", "lo", "hi", "boot_valid"}``: the initial settling time of one team's curve onto
+    its own plateau (as ``times()["initial"]`` for fixed 4), with a bootstrap over ``runs``."""
+    def one(c: np.ndarray) -> float:
+        return settle(c, np.full(len(c), smooth(c)[PLATEAU[0]:PLATEAU[1]].mean()), 0, end)
+
+    est = one(np.asarray(curve, np.float64))
+    b = []
+    if runs is not None and len(runs):
+        gen = np.random.default_rng(seed)
+        for _ in range(N_BOOT):
+            v = one(np.nanmean(runs[gen.integers(0, len(runs), len(runs))], axis=0))
+            if math.isfinite(v):
+                b.append(v)
+    lo, hi = (float(np.percentile(b, 2.5)), float(np.percentile(b, 97.5))) if len(b) >= 20 else (None, None)
+    return {"steps": est, "lo": lo, "hi": hi, "boot_valid": len(b)}
+
+
 HOW = (f"settling time: {SMOOTH}-step smoothing, within {BAND:.0%} of the largest deviation in the first {PEAK} "
        f"steps for {HOLD} steps (escort_agent/paper/loss_gain.py)")
