@@ -183,7 +183,7 @@ class PayloadDRL(Experiment):
                                          for n, a, b in pairs)
                 + f" (payload DRL vs straight; DRL lower at {worse} of {len(pairs)} densities). "
                 "Where the learned payload is below the straight line, the payload-DRL row measures the policy "
-                "(its training: docs/training.md), not the task; the straight-driving payload's pooled success "
+                "(its recipe: docs/model.md, \"The payload driving itself\"), not the task; the straight-driving payload's pooled success "
                 "above 20 obstacles is the diagnostic row.")
         return {"rows": rows, "notes": notes,
                 "series": {"payload DRL": curve(ctx, drl), "payload straight (none)": curve(ctx, straight)}}
