@@ -242,9 +242,11 @@ _KILL_SCRIPT = textwrap.dedent("""
     from sensor_msgs.msg import LaserScan
     from escort_msgs_py import convert, qos, topics as T
     import numpy as np
-    threaded = sys.argv[2] == "threaded"
+    threaded = sys.argv[2] != "sync"
     rec = McapRecorder(sys.argv[1], metadata={"escort_config": {"world.size": "50.0"}},
-                       flush_period_ns=1_000_000_000, threaded=threaded)
+                       flush_period_ns=1_000_000_000, threaded=threaded, process=sys.argv[2].startswith("process"))
+    if rec._sink is not None:
+        print("SINK", rec._sink.pid, flush=True)
     durable = 0  # messages sure to be on disk after a flush (threaded: the previous marker's)
     topic = T.escort_topic(0, T.SCAN_OBSTACLES)
     rec.register(topic, LaserScan, qos.SCAN_QOS)
@@ -267,7 +269,32 @@ _KILL_SCRIPT = textwrap.dedent("""
 """)
 
 
-@pytest.mark.parametrize("mode", ["sync", "threaded"])
+def _run_until_flushed_then_kill(proc, flushes: int, *, kill_sink: bool) -> tuple[int, int | None]:
+    """Read the kill script's output until ``flushes`` FLUSHED lines, SIGKILL it (and its
+    writer process with ``kill_sink``); returns (messages sure to be flushed, writer pid)."""
+    flushed, sink, n_lines = 0, None, 0
+    deadline = time.monotonic() + 60
+    try:
+        while n_lines < flushes and time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            if line.startswith("SINK"):
+                sink = int(line.split()[1])
+            if line.startswith("FLUSHED"):
+                flushed = int(line.split()[1])
+                n_lines += 1
+        if sink is not None and kill_sink:
+            os.kill(sink, signal.SIGKILL)
+        proc.send_signal(signal.SIGKILL)  # mid-write: it keeps writing between flushes
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)
+    assert n_lines == flushes, proc.stderr.read()
+    return flushed, sink
+
+
+@pytest.mark.parametrize("mode", ["sync", "threaded", "process_both_killed"])
 def test_sigkill_during_recording_then_recover(tmp_path, mode):
     from escort_sim.ros.mcap_layout import RecordingError
     from escort_sim.ros.mcap_reader import open_recording
@@ -279,23 +306,9 @@ def test_sigkill_during_recording_then_recover(tmp_path, mode):
     env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
     proc = subprocess.Popen([sys.executable, "-c", _KILL_SCRIPT, path, mode], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env)
-    flushed = 0
-    deadline = time.monotonic() + 60
-    try:
-        n_lines = 0
-        while n_lines < 4 and time.monotonic() < deadline:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            if line.startswith("FLUSHED"):
-                flushed = int(line.split()[1])
-                n_lines += 1
-        proc.send_signal(signal.SIGKILL)  # mid-write: it keeps writing between flushes
-    finally:
-        proc.kill()
-        proc.wait(timeout=10)
-    assert n_lines == 4, proc.stderr.read()
+    flushed, sink = _run_until_flushed_then_kill(proc, 4, kill_sink=True)
     assert proc.returncode == -signal.SIGKILL
+    assert (sink is not None) == mode.startswith("process")
     with pytest.raises(RecordingError, match="recover"):
         open_recording(path)
     assert main(["info", path]) == 2
@@ -312,7 +325,31 @@ def test_sigkill_during_recording_then_recover(tmp_path, mode):
     assert main(["recover", path, str(tmp_path / "fixed2.mcap")]) == 0
 
 
-def test_threaded_writer_records_the_same_messages_and_reports_a_full_queue(tmp_path):
+def test_sigkill_of_the_recorder_leaves_a_complete_file_with_the_writer_process(tmp_path):
+    """process=True: the writer process sees its input end and finishes the file itself, so a
+    SIGKILLed owner leaves a readable recording (no recover) with everything flushed and more."""
+    from escort_sim.ros.mcap_reader import open_recording
+
+    path = str(tmp_path / "killed.mcap")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([sys.executable, "-c", _KILL_SCRIPT, path, "process"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+    flushed, sink = _run_until_flushed_then_kill(proc, 3, kill_sink=False)
+    assert sink is not None
+    deadline = time.monotonic() + 20
+    while os.path.exists(f"/proc/{sink}") and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not os.path.exists(f"/proc/{sink}"), "the writer process outlived its input"
+    rec = open_recording(path)  # a footer: no recover needed
+    assert rec.message_count >= flushed > 0
+    assert rec.metadata["escort_config"] == {"world.size": "50.0"}
+    times = [lt for _t, _m, lt, _p in rec.iter_decoded()]
+    assert times == [200_000_000 * (i + 1) for i in range(len(times))]
+
+
+@pytest.mark.parametrize("process", [False, True])
+def test_threaded_writer_records_the_same_messages_and_reports_a_full_queue(tmp_path, process):
     """threaded=True: the same file content as the synchronous writer; a full queue makes the
     caller wait (counted, on_full called), never drops; close() writes what is queued or not yet
     committed; a failing writer thread is raised to the next caller."""
@@ -328,7 +365,8 @@ def test_threaded_writer_records_the_same_messages_and_reports_a_full_queue(tmp_
     r = np.linspace(0.5, 7.5, 512).astype(np.float32)
     sync = McapRecorder(str(tmp_path / "sync.mcap"))
     fulls = []
-    thr = McapRecorder(str(tmp_path / "thr.mcap"), threaded=True, queue_size=4, on_full=fulls.append)
+    thr = McapRecorder(str(tmp_path / "thr.mcap"), threaded=True, queue_size=4, on_full=fulls.append,
+                       process=process)
     gate = threading.Event()
     real_add = thr._add_batch
 
@@ -362,7 +400,7 @@ def test_threaded_writer_records_the_same_messages_and_reports_a_full_queue(tmp_
     with pytest.raises(RecorderError, match="closed"):
         thr.write(topic, msg, 10**10)
 
-    bad = McapRecorder(str(tmp_path / "bad.mcap"), threaded=True)
+    bad = McapRecorder(str(tmp_path / "bad.mcap"), threaded=True, process=process)
     bad.register(topic, LaserScan, qos.SCAN_QOS)
 
     def broken(*a):
@@ -377,3 +415,33 @@ def test_threaded_writer_records_the_same_messages_and_reports_a_full_queue(tmp_
         bad.write(topic, msg, 2)
     with pytest.raises(RecorderError, match="writer thread"):
         bad.close()
+
+
+def test_a_dead_writer_process_is_reported_with_its_reason(tmp_path):
+    """process=True: the writer process's death reaches the next call as a RecorderError, never a
+    silent loss; a child that fails reports its own one-line reason."""
+    from escort_sim.ros.recorder import McapRecorder, RecorderError
+    from sensor_msgs.msg import LaserScan
+
+    from escort_msgs_py import convert, qos, topics
+
+    topic = topics.escort_topic(0, topics.SCAN_OBSTACLES)
+    msg = convert.make_scan(np.ones(512, np.float32), convert.stamp_from_nanoseconds(1), "escort_0/base_link")
+    rec = McapRecorder(str(tmp_path / "dead.mcap"), process=True)
+    rec.register(topic, LaserScan, qos.SCAN_QOS)
+    rec._sink.kill()
+    rec._sink.wait(timeout=10)
+    rec.write(topic, msg, 1)
+    rec.commit()
+    with pytest.raises(RecorderError, match="writer process .* died"):
+        rec.flush()
+    with pytest.raises(RecorderError, match="writer"):
+        rec.close()
+
+    from escort_sim.ros import mcap_sink
+
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"")
+    proc = subprocess.run([sys.executable, mcap_sink.__file__, str(bad)],
+                          input=mcap_sink.frame(mcap_sink.MESSAGES, b""), capture_output=True, timeout=60)
+    assert proc.returncode == 1 and b"the first frame must be START" in proc.stderr

@@ -22,6 +22,16 @@ long done): a SIGKILL loses at most ``flush_period_ns`` plus the time between tw
 (``world.dt``), so it loses at most 1 s of sim time, as without the thread. A failure of the
 writer thread (disk full, ...) is raised by the next call.
 
+``process=True`` (the simulator's recorder): as ``threaded``, but the MCAP work itself (records,
+indexes, compression) runs in a child process, :mod:`escort_sim.ros.mcap_sink`, fed through a pipe:
+the writer thread only frames the batch and writes it to the pipe, which releases the GIL, so
+the recording takes no interpreter time of the simulator's (measured: docs/performance.md). The
+child runs in its own session (a Ctrl-C or a group signal meant for the simulator does not cut
+the file short) and finishes the file when its input ends, so a SIGKILLed simulator leaves a
+complete recording of everything that reached the pipe; if the child is killed too, the file is
+the same as the threaded recorder's (flushed chunks, ``escort-replay recover``). A flush marker
+is answered by the child once its chunk is written and the file flushed.
+
 Extra recorder-only channel: :data:`COMMAND_LOG_TOPIC` (std_msgs/String, one JSON object per
 received command: ``{"escort", "step", "recv_time_ns", "vx", "vy", "status"}``).
 Metadata records: ``escort_config`` (dotted config keys -> str) and ``escort_versions``.
@@ -35,12 +45,14 @@ import os
 import platform
 import queue
 import subprocess
+import sys
 import threading
 import time
 from typing import Any, Mapping
 
 from escort_msgs_py.ros_env import ensure_ros_environment
 from escort_msgs_py.wire import string_cdr
+from escort_sim.ros import mcap_sink
 from escort_sim.ros.mcap_layout import COMMAND_LOG_TOPIC, META_VERSIONS, MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING
 from escort_sim.ros.mcap_qos import qos_to_yaml
 from escort_sim.ros.mcap_types import schema_text, type_hash, type_name_of
@@ -119,10 +131,12 @@ class McapRecorder:
     def __init__(self, path: str, *, metadata: Mapping[str, Mapping[str, Any]] | None = None,
                  flush_period_ns: int = 1_000_000_000, compression: str = "zstd",
                  chunk_size: int = 1 << 20, threaded: bool = False, queue_size: int = 256,
-                 on_full: Any = None) -> None:
+                 on_full: Any = None, process: bool = False) -> None:
         ensure_ros_environment()
         from mcap.writer import CompressionType, Writer
         from rclpy.serialization import serialize_message
+
+        threaded = threaded or process
 
         key = _COMPRESSION.get(str(compression).lower())
         if key is None:
@@ -141,9 +155,14 @@ class McapRecorder:
             self._fh = open(self.path, "wb")
         except OSError as exc:
             raise RecorderError(f"cannot record to {self.path!r}: {exc.strerror or exc}") from exc
-        self._writer = Writer(self._fh, chunk_size=int(chunk_size),
-                              compression=getattr(CompressionType, key))
-        self._writer.start(profile=PROFILE, library="escort_sim.ros.recorder (mcap-python)")
+        self._sink: subprocess.Popen | None = None
+        self._writer = None
+        if process:
+            self._fh.close()  # created (a bad path fails here); the child writes it
+        else:
+            self._writer = Writer(self._fh, chunk_size=int(chunk_size),
+                                  compression=getattr(CompressionType, key))
+            self._writer.start(profile=PROFILE, library="escort_sim.ros.recorder (mcap-python)")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, tuple[int, str]] = {}  # topic -> (channel id, type name)
         self._seq: dict[int, int] = {}
@@ -160,10 +179,13 @@ class McapRecorder:
             records[str(name)] = {str(k): str(v) for k, v in data.items()}
         if META_VERSIONS not in records:
             records[META_VERSIONS] = versions_metadata()
-        for name, data in records.items():
-            self._writer.add_metadata(name, data)
-        # make the header and metadata durable right away
-        self._fh.flush()
+        if process:
+            self._start_sink(records, key, int(chunk_size))
+        else:
+            for name, data in records.items():
+                self._writer.add_metadata(name, data)
+            # make the header and metadata durable right away
+            self._fh.flush()
         self.queue_full = 0
         """How many times a write found the writer thread's queue full and waited."""
         self.queue_wait_s = 0.0
@@ -179,6 +201,52 @@ class McapRecorder:
             self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
             self._thread.start()
 
+    # ------------------------------------------------------------------ the writer process
+    def _start_sink(self, records: dict, compression: str, chunk_size: int) -> None:
+        """Start :mod:`escort_sim.ros.mcap_sink` on the file (run by path: no package imports)."""
+        try:
+            self._sink = subprocess.Popen([sys.executable, os.path.abspath(mcap_sink.__file__), self.path],
+                                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                          start_new_session=True)
+        except OSError as exc:
+            raise RecorderError(f"cannot start the MCAP writer process for {self.path!r}: {exc}") from exc
+        self._sink_send(mcap_sink.json_frame(mcap_sink.START, {
+            "profile": PROFILE, "library": "escort_sim.ros.recorder (mcap-python, writer process)",
+            "compression": compression, "chunk_size": chunk_size, "metadata": records}))
+
+    def _sink_send(self, data: bytes) -> None:
+        try:
+            self._sink.stdin.write(data)
+            self._sink.stdin.flush()
+        except (BrokenPipeError, OSError) as exc:
+            raise RecorderError(f"the MCAP writer process for {self.path!r} died: {self._sink_error(exc)}") from None
+
+    def _sink_reply(self, want: bytes) -> int:
+        """The child's answer to FLUSH / CLOSE: the file position it reports."""
+        reply = self._sink.stdout.read(mcap_sink.REPLY.size)
+        if len(reply) != mcap_sink.REPLY.size or reply[:1] != want:
+            raise RecorderError(f"the MCAP writer process for {self.path!r} died: {self._sink_error(None)}")
+        return mcap_sink.REPLY.unpack(reply)[1]
+
+    def _sink_error(self, exc: BaseException | None) -> str:
+        try:
+            self._sink.wait(timeout=5)
+            err = self._sink.stderr.read().decode("utf-8", "replace").strip()
+        except (subprocess.TimeoutExpired, OSError, ValueError):
+            err = ""
+        code = self._sink.returncode
+        return err or (f"exit code {code}" if code is not None else repr(exc))
+
+    def _sink_batch(self, batch: list[tuple]) -> None:
+        """The writer thread: one MESSAGES frame for one step's batch."""
+        pack = mcap_sink.MESSAGE.pack
+        parts = []
+        for cid, t, data, pub_t, seq in batch:
+            parts.append(pack(cid, t, pub_t, seq, len(data)))
+            parts.append(data)
+        payload = b"".join(parts)
+        self._sink_send(mcap_sink.FRAME.pack(mcap_sink.MESSAGES, len(payload)) + payload)
+
     # ------------------------------------------------------------------ the writer thread
     def _drain(self) -> None:
         q = self._queue
@@ -193,6 +261,8 @@ class McapRecorder:
                     continue
                 if item[0] == "b":
                     self._add_batch(item[1])
+                elif item[0] == "r":  # a registration frame for the writer process
+                    self._sink_send(item[1])
                 else:  # a flush marker
                     self._flush_now()
                     item[1].set()
@@ -229,22 +299,40 @@ class McapRecorder:
                     raise RecorderError(f"topic {topic} is already registered with type {tname}, "
                                         f"not {type_name}")
                 return cid
+            frames = []
             sid = self._schemas.get(type_name)
             if sid is None:
-                sid = self._writer.register_schema(name=type_name, encoding=SCHEMA_ENCODING,
-                                                   data=schema_text(type_name).encode("utf-8"))
+                if self._sink is None:
+                    sid = self._writer.register_schema(name=type_name, encoding=SCHEMA_ENCODING,
+                                                       data=schema_text(type_name).encode("utf-8"))
+                else:  # mcap's ids: registration order from 1 (the child checks)
+                    sid = len(self._schemas) + 1
+                    frames.append(mcap_sink.json_frame(mcap_sink.SCHEMA, {
+                        "id": sid, "name": type_name, "encoding": SCHEMA_ENCODING, "data": schema_text(type_name)}))
                 self._schemas[type_name] = sid
             profiles = list(qos_profiles) if qos_profiles else ([qos_profile] if qos_profile else [])
             meta = {"offered_qos_profiles": qos_to_yaml(profiles)}
             th = type_hash(type_name)
             if th:
                 meta["topic_type_hash"] = th
-            cid = self._writer.register_channel(topic=topic, message_encoding=MESSAGE_ENCODING,
-                                                schema_id=sid, metadata=meta)
+            if self._sink is None:
+                cid = self._writer.register_channel(topic=topic, message_encoding=MESSAGE_ENCODING,
+                                                    schema_id=sid, metadata=meta)
+            else:
+                cid = len(self._channels) + 1
+                frames.append(mcap_sink.json_frame(mcap_sink.CHANNEL, {
+                    "id": cid, "topic": topic, "message_encoding": MESSAGE_ENCODING, "schema_id": sid,
+                    "metadata": meta}))
+                # in order with the messages: what was written before goes first
+                batch, self._batch = self._batch, []
             self._channels[topic] = (cid, type_name)
             self._seq[cid] = 0
             self._counts[topic] = 0
-            return cid
+        if self._sink is not None:
+            if batch:
+                self._put(("b", batch))
+            self._put(("r", b"".join(frames)))
+        return cid
 
     def is_registered(self, topic: str) -> bool:
         return topic in self._channels
@@ -299,7 +387,11 @@ class McapRecorder:
 
     def _add_batch(self, batch: list[tuple]) -> None:
         """The writer thread: one step's messages under one lock hold (handing the GIL over
-        after every message cost the lockstep more than the batch's ~0.3 ms)."""
+        after every message cost the lockstep more than the batch's ~0.3 ms), or one frame to
+        the writer process."""
+        if self._sink is not None:
+            self._sink_batch(batch)
+            return
         with self._lock:
             for cid, t, data, pub_t, seq in batch:
                 self._writer.add_message(channel_id=cid, log_time=t, data=data, publish_time=pub_t, sequence=seq)
@@ -381,6 +473,12 @@ class McapRecorder:
             raise RecorderError(f"the MCAP writer thread for {self.path!r} failed: {self._error!r}")
 
     def _flush_now(self) -> None:
+        if self._sink is not None:  # the writer thread: the child answers once it is on disk
+            self._sink_send(mcap_sink.frame(mcap_sink.FLUSH, b""))
+            pos = self._sink_reply(b"F")
+            self.n_flushes += 1
+            self.bytes_flushed = pos
+            return
         with self._lock:
             if self._closed:
                 return
@@ -404,11 +502,36 @@ class McapRecorder:
             self._thread.join()
         with self._lock:
             self._closed = True
-            try:
-                self._writer.finish()
-            finally:
-                self._fh.close()
+            if self._sink is not None:
+                self._close_sink()
+            else:
+                try:
+                    self._writer.finish()
+                finally:
+                    self._fh.close()
         self._raise_writer_error()
+
+    def _close_sink(self) -> None:
+        """CLOSE to the writer process, its answer, its exit (errors go to the next raise)."""
+        try:
+            if self._error is None:
+                self._sink_send(mcap_sink.frame(mcap_sink.CLOSE, b""))
+                self.bytes_flushed = self._sink_reply(b"C")
+        except RecorderError as exc:
+            self._error = exc
+        finally:
+            for f in (self._sink.stdin, self._sink.stdout, self._sink.stderr):
+                try:
+                    f.close()
+                except OSError:
+                    pass
+            try:
+                self._sink.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                self._sink.kill()
+                self._sink.wait()
+            if self._sink.returncode != 0 and self._error is None:
+                self._error = RuntimeError(f"exit code {self._sink.returncode}")
 
     @property
     def closed(self) -> bool:

@@ -171,7 +171,7 @@ class EscortSimNode(JoinLeave, Node):
                                "episodes": str(self.settings.episodes)}}
         try:
             period = max(RECORD_LOSS_NS - round(self.cfg.world.dt * NS), round(self.cfg.world.dt * NS))
-            return McapRecorder(path, metadata=meta, threaded=True, flush_period_ns=period,
+            return McapRecorder(path, metadata=meta, process=True, flush_period_ns=period,
                                 on_full=self._recorder_full)
         except (RecorderError, OSError) as exc:
             raise ParamError(f"parameter record={path!r}: {exc}") from None

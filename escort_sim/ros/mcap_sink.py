@@ -1,0 +1,159 @@
+"""The MCAP writer process of :class:`escort_sim.ros.recorder.McapRecorder` (``process=True``).
+
+    python -m escort_sim.ros.mcap_sink PATH        (started by the recorder, not by hand)
+
+It owns the ``mcap.writer.Writer`` of PATH and does the recorder's per-message work (records,
+message indexes, statistics, compression) in its own interpreter, so none of it takes the
+simulator's GIL: the simulator's writer thread only frames the bytes and writes them to this
+process's stdin (the pipe write releases the GIL). Imports neither ROS nor numpy.
+
+Protocol, in order on stdin (little-endian). A frame is ``<B kind><I length>`` then ``length``
+bytes of payload:
+
+* ``START`` json ``{"profile", "library", "compression", "chunk_size", "metadata": {name: {k: v}}}``
+  -- must come first; the file is created by the parent (so a bad path fails there), opened
+  here for writing;
+* ``SCHEMA`` json ``{"id", "name", "encoding", "data"}`` and ``CHANNEL`` json ``{"id", "topic",
+  "message_encoding", "schema_id", "metadata"}``: ``id`` is the id the parent computed (mcap's
+  rule: registration order from 1); a mismatch is an error;
+* ``MESSAGES``: messages one after another, each ``<H channel><Q log_time><Q publish_time>
+  <I sequence><I size>`` and ``size`` bytes of CDR;
+* ``FLUSH``: finish the chunk, flush the file; answered on stdout with ``F<Q file position>``;
+* ``CLOSE``: write the summary and footer, close; answered with ``C<Q file size>``, then exit 0.
+
+End of input without ``CLOSE`` (the parent died, e.g. SIGKILL) also finishes the file, so the
+recording keeps everything that reached the pipe. Any error: one line on stderr, exit 1 (the
+parent reports it at its next call).
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import sys
+from typing import BinaryIO
+
+START, SCHEMA, CHANNEL, MESSAGES, FLUSH, CLOSE = range(1, 7)
+FRAME = struct.Struct("<BI")
+MESSAGE = struct.Struct("<HQQII")
+REPLY = struct.Struct("<cQ")
+
+
+def frame(kind: int, payload: bytes) -> bytes:
+    """One frame of the protocol."""
+    return FRAME.pack(kind, len(payload)) + payload
+
+
+def json_frame(kind: int, obj: dict) -> bytes:
+    return frame(kind, json.dumps(obj, separators=(",", ":")).encode("utf-8"))
+
+
+def _read_exact(src: BinaryIO, n: int) -> bytes | None:
+    """n bytes, or None at a clean end of input (an end inside a frame is an error)."""
+    buf = bytearray()
+    while len(buf) < n:
+        part = src.read(n - len(buf))
+        if not part:
+            if buf:
+                raise EOFError(f"input ended inside a frame ({len(buf)} of {n} bytes)")
+            return None
+        buf += part
+    return bytes(buf)
+
+
+def serve(path: str, src: BinaryIO, out: BinaryIO) -> int:
+    """Run the protocol from ``src`` until CLOSE or end of input; returns the exit code."""
+    from mcap.writer import CompressionType, Writer
+
+    head = _read_exact(src, FRAME.size)
+    if head is None:
+        return 0
+    kind, n = FRAME.unpack(head)
+    if kind != START:
+        raise ValueError(f"the first frame must be START, got kind {kind}")
+    cfg = json.loads(_read_exact(src, n) or b"{}")
+    fh = open(path, "r+b")
+    fh.seek(0, 2)
+    writer = Writer(fh, chunk_size=int(cfg["chunk_size"]), compression=getattr(CompressionType, cfg["compression"]))
+    writer.start(profile=cfg["profile"], library=cfg["library"])
+    for name, data in cfg.get("metadata", {}).items():
+        writer.add_metadata(name, data)
+    fh.flush()
+    add = writer.add_message
+    unpack_from = MESSAGE.unpack_from
+    msg_size = MESSAGE.size
+    done = False
+    try:
+        while True:
+            head = _read_exact(src, FRAME.size)
+            if head is None:  # the parent is gone: keep what arrived
+                break
+            kind, n = FRAME.unpack(head)
+            payload = _read_exact(src, n) if n else b""
+            if payload is None:
+                raise EOFError("input ended inside a frame")
+            if kind == MESSAGES:
+                view = memoryview(payload)
+                pos = 0
+                while pos < n:
+                    cid, t, pub_t, seq, size = unpack_from(view, pos)
+                    pos += msg_size
+                    add(channel_id=cid, log_time=t, data=bytes(view[pos:pos + size]), publish_time=pub_t,
+                        sequence=seq)
+                    pos += size
+            elif kind == FLUSH:
+                writer.flush()
+                out.write(REPLY.pack(b"F", fh.tell()))
+                out.flush()
+            elif kind == SCHEMA:
+                d = json.loads(payload)
+                got = writer.register_schema(name=d["name"], encoding=d["encoding"], data=d["data"].encode("utf-8"))
+                if got != d["id"]:
+                    raise ValueError(f"schema {d['name']!r}: id {got}, the recorder expected {d['id']}")
+            elif kind == CHANNEL:
+                d = json.loads(payload)
+                got = writer.register_channel(topic=d["topic"], message_encoding=d["message_encoding"],
+                                              schema_id=d["schema_id"], metadata=d["metadata"])
+                if got != d["id"]:
+                    raise ValueError(f"channel {d['topic']!r}: id {got}, the recorder expected {d['id']}")
+            elif kind == CLOSE:
+                break
+            else:
+                raise ValueError(f"unknown frame kind {kind}")
+        writer.finish()
+        done = True
+        size = fh.tell()
+        fh.close()
+        if kind == CLOSE:
+            out.write(REPLY.pack(b"C", size))
+            out.flush()
+        return 0
+    finally:
+        if not done:  # an error: still try to leave a readable file with what arrived
+            try:
+                writer.finish()
+            except Exception:  # noqa: BLE001 - the first error is the one reported
+                pass
+            fh.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 1:
+        print("usage: python -m escort_sim.ros.mcap_sink PATH (started by McapRecorder(process=True))",
+              file=sys.stderr)
+        return 2
+    import signal
+
+    # Ctrl-C in a terminal reaches the whole process group: the recorder's owner decides when
+    # the file ends (CLOSE), or its death does (end of input).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        return serve(args[0], sys.stdin.buffer, sys.stdout.buffer)
+    except Exception as exc:  # noqa: BLE001 - one line for the parent, which reports it
+        print(f"mcap_sink: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
