@@ -130,6 +130,20 @@ def params_from_config(cfg, world_size: float) -> tuple:
 # --------------------------------------------------------------------------- numba kernel
 
 @nb.njit(cache=True, inline="always")
+def _ellipse_coef(n1, n2, sx, sy, V0, sigma):
+    """|f| / |g| for g = r/|r| + (r - s)/|r - s| (n1 = |r|, n2 = |r - s|):
+    (V0 / sigma) exp(-b / sigma) (n1 + n2) / (4 b); 0 when b is degenerate (< EPS_DIST)."""
+    q = n1 + n2
+    b2 = q * q - (sx * sx + sy * sy)
+    if b2 <= 0.0:
+        return 0.0
+    b = 0.5 * math.sqrt(b2)
+    if b < EPS_DIST:
+        return 0.0
+    return (V0 / sigma) * math.exp(-b / sigma) * q / (4.0 * b)
+
+
+@nb.njit(cache=True, inline="always")
 def _pair_force(rx, ry, sx, sy, V0, sigma):
     """f = -grad_r V(b(r, s)) for one source (float64 scalars); zero when degenerate."""
     n1 = math.sqrt(rx * rx + ry * ry)
@@ -138,14 +152,9 @@ def _pair_force(rx, ry, sx, sy, V0, sigma):
     n2 = math.sqrt(dx * dx + dy * dy)
     if n1 < EPS_DIST or n2 < EPS_DIST:
         return 0.0, 0.0
-    q = n1 + n2
-    b2 = q * q - (sx * sx + sy * sy)
-    if b2 <= 0.0:
+    coef = _ellipse_coef(n1, n2, sx, sy, V0, sigma)
+    if coef == 0.0:
         return 0.0, 0.0
-    b = 0.5 * math.sqrt(b2)
-    if b < EPS_DIST:
-        return 0.0, 0.0
-    coef = (V0 / sigma) * math.exp(-b / sigma) * q / (4.0 * b)
     return coef * (rx / n1 + dx / n2), coef * (ry / n1 + dy / n2)
 
 
@@ -385,14 +394,9 @@ def _weighted_pair_force(rx, ry, sx, sy, V0, sigma, ex, ey, cos_phi, out_weight)
         a = -(ex * gx + ey * gy)
         if a < (cos_phi - _VIEW_MARGIN) * math.sqrt(gx * gx + gy * gy):
             return 0.0, 0.0  # out of view by more than rounding: weight 0
-    q = n1 + n2
-    b2 = q * q - (sx * sx + sy * sy)
-    if b2 <= 0.0:
+    coef = _ellipse_coef(n1, n2, sx, sy, V0, sigma)
+    if coef == 0.0:
         return 0.0, 0.0
-    b = 0.5 * math.sqrt(b2)
-    if b < EPS_DIST:
-        return 0.0, 0.0
-    coef = (V0 / sigma) * math.exp(-b / sigma) * q / (4.0 * b)
     fx = coef * gx
     fy = coef * gy
     wgt = _view_weight(ex, ey, fx, fy, cos_phi, out_weight)
