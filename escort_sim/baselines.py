@@ -43,6 +43,18 @@ def _wrap_angle(a):
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
+@nb.njit(cache=True, inline="always")
+def _polar_from(x, y, px, py, world):
+    """(dx, dy, rho, unit radial x, y) of the point (x, y) seen from (px, py), nearest image; the
+    radial unit is +x at the centre itself."""
+    dx = min_image(x - px, world)
+    dy = min_image(y - py, world)
+    rho = math.sqrt(dx * dx + dy * dy)
+    if rho > 1e-9:
+        return dx, dy, rho, dx / rho, dy / rho
+    return dx, dy, rho, 1.0, 0.0
+
+
 @nb.njit(cache=True)
 def _static_one(b, payload_pos, payload_vel, escort_pos, active, radius, gain, max_speed, world, out):
     E = escort_pos.shape[1]
@@ -88,13 +100,7 @@ def _static_one(b, payload_pos, payload_vel, escort_pos, active, radius, gain, m
             best_cost, best_m = cost, m
     for i in range(K):
         k = idx[i]
-        dx = min_image(escort_pos[b, k, 0] - px, world)
-        dy = min_image(escort_pos[b, k, 1] - py, world)
-        rho = math.sqrt(dx * dx + dy * dy)
-        if rho > 1e-9:
-            erx, ery = dx / rho, dy / rho
-        else:
-            erx, ery = 1.0, 0.0
+        dx, dy, rho, erx, ery = _polar_from(escort_pos[b, k, 0], escort_pos[b, k, 1], px, py, world)
         dphi = _wrap_angle(slots[(i + best_m) % K] - ang[i])
         vx = vx_p + gain * (radius - rho) * erx + gain * radius * dphi * (-ery)
         vy = vy_p + gain * (radius - rho) * ery + gain * radius * dphi * erx
@@ -202,13 +208,7 @@ def _ring_spread_one(b, payload_pos, payload_vel, escort_pos, active, radius, ga
         out[b, k, 1] = 0.0
         if not active[b, k]:
             continue
-        dx = min_image(escort_pos[b, k, 0] - px, world)
-        dy = min_image(escort_pos[b, k, 1] - py, world)
-        rho = math.sqrt(dx * dx + dy * dy)
-        if rho > 1e-9:
-            erx, ery = dx / rho, dy / rho
-        else:
-            erx, ery = 1.0, 0.0
+        dx, dy, rho, erx, ery = _polar_from(escort_pos[b, k, 0], escort_pos[b, k, 1], px, py, world)
         phi = math.atan2(dy, dx)
         tang = 0.0
         for j in range(E):
