@@ -431,10 +431,11 @@ def test_a_dead_writer_process_is_reported_with_its_reason(tmp_path):
     rec.register(topic, LaserScan, qos.SCAN_QOS)
     rec._sink.kill()
     rec._sink.wait(timeout=10)
-    rec.write(topic, msg, 1)
-    rec.commit()
-    with pytest.raises(RecorderError, match="writer process .* died"):
-        rec.flush()
+    with pytest.raises(RecorderError, match="writer process .* died: exit code -9"):
+        for i in range(1, 50):  # the registration or the first batch meets the dead pipe
+            rec.write(topic, msg, i)
+            rec.commit()
+            rec.flush()
     with pytest.raises(RecorderError, match="writer"):
         rec.close()
 

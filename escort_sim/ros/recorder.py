@@ -46,6 +46,7 @@ import platform
 import queue
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from typing import Any, Mapping
@@ -205,8 +206,10 @@ class McapRecorder:
     def _start_sink(self, records: dict, compression: str, chunk_size: int) -> None:
         """Start :mod:`escort_sim.ros.mcap_sink` on the file (run by path: no package imports)."""
         try:
+            # stderr to a file: a chatty child can never block on a full pipe
+            self._sink_stderr = tempfile.TemporaryFile()
             self._sink = subprocess.Popen([sys.executable, os.path.abspath(mcap_sink.__file__), self.path],
-                                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._sink_stderr,
                                           start_new_session=True)
         except OSError as exc:
             raise RecorderError(f"cannot start the MCAP writer process for {self.path!r}: {exc}") from exc
@@ -231,7 +234,9 @@ class McapRecorder:
     def _sink_error(self, exc: BaseException | None) -> str:
         try:
             self._sink.wait(timeout=5)
-            err = self._sink.stderr.read().decode("utf-8", "replace").strip()
+            self._sink_stderr.seek(0)
+            err = self._sink_stderr.read().decode("utf-8", "replace").strip().splitlines()[-1:]
+            err = err[0] if err else ""
         except (subprocess.TimeoutExpired, OSError, ValueError):
             err = ""
         code = self._sink.returncode
@@ -520,7 +525,7 @@ class McapRecorder:
         except RecorderError as exc:
             self._error = exc
         finally:
-            for f in (self._sink.stdin, self._sink.stdout, self._sink.stderr):
+            for f in (self._sink.stdin, self._sink.stdout):
                 try:
                     f.close()
                 except OSError:
@@ -531,7 +536,8 @@ class McapRecorder:
                 self._sink.kill()
                 self._sink.wait()
             if self._sink.returncode != 0 and self._error is None:
-                self._error = RuntimeError(f"exit code {self._sink.returncode}")
+                self._error = RuntimeError(self._sink_error(None))
+            self._sink_stderr.close()
 
     @property
     def closed(self) -> bool:
