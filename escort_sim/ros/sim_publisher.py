@@ -53,6 +53,7 @@ class SimPublisher:
         self.cfg = cfg
         self.recorder = recorder
         self.markers_period = 1.0 / markers_rate
+        self._topics: dict = {}  # publisher -> its topic name (recorded topics)
         self._serialize = None
         if recorder is not None:
             from rclpy.serialization import serialize_message
@@ -79,7 +80,8 @@ class SimPublisher:
     def _publisher(self, msg_type, topic: str, profile):
         pub = self.node.create_publisher(msg_type, topic, profile)
         if self.recorder is not None:
-            self.recorder.register(pub.topic_name, msg_type, profile)
+            self._topics[pub] = name = pub.topic_name  # rclpy's property asks rcl every time
+            self.recorder.register(name, msg_type, profile)
         return pub
 
     def publish(self, pub, msg, t_ns: int, *, heard: bool | None = None) -> None:
@@ -91,7 +93,7 @@ class SimPublisher:
         data = msg if isinstance(msg, bytes) else self._serialize(msg)
         if heard is not False:
             pub.publish(data)
-        self.recorder.write_serialized(pub.topic_name, data, t_ns)
+        self.recorder.write_serialized(self._topics[pub], data, t_ns)
 
     def _heard(self, pub) -> bool | None:
         """For a per-step topic: True when a subscription has matched, False when none has but
@@ -125,6 +127,7 @@ class SimPublisher:
         pubs = self.escorts.pop(k, None)
         if pubs is not None:
             for p in pubs.scan + [pubs.odom]:
+                self._topics.pop(p, None)
                 self.node.destroy_publisher(p)
 
     def scan_publishers(self, k: int) -> list:
