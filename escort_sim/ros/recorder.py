@@ -25,7 +25,8 @@ writer thread (disk full, ...) is raised by the next call.
 ``process=True`` (the simulator's recorder): as ``threaded``, but the MCAP work itself (records,
 indexes, compression) runs in a child process, :mod:`escort_sim.ros.mcap_sink`, fed through a pipe:
 the writer thread only frames the batch and writes it to the pipe, which releases the GIL, so
-the recording takes no interpreter time of the simulator's (measured: docs/performance.md). The
+mcap-python's work takes no interpreter time of the simulator's (the lockstep rate did not rise
+measurably with it: most of the recording's cost is the simulator's own side, docs/performance.md). The
 child runs in its own session (a Ctrl-C or a group signal meant for the simulator does not cut
 the file short) and finishes the file when its input ends, so a SIGKILLed simulator leaves a
 complete recording of everything that reached the pipe; if the child is killed too, the file is
