@@ -144,12 +144,17 @@ def _ellipse_coef(n1, n2, sx, sy, V0, sigma):
 
 
 @nb.njit(cache=True, inline="always")
-def _pair_force(rx, ry, sx, sy, V0, sigma):
-    """f = -grad_r V(b(r, s)) for one source (float64 scalars); zero when degenerate."""
-    n1 = math.sqrt(rx * rx + ry * ry)
+def _focal_distances(rx, ry, sx, sy):
+    """(|r|, |r - s|, r - s) of one source: the distances to the ellipse's two foci."""
     dx = rx - sx
     dy = ry - sy
-    n2 = math.sqrt(dx * dx + dy * dy)
+    return math.sqrt(rx * rx + ry * ry), math.sqrt(dx * dx + dy * dy), dx, dy
+
+
+@nb.njit(cache=True, inline="always")
+def _pair_force(rx, ry, sx, sy, V0, sigma):
+    """f = -grad_r V(b(r, s)) for one source (float64 scalars); zero when degenerate."""
+    n1, n2, dx, dy = _focal_distances(rx, ry, sx, sy)
     if n1 < EPS_DIST or n2 < EPS_DIST:
         return 0.0, 0.0
     coef = _ellipse_coef(n1, n2, sx, sy, V0, sigma)
@@ -382,10 +387,7 @@ def _weighted_pair_force(rx, ry, sx, sy, V0, sigma, ex, ey, cos_phi, out_weight)
     g = r/|r| + (r - s)/|r - s|, so the cone test on g decides the one on f except within
     rounding of the cone's edge; such a pair is skipped before the semi-minor axis, its exp and
     two divisions, and every pair near the edge gets the exact test on f."""
-    n1 = math.sqrt(rx * rx + ry * ry)
-    dx = rx - sx
-    dy = ry - sy
-    n2 = math.sqrt(dx * dx + dy * dy)
+    n1, n2, dx, dy = _focal_distances(rx, ry, sx, sy)
     if n1 < EPS_DIST or n2 < EPS_DIST:
         return 0.0, 0.0
     gx = rx / n1 + dx / n2
