@@ -68,13 +68,24 @@ def settle(curve: np.ndarray, target: np.ndarray, t0: int, end: int) -> float:
     return float("nan")
 
 
+def _initial(curve: np.ndarray, end: int) -> float:
+    """Steps from the spawn until ``curve`` settles onto its own plateau (its smoothed mean over
+    steps :data:`PLATEAU`)."""
+    return settle(curve, np.full(len(curve), smooth(curve)[PLATEAU[0]:PLATEAU[1]].mean()), 0, end)
+
+
+def _interval(steps: float, boot: list[float]) -> dict:
+    """``{"steps", "lo", "hi", "boot_valid"}``: percentile interval of the finite bootstrap values
+    (none with fewer than 20)."""
+    b = np.asarray([x for x in boot if math.isfinite(x)])
+    lo, hi = (float(np.percentile(b, 2.5)), float(np.percentile(b, 97.5))) if b.size >= 20 else (None, None)
+    return {"steps": steps, "lo": lo, "hi": hi, "boot_valid": int(b.size)}
+
+
 def times(curves: dict[str, np.ndarray], loss: int, gain: int) -> dict[str, float]:
     """``{"initial", "loss", "gain"}`` settling times of one kind of curve."""
     f3, f4, sw = (np.asarray(curves[k], np.float64) for k in CURVES)
-    T = len(f4)
-    plateau = np.full(T, smooth(f4)[PLATEAU[0]:PLATEAU[1]].mean())
-    return {"initial": settle(f4, plateau, 0, loss), "loss": settle(sw, f3, loss, gain),
-            "gain": settle(sw, f4, gain, T)}
+    return {"initial": _initial(f4, loss), "loss": settle(sw, f3, loss, gain), "gain": settle(sw, f4, gain, len(f4))}
 
 
 def repositioning(curves: dict[str, np.ndarray], loss: int, gain: int,
@@ -89,31 +100,18 @@ def repositioning(curves: dict[str, np.ndarray], loss: int, gain: int,
             c = {k: np.nanmean(v[gen.integers(0, len(v), len(v))], axis=0) for k, v in runs.items()}
             for k, v in times(c, loss, gain).items():
                 boot[k].append(v)
-    out = {}
-    for k, v in est.items():
-        b = np.asarray([x for x in boot[k] if math.isfinite(x)])
-        lo, hi = (float(np.percentile(b, 2.5)), float(np.percentile(b, 97.5))) if b.size >= 20 else (None, None)
-        out[k] = {"steps": v, "lo": lo, "hi": hi, "boot_valid": int(b.size)}
-    return out
+    return {k: _interval(v, boot[k]) for k, v in est.items()}
 
 
 def initial_positioning(curve: np.ndarray, runs: np.ndarray | None = None, end: int = 125,
                         seed: int = 0) -> dict:
     """``{"steps", "lo", "hi", "boot_valid"}``: the initial settling time of one team's curve onto
     its own plateau (as ``times()["initial"]`` for fixed 4), with a bootstrap over ``runs``."""
-    def one(c: np.ndarray) -> float:
-        return settle(c, np.full(len(c), smooth(c)[PLATEAU[0]:PLATEAU[1]].mean()), 0, end)
-
-    est = one(np.asarray(curve, np.float64))
-    b = []
+    boot = []
     if runs is not None and len(runs):
         gen = np.random.default_rng(seed)
-        for _ in range(N_BOOT):
-            v = one(np.nanmean(runs[gen.integers(0, len(runs), len(runs))], axis=0))
-            if math.isfinite(v):
-                b.append(v)
-    lo, hi = (float(np.percentile(b, 2.5)), float(np.percentile(b, 97.5))) if len(b) >= 20 else (None, None)
-    return {"steps": est, "lo": lo, "hi": hi, "boot_valid": len(b)}
+        boot = [_initial(np.nanmean(runs[gen.integers(0, len(runs), len(runs))], axis=0), end) for _ in range(N_BOOT)]
+    return _interval(_initial(np.asarray(curve, np.float64), end), boot)
 
 
 HOW = (f"settling time: {SMOOTH}-step smoothing, within {BAND:.0%} of the largest deviation in the first {PEAK} "
