@@ -205,13 +205,14 @@ def _obstacle_repulsion(xi, yi, ex, ey, j, pos, vel, e_des, V0, sigma, dt_e, cut
 
 
 @nb.njit(cache=True, inline="always")
-def _wrap_cell(c, n):
-    """Cell index c in [-1, n] wrapped into [0, n)."""
+def _wrap_run(c, n, world_size):
+    """Neighbouring cell index c in [-1, n] wrapped into [0, n), and the image shift of its
+    obstacles seen from the centre cell (0.0, or +-world_size when c wrapped)."""
     if c < 0:
-        return c + n
+        return c + n, -world_size
     if c >= n:
-        return c - n
-    return c
+        return c - n, world_size
+    return c, 0.0
 
 
 @nb.njit(cache=True)
@@ -319,7 +320,7 @@ def _source_forces_grid(pos, e_des, src_pos, src_vel, src_valid, V0, sigma, dt_e
         cy = _cell_index(wrap_coord(sky, world_size), cell_w, n)
         for r in range(runs):
             if runs == 9:
-                c = _wrap_cell(cx + r // 3 - 1, n) * n + _wrap_cell(cy + r % 3 - 1, n)
+                c = _wrap_run(cx + r // 3 - 1, n, 0.0)[0] * n + _wrap_run(cy + r % 3 - 1, n, 0.0)[0]
                 lo_p = start[c]
                 hi_p = start[c + 1]
             for p in range(lo_p, hi_p):
@@ -332,17 +333,6 @@ def _source_forces_grid(pos, e_des, src_pos, src_vel, src_valid, V0, sigma, dt_e
                 wgt = _view_weight(np.float64(e_des[i, 0]), np.float64(e_des[i, 1]), fx, fy, cos_phi, out_weight)
                 acc[i, 0] += wgt * fx
                 acc[i, 1] += wgt * fy
-
-
-@nb.njit(cache=True, inline="always")
-def _wrap_run(c, n, world_size):
-    """Neighbouring cell index c in [-1, n] wrapped into [0, n), and the image shift of its
-    obstacles seen from the centre cell (0.0, or +-world_size when c wrapped)."""
-    if c < 0:
-        return c + n, -world_size
-    if c >= n:
-        return c - n, world_size
-    return c, 0.0
 
 
 @nb.njit(cache=True, inline="always")
