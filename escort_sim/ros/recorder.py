@@ -246,12 +246,14 @@ class McapRecorder:
     def _sink_batch(self, batch: list[tuple]) -> None:
         """The writer thread: one MESSAGES frame for one step's batch."""
         pack = mcap_sink.MESSAGE.pack
-        parts = []
+        parts = [b""]  # the frame header, once the size is known: one join, no second copy
+        size = 0
         for cid, t, data, pub_t, seq in batch:
             parts.append(pack(cid, t, pub_t, seq, len(data)))
             parts.append(data)
-        payload = b"".join(parts)
-        self._sink_send(mcap_sink.FRAME.pack(mcap_sink.MESSAGES, len(payload)) + payload)
+            size += mcap_sink.MESSAGE.size + len(data)
+        parts[0] = mcap_sink.FRAME.pack(mcap_sink.MESSAGES, size)
+        self._sink_send(b"".join(parts))
 
     # ------------------------------------------------------------------ the writer thread
     def _drain(self) -> None:
