@@ -220,9 +220,9 @@ def make_teacher(name: str):
     """The privileged controller that DAgger distils (``train.teacher``), or None."""
     if not name:
         return None
-    from escort_sim.baselines import Interceptor, StaticFormation
+    from escort_sim.baselines import GoalSeeker, Interceptor, StaticFormation
 
-    return Interceptor() if name == "interceptor" else StaticFormation()
+    return {"interceptor": Interceptor, "static": StaticFormation, "goal": GoalSeeker}[name]()
 
 
 def _autocast(enabled: bool):

@@ -94,9 +94,12 @@ def resolve(args: argparse.Namespace) -> tuple[SimConfig, TrainConfig]:
     if args.init is not None:
         tflags["init"] = args.init
     train = with_overrides(TrainConfig(), tflags)
-    if sim.payload.control == "policy" and (train.teacher or train.central_critic):
-        raise ConfigError("payload.control=policy trains the payload from scratch: set train.teacher= "
-                          "(no privileged teacher) and leave train.central_critic false")
+    if sim.payload.control == "policy" and (train.teacher not in ("", "goal") or train.central_critic):
+        raise ConfigError(f"payload.control=policy trains the payload: set train.teacher= (from scratch) or "
+                          f"train.teacher=goal (DAgger of driving straight at the goal), not {train.teacher!r}, "
+                          f"and leave train.central_critic false")
+    if train.teacher == "goal" and sim.payload.control != "policy":
+        raise ConfigError("train.teacher=goal drives the payload: it needs --set payload.control=policy")
     if sim.escorts.count == 0 and sim.payload.control != "policy":
         raise ConfigError("--escorts 0 trains nothing unless the payload is the agent (--set payload.control=policy)")
     return sim, train

@@ -142,6 +142,26 @@ class NoEscorts:
         return np.zeros((env.num_envs, env.max_escorts, 2), np.float32)
 
 
+class GoalSeeker:
+    """A payload that drives straight at its goal at ``payload.speed`` (ground truth; for
+    ``payload.control = "policy"``, where the single agent is the payload). It is the payload-alone
+    DRL policy's DAgger teacher: the same straight line as the ``none`` baseline, so distillation
+    starts PPO from driving straight instead of from noise."""
+
+    name = "goal"
+
+    def __call__(self, obs: np.ndarray, env) -> np.ndarray:
+        st = env.state
+        if not env.payload_agent:
+            raise ValueError("the goal teacher drives the payload: it needs payload.control = 'policy'")
+        d = min_image_delta(st.goal - st.payload_pos, float(env.cfg.world.size))
+        norm = np.linalg.norm(d, axis=1, keepdims=True)
+        unit = np.divide(d, norm, out=np.zeros_like(d), where=norm > 0)
+        out = np.zeros((env.num_envs, env.max_escorts, 2), np.float32)
+        out[:, 0] = unit * np.float32(env.cfg.payload.speed)
+        return out
+
+
 def static_formation_reference(payload_pos, payload_vel, escort_pos, active, *, radius, gain, max_speed,
                                world) -> np.ndarray:
     """Plain numpy/Python twin of the static kernel for one env: (E, 2) actions (float64)."""

@@ -201,6 +201,40 @@ def test_eval_train_and_load_paths(tmp_path, capsys):
     assert train.main(["--escorts", "0", "--out", str(tmp_path / "x"), "--no-progress"]) == 2
     assert train.main(["--escorts", "0", "--out", str(tmp_path / "y"), "--set", "payload.control=policy"]) == 2
     assert "train.teacher=" in capsys.readouterr().err
+    # the goal teacher: DAgger of driving straight, for the payload only
+    swap = {"train.teacher=": "train.teacher=goal", str(run): str(tmp_path / "goal")}
+    goal_argv = [swap.get(a, a) for a in argv] + ["--set", "train.distill_steps=100"]
+    assert train.main(goal_argv) == 0
+    assert load_policy(tmp_path / "goal" / "policy.pt", CFG).meta["max_speed"] == CFG.payload.speed
+    assert train.main(["--escorts", "3", "--out", str(tmp_path / "z"), "--set", "train.teacher=goal"]) == 2
+    assert "payload.control=policy" in capsys.readouterr().err
+
+
+def test_goal_teacher_drives_straight_at_the_goal_across_the_wrap():
+    from escort_sim.baselines import GoalSeeker
+
+    cfg = SimConfig().replace(**PAYLOAD, **{"obstacles.count": 0})
+    env = EscortEnv(cfg, 3, seed=4, auto_reset=False)
+    env.reset()
+    env.state.payload_pos[:] = [[49.0, 25.0], [1.0, 1.0], [10.0, 10.0]]
+    env.state.goal[:] = [[2.0, 25.0], [48.0, 48.0], [10.0, 30.0]]  # across x, across x and y, inside
+    a = GoalSeeker()(np.zeros((3, 1) + env.obs_shape, np.float32), env)
+    assert a.shape == (3, 1, 2) and a.dtype == np.float32
+    np.testing.assert_allclose(a[:, 0], [[0.25, 0.0], [-0.25 / math.sqrt(2), -0.25 / math.sqrt(2)], [0.0, 0.25]],
+                               atol=1e-6)
+    # driven by it, every payload reaches its goal (20 m at 0.25 m/s: 80 s) without timing out
+    env.reset()
+    steps, done = 0, np.zeros(3, bool)
+    while not done.all():
+        _, _, term, trunc, info = env.step(GoalSeeker()(None, env))
+        assert not trunc[~done].any()
+        done |= info["done"]
+        steps += 1
+    assert all(o == Outcome.GOAL for o in env._out.ep_outcome)
+    want = math.ceil((cfg.payload.goal_distance - cfg.payload.goal_tolerance) / (cfg.payload.speed * cfg.world.dt))
+    assert abs(steps - want) <= 1, (steps, want)
+    with pytest.raises(ValueError, match="payload.control"):
+        GoalSeeker()(None, EscortEnv(SimConfig(), 1, seed=0))
 
 
 @pytest.mark.slow
