@@ -5,10 +5,10 @@
 Builds an env like bench/sim_throughput.py's (static-formation actions, auto-reset on), steps
 it into a typical mid-episode state, then times, per env-step (CPU time of this process,
 median of ``--rounds`` blocks):
-  * ``EscortEnv.step`` (the whole call), ``kernels.step_kernel_serial`` (what the env calls with
-    one thread; the difference is the Python shell: validation, dispatch, episode records, the
-    info dict) and the parallel ``kernels.step_kernel`` at one thread (the difference is the
-    parallel-loop overhead);
+  * ``EscortEnv.step`` (the whole call), ``kernels.step_kernel_serial`` and the parallel
+    ``kernels.step_kernel`` at one thread (the env runs the parallel one from
+    ``PARALLEL_MIN_ENVS`` envs even on one thread; the whole call minus the kernel it runs is the
+    Python shell: validation, dispatch, episode records, the info dict);
   * the parts of ``step_one`` on a frozen snapshot of the state (restored before each rep; the
     restore is timed alone and subtracted): physics (of which the social force, the collision
     checks and the rest: integration, source set-up), the cordon term, the LiDAR scans, the
@@ -37,7 +37,7 @@ sys.path.insert(0, str(REPO))
 from escort_sim import kernels, physics, sensing  # noqa: E402
 from escort_sim.baselines import StaticFormation  # noqa: E402
 from escort_sim.config import SimConfig  # noqa: E402
-from escort_sim.env import EscortEnv  # noqa: E402
+from escort_sim.env import PARALLEL_MIN_ENVS, EscortEnv  # noqa: E402
 from escort_sim.social_force import obstacle_accel_into  # noqa: E402
 
 
@@ -231,9 +231,10 @@ def profile(B: int, N: int, escorts: int, max_count: int, rounds: int, min_time:
                                                      - parts["  collision checks (x substeps)"])
     top = [k for k in parts if not k.startswith("  ")]
     parts["unattributed (kernel - parts)"] = res["step_kernel_serial"] - sum(parts[k] for k in top)
+    used = "step_kernel_serial" if B < PARALLEL_MIN_ENVS else "step_kernel (parallel, 1 thread)"
     res.update({
-        "python shell (EscortEnv.step - step_kernel_serial)": res["EscortEnv.step"] - res["step_kernel_serial"],
-        "parallel-loop overhead (step_kernel - step_kernel_serial)":
+        f"python shell (EscortEnv.step - the {used.split(' ')[0]} it runs)": res["EscortEnv.step"] - res[used],
+        "parallel-loop cost (step_kernel - step_kernel_serial; < 0: the prange body is faster)":
             res["step_kernel (parallel, 1 thread)"] - res["step_kernel_serial"],
     })
     return {"B": B, "N": N, "escorts": escorts, "max_count": max_count, "totals_us": res, "parts_us": parts,

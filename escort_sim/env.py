@@ -22,6 +22,14 @@ from .config import SimConfig
 from .metrics import EpisodeRecord, Outcome
 from .state import EnvState, Schedule, new_outputs, new_state
 
+PARALLEL_MIN_ENVS = 8
+"""From this many envs ``step`` runs the ``prange`` kernel even on one numba thread; below it, on
+one thread, and for one env always, the serial twin (the same results to the bit). The parallel
+launch costs ~10 us a call, most of a B = 1 step, but numba compiles a ``prange`` body into
+faster code than the serial loop even with the same error model: at B = 64 on one thread 13.4
+against 15.9 us per env-step at 10 obstacles, 36.4 against 38.4 at 50 (``bench/step_profile.py``;
+docs/performance.md)."""
+
 __all__ = ["EnvState", "EscortEnv"]
 
 
@@ -158,8 +166,8 @@ class EscortEnv:
             self.state.payload_vel[:] = a[:, 0]
             a = self._escort_actions
         prev_ids = self.episode_ids.copy()
-        # one env, or one numba thread: the serial twin (no parallel launch; bit-identical)
-        kernel = kernels.step_kernel_serial if self.num_envs == 1 or nb.get_num_threads() == 1 else kernels.step_kernel
+        serial = self.num_envs == 1 or (self.num_envs < PARALLEL_MIN_ENVS and nb.get_num_threads() == 1)
+        kernel = kernels.step_kernel_serial if serial else kernels.step_kernel
         kernel(a, self.state, self.params, self._sched, self._out)
         out = self._out
         episodes = []

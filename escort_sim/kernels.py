@@ -231,10 +231,16 @@ def step_kernel(actions, S, P, run, out):
         step_one(b, actions, S, P, run, out)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def step_kernel_serial(actions, S, P, run, out):
     """:func:`step_kernel` in one thread without the parallel launch (~10 us a call, which is
-    most of a B = 1 step); the same results to the bit."""
+    most of a B = 1 step); the same results to the bit.
+
+    ``error_model="numpy"`` is what numba compiles a ``prange`` body (and every function it
+    calls) with; the callees inherit it from here too. With numba's default ("python") every
+    division carries a zero check that can raise, which made this twin ~15% slower than the
+    parallel kernel on one thread. The step divides by nothing that can be zero (that would have
+    raised ZeroDivisionError here before), so the results are unchanged."""
     for b in range(actions.shape[0]):
         step_one(b, actions, S, P, run, out)
 

@@ -350,6 +350,13 @@ def test_same_seed_same_trajectories_whatever_batch_size_and_threads():
     c = _trajectory(4, 1)
     for (_, ob, eb), (_, oc, ec) in zip(b, c):
         assert np.array_equal(ob, oc) and np.array_equal(eb, ec)
+    # from PARALLEL_MIN_ENVS envs one thread runs the prange kernel, below it the serial twin
+    from escort_sim.env import PARALLEL_MIN_ENVS
+
+    B = PARALLEL_MIN_ENVS
+    d = _trajectory(B, 1, steps=30)
+    for (_, od, ed), (_, oc, ec) in zip(d, c[:30]):
+        assert np.array_equal(od[:4], oc) and np.array_equal(ed[:4], ec)
 
 
 def test_different_seeds_differ():
