@@ -149,16 +149,22 @@ class GoalSeeker:
     starts PPO from driving straight instead of from noise."""
 
     name = "goal"
+    reach = 0.98
+    """Largest velocity *component* commanded, as a fraction of ``payload.speed``. The policy's
+    mean is ``speed * tanh(.)`` per component, so a label of (speed, 0) would need tanh = 1; the
+    teacher commands ``reach * speed / max(|u_x|, |u_y|)`` along the goal direction ``u`` instead,
+    which the env's norm clip turns into the exact direction at >= 98% of full speed (full
+    speed off the axes)."""
 
     def __call__(self, obs: np.ndarray, env) -> np.ndarray:
         st = env.state
         if not env.payload_agent:
             raise ValueError("the goal teacher drives the payload: it needs payload.control = 'policy'")
         d = min_image_delta(st.goal - st.payload_pos, float(env.cfg.world.size))
-        norm = np.linalg.norm(d, axis=1, keepdims=True)
-        unit = np.divide(d, norm, out=np.zeros_like(d), where=norm > 0)
+        big = np.abs(d).max(axis=1, keepdims=True)
+        scale = np.divide(np.float32(self.reach * env.cfg.payload.speed), big, out=np.zeros_like(big), where=big > 0)
         out = np.zeros((env.num_envs, env.max_escorts, 2), np.float32)
-        out[:, 0] = unit * np.float32(env.cfg.payload.speed)
+        out[:, 0] = d * scale
         return out
 
 

@@ -220,9 +220,13 @@ def test_goal_teacher_drives_straight_at_the_goal_across_the_wrap():
     env.state.goal[:] = [[2.0, 25.0], [48.0, 48.0], [10.0, 30.0]]  # across x, across x and y, inside
     a = GoalSeeker()(np.zeros((3, 1) + env.obs_shape, np.float32), env)
     assert a.shape == (3, 1, 2) and a.dtype == np.float32
-    np.testing.assert_allclose(a[:, 0], [[0.25, 0.0], [-0.25 / math.sqrt(2), -0.25 / math.sqrt(2)], [0.0, 0.25]],
-                               atol=1e-6)
-    # driven by it, every payload reaches its goal (20 m at 0.25 m/s: 80 s) without timing out
+    # a label the policy's per-component tanh can reach, along the goal direction; the env's
+    # norm clip makes it >= 98% of full speed (full speed off the axes)
+    np.testing.assert_allclose(a[:, 0], [[0.245, 0.0], [-0.245, -0.245], [0.0, 0.245]], atol=1e-6)
+    cap = cfg.payload.speed
+    executed = a[:, 0] * np.minimum(1.0, cap / np.linalg.norm(a[:, 0], axis=1, keepdims=True))
+    np.testing.assert_allclose(np.linalg.norm(executed, axis=1), [0.245, 0.25, 0.245], atol=1e-6)
+    # driven by it, every payload reaches its goal (20 m at 0.245-0.25 m/s) without timing out
     env.reset()
     steps, done = 0, np.zeros(3, bool)
     while not done.all():
@@ -232,7 +236,7 @@ def test_goal_teacher_drives_straight_at_the_goal_across_the_wrap():
         steps += 1
     assert all(o == Outcome.GOAL for o in env._out.ep_outcome)
     want = math.ceil((cfg.payload.goal_distance - cfg.payload.goal_tolerance) / (cfg.payload.speed * cfg.world.dt))
-    assert abs(steps - want) <= 1, (steps, want)
+    assert want - 1 <= steps <= math.ceil(want / GoalSeeker.reach) + 1, (steps, want)
     with pytest.raises(ValueError, match="payload.control"):
         GoalSeeker()(None, EscortEnv(SimConfig(), 1, seed=0))
 
