@@ -199,6 +199,56 @@ def test_recorder_api_errors_and_idempotent_close(tmp_path):
                       "status": "nonfinite"}, 5)]  # log time: the recording's clock
 
 
+def test_command_json_is_json_dumps_of_the_entry():
+    from escort_sim.ros.recorder import command_json
+
+    cases = [(0, 0, 0, 0.0, -0.0, "ok"), (7, 123456, 1_765_000_000_123_456_789, 1e-7, -2.5e300, "stale"),
+             (1, 2, 3, float("nan"), float("inf"), "nonfinite"), (2, 9, -5, -float("inf"), 0.1 + 0.2, 'we"ird\\ \u00e9'),
+             (3, 4, 5, np.float32(0.3), np.float64(-1.25), "ok")]
+    for e, st, t, vx, vy, status in cases:
+        want = json.dumps({"escort": e, "step": st, "recv_time_ns": t,
+                           "vx": float(vx) if np.isfinite(vx) else None,
+                           "vy": float(vy) if np.isfinite(vy) else None, "status": status}, separators=(",", ":"))
+        assert command_json(e, st, t, vx, vy, status) == want
+
+
+@pytest.mark.parametrize("process", [False, True])
+def test_write_many_records_what_write_serialized_would(tmp_path, process):
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+
+    from escort_sim.ros.mcap_reader import open_recording
+    from escort_sim.ros.recorder import McapRecorder, RecorderError
+
+    files = {}
+    for how in ("one", "many"):
+        path = files[how] = str(tmp_path / f"{how}.mcap")
+        with McapRecorder(path, metadata={}, process=process) as rec:
+            for topic in ("/a", "/b"):
+                rec.register(topic, String, None)
+            for i in range(5):
+                items = [("/a", serialize_message(String(data=f"a{i}"))),
+                         ("/b", serialize_message(String(data=f"b{i}"))),
+                         ("/a", serialize_message(String(data=f"A{i}")))]
+                if how == "one":
+                    for topic, data in items:
+                        rec.write_serialized(topic, data, 100 * i)
+                else:
+                    rec.write_many(items, 100 * i)
+                    rec.commit()
+            assert rec.counts == {"/a": 10, "/b": 5} and rec.now_ns == 400
+            if how == "many":
+                with pytest.raises(RecorderError, match="not registered"):
+                    rec.write_many([("/nope", b"x")], 500)
+
+    def rows(path):
+        r = open_recording(path, require_escort=False)
+        return [(ch.topic, m.data, m.log_time, m.publish_time, m.sequence)
+                for ch, m in r.iter_raw(["/a", "/b"], log_time_order=False)]  # write order
+
+    assert rows(files["many"]) == rows(files["one"]) and len(rows(files["one"])) == 15
+
+
 def test_maybe_flush_closes_a_chunk_per_period(tmp_path):
     from std_msgs.msg import String
 

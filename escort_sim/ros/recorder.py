@@ -122,6 +122,27 @@ def versions_metadata() -> dict[str, str]:
     return out
 
 
+def _json_num(x: float) -> str:
+    x = float(x)
+    return repr(x) if math.isfinite(x) else "null"  # JSON has no NaN/inf; repr is json's float form
+
+
+_STATUS_JSON: dict[str, str] = {}
+
+
+def command_json(escort_id: int, step_applied: int, recv_time_ns: int, vx: float, vy: float, status: str) -> str:
+    """One command-log entry, exactly ``json.dumps({...}, separators=(",", ":"))`` of
+    ``{"escort", "step", "recv_time_ns", "vx", "vy", "status"}`` (tests/test_mcap_recorder.py),
+    formatted directly: a few times cheaper, and it runs three times a step."""
+    st = _STATUS_JSON.get(status)
+    if st is None:
+        st = json.dumps(str(status))
+        if len(_STATUS_JSON) < 64:  # the node's few status words
+            _STATUS_JSON[status] = st
+    return (f'{{"escort":{int(escort_id)},"step":{int(step_applied)},"recv_time_ns":{int(recv_time_ns)},'
+            f'"vx":{_json_num(vx)},"vy":{_json_num(vy)},"status":{st}}}')
+
+
 class McapRecorder:
     """Write ROS 2 messages to an MCAP file in rosbag2's layout.
 
@@ -383,6 +404,35 @@ class McapRecorder:
         if full:
             self.commit()
 
+    def write_many(self, items: list[tuple[str, bytes]], log_time_ns: int) -> None:
+        """:meth:`write_serialized` for several ``(topic, data)`` at one log time (a simulator
+        step): one lock hold and one set of checks instead of one per message."""
+        t = int(log_time_ns)
+        with self._lock:
+            self._check_open()
+            self._raise_writer_error()
+            channels, seqs, counts = self._channels, self._seq, self._counts
+            rows = []
+            for topic, data in items:
+                entry = channels.get(topic)
+                if entry is None:
+                    raise RecorderError(f"topic {topic!r} is not registered with the recorder "
+                                        f"(call register(topic, type, qos) first)")
+                cid = entry[0]
+                seq = seqs[cid] = seqs[cid] + 1
+                counts[topic] += 1
+                rows.append((cid, t, data, t, seq & 0xFFFFFFFF))
+            if t > self._now_ns:
+                self._now_ns = t
+            if self._queue is None:
+                for cid, _, data, _, seq in rows:
+                    self._writer.add_message(channel_id=cid, log_time=t, data=data, publish_time=t, sequence=seq)
+                return
+            self._batch.extend(rows)
+            full = len(self._batch) >= 1024
+        if full:
+            self.commit()
+
     def commit(self) -> None:
         """Threaded: hand the messages written since the last commit to the writer thread (one
         queue item). A no-op for the synchronous recorder."""
@@ -412,25 +462,16 @@ class McapRecorder:
         time is the recording's current time (the latest log time written so far, i.e. the sim
         time of the last published step), so playback timing and the file's duration stay in
         one time base."""
-        from std_msgs.msg import String
-
         if COMMAND_LOG_TOPIC not in self._channels:
             from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+            from std_msgs.msg import String
 
             self.register(COMMAND_LOG_TOPIC, String,
                           QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=0,
                                      reliability=ReliabilityPolicy.RELIABLE,
                                      durability=DurabilityPolicy.VOLATILE))
-
-        def num(x: float) -> float | None:
-            x = float(x)
-            return x if math.isfinite(x) else None  # JSON has no NaN/inf: null
-
-        payload = {"escort": int(escort_id), "step": int(step_applied),
-                   "recv_time_ns": int(recv_time_ns), "vx": num(vx), "vy": num(vy),
-                   "status": str(status)}
-        self.write_serialized(COMMAND_LOG_TOPIC, string_cdr(json.dumps(payload, separators=(",", ":"))),
-                              self._now_ns)
+        self.write_serialized(COMMAND_LOG_TOPIC, string_cdr(command_json(escort_id, step_applied, recv_time_ns,
+                                                                         vx, vy, status)), self._now_ns)
 
     @property
     def now_ns(self) -> int:

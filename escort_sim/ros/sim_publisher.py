@@ -84,16 +84,20 @@ class SimPublisher:
             self.recorder.register(name, msg_type, profile)
         return pub
 
-    def publish(self, pub, msg, t_ns: int, *, heard: bool | None = None) -> None:
+    def publish(self, pub, msg, t_ns: int, *, heard: bool | None = None, step: list | None = None) -> None:
         """Publish ``msg`` -- a message, or the serialized bytes of one -- and record it at
-        ``t_ns`` when recording. ``heard=False``: record only (nobody subscribes)."""
+        ``t_ns`` when recording. ``heard=False``: record only (nobody subscribes). ``step``: a
+        list that collects ``(topic, bytes)`` for one ``write_many`` at the end of the step."""
         if self.recorder is None:
             pub.publish(msg)
             return
         data = msg if isinstance(msg, bytes) else self._serialize(msg)
         if heard is not False:
             pub.publish(data)
-        self.recorder.write_serialized(self._topics[pub], data, t_ns)
+        if step is not None:
+            step.append((self._topics[pub], data))
+        else:
+            self.recorder.write_serialized(self._topics[pub], data, t_ns)
 
     def _heard(self, pub) -> bool | None:
         """For a per-step topic: True when a subscription has matched, False when none has but
@@ -159,11 +163,12 @@ class SimPublisher:
             for old in sorted(self._pub_wall)[:-PUB_WALL_KEEP]:
                 del self._pub_wall[old]
         scans = env.scans[0]
+        step: list | None = [] if self.recorder is not None else None
         for k in answering:
             pubs = self.escorts[k]
             for c, out in enumerate(pubs.scan_out):
                 data = pubs.scan_last[c] = out.fill(stamp_ns, scans[k, c])
-                self.publish(pubs.scan[c], data, stamp_ns)
+                self.publish(pubs.scan[c], data, stamp_ns, step=step)
         # Ground truth, /tf, /clock and markers are volatile (markers: the complete scene each
         # time): published only when a subscription has matched (a message nobody has matched is
         # lost anyway), built and recorded whenever recording.
@@ -173,19 +178,19 @@ class SimPublisher:
         for k in shown:
             pubs = self.escorts[k]
             if (h := heard(pubs.odom)) is not None:
-                self.publish(pubs.odom, pubs.odom_out.fill(stamp_ns, pos[k], vel[k]), stamp_ns, heard=h)
+                self.publish(pubs.odom, pubs.odom_out.fill(stamp_ns, pos[k], vel[k]), stamp_ns, heard=h, step=step)
         if (h := heard(self.payload)) is not None:
             self.publish(self.payload, self._payload_out.fill(stamp_ns, state.payload_pos[0], env.payload_vel[0]),
-                         stamp_ns, heard=h)
+                         stamp_ns, heard=h, step=step)
         if (h := heard(self.tf)) is not None:
             mask = np.zeros(state.escort_pos.shape[1], bool)
             mask[shown] = True
-            self.publish(self.tf, self._tf_out.fill(stamp_ns, pos, mask, state.payload_pos[0]), stamp_ns, heard=h)
+            self.publish(self.tf, self._tf_out.fill(stamp_ns, pos, mask, state.payload_pos[0]), stamp_ns, heard=h, step=step)
         if (h := heard(self.obstacles)) is not None:
             self.publish(self.obstacles, self._obstacles_out.fill(stamp_ns, state.obstacle_pos[0]), stamp_ns,
-                         heard=h)
+                         heard=h, step=step)
         if (h := heard(self.clock)) is not None:
-            self.publish(self.clock, self._clock_out.fill(stamp_ns), stamp_ns, heard=h)
+            self.publish(self.clock, self._clock_out.fill(stamp_ns), stamp_ns, heard=h, step=step)
         if (self.markers is not None and now - self._last_markers_wall >= self.markers_period
                 and (h := heard(self.markers)) is not None):
             stamp = convert.stamp_from_nanoseconds(stamp_ns)
@@ -196,8 +201,9 @@ class SimPublisher:
                                            escort_radius=self.cfg.escorts.radius,
                                            cordon_radius=self.cfg.reward.cordon_radius,
                                            removed_escorts=removed, delete_all=int(state.step[0]) == 0)
-            self.publish(self.markers, m, stamp_ns, heard=h)
-        if self.recorder is not None:
+            self.publish(self.markers, m, stamp_ns, heard=h, step=step)
+        if step is not None:
+            self.recorder.write_many(step, stamp_ns)
             self.recorder.commit()  # the step's messages (and the commands before it) to the writer thread
             self.recorder.maybe_flush(stamp_ns)
 
