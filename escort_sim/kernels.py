@@ -238,9 +238,9 @@ def step_kernel_serial(actions, S, P, run, out):
 
     ``error_model="numpy"`` is what numba compiles a ``prange`` body (and every function it
     calls) with; the callees inherit it from here too. With numba's default ("python") every
-    division carries a zero check that can raise, which made this twin ~15% slower than the
-    parallel kernel on one thread. The step divides by nothing that can be zero (that would have
-    raised ZeroDivisionError here before), so the results are unchanged."""
+    division carries a zero check that can raise, which made this twin slower than the parallel
+    kernel on one thread. Every run where the old twin did not raise gives the same bits
+    (``bench/trajectory_check.py``); the parallel kernel always ran this way."""
     for b in range(actions.shape[0]):
         step_one(b, actions, S, P, run, out)
 
