@@ -143,7 +143,7 @@ class NoEscorts:
 
 
 class GoalSeeker:
-    """A payload that drives straight at its goal at ``payload.speed`` (ground truth; for
+    """A payload that drives straight at its goal at (nearly) ``payload.speed`` (ground truth; for
     ``payload.control = "policy"``, where the single agent is the payload). It is the payload-alone
     DRL policy's DAgger teacher: the same straight line as the ``none`` baseline, so distillation
     starts PPO from driving straight instead of from noise."""

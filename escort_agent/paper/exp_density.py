@@ -154,7 +154,8 @@ class PayloadDRL(Experiment):
     paper = ("A payload trained to avoid the obstacles itself (0 escorts, payload (DRL)): success plummets to "
              "2% above 20 obstacles; a single DRL escort (payload driving straight) adds 31% at 30 obstacles.")
     method = ("`models/payload_drl.pt`: the payload's own velocity (<= 0.25 m/s, heading free) from its own "
-              "3-step, 512-beam LiDAR (docs/model.md, payload.control=policy), trained with escort-train's PPO. "
+              "3-step, 512-beam LiDAR (docs/model.md, payload.control=policy): a DAgger clone of driving straight "
+              "at the goal, then escort-train's PPO fine-tune. "
               "Above 20 obstacles: successes pooled over the densities 30-90 (Wilson interval).")
 
     def tasks(self, s: Settings) -> list:
@@ -189,6 +190,14 @@ class PayloadDRL(Experiment):
                 "Where the learned payload is below the straight line, the payload-DRL row measures the policy "
                 "(its recipe: docs/model.md, \"The payload driving itself\"), not the task; the straight-driving payload's pooled success "
                 "above 20 obstacles is the diagnostic row.")
+        one = next((ctx.result(p) for p in sp["DRL 1"] if p.obstacles == 30 and ctx.result(p)), None)
+        own = next((ctx.result(p) for p in drl if p.obstacles == 30 and ctx.result(p)), None)
+        if one and own:
+            notes.append(
+                f"The gain's two terms at 30 obstacles, same episodes: 1 DRL escort {100 * rate(one)[0]:.0f}%, "
+                f"payload DRL {100 * rate(own)[0]:.0f}%. The paper's +31 pp sits on a payload DRL of about 2% "
+                "there (its curve above 20 obstacles), i.e. one escort at about a third; a payload policy that "
+                "does as well as driving straight leaves the escort less to add.")
         return {"rows": rows, "notes": notes,
                 "series": {"payload DRL": curve(ctx, drl), "payload straight (none)": curve(ctx, straight)}}
 

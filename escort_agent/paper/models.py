@@ -89,17 +89,23 @@ MODELS: dict[str, ModelSpec] = {m.name: m for m in (
               "the payload alone, driving itself from its own LiDAR (payload.control=policy)", (0,),
               agent="payload",
               train_stages=(
-                  # 1: reach the goal on an empty field (learns to follow its beacon)
-                  ("--escorts", "0", "--obstacles", "0", "--total-steps", "30000", "--seed", "5",
-                   "--set", "payload.control=policy", "--set", "train.teacher=", "--set", "train.num_envs=32",
-                   "--set", "train.minibatch_size=1024", "--set", "train.lr=1e-3", "--set", "train.bf16=false",
-                   "--set", "train.eval_every=0", "--set", "train.eval_episodes=10", "--set", "train.eval_seed=6",
-                   "--set", "train.threads=1"),
-                  # 2: the same policy among 20 obstacles
-                  ("--escorts", "0", "--obstacles", "20", "--total-steps", "1500000", "--set", "payload.control=policy",
-                   "--set", "train.teacher=", "--set", "train.num_envs=128", "--set", "train.lr=5e-4",
-                   "--set", "train.finetune_log_std=-2.0", "--set", "train.eval_every=100000",
-                   "--set", "train.threads=1"))),
+                  # 1: DAgger of driving straight at the goal (train.teacher=goal) among 20 obstacles;
+                  # the policy starts as the straight-line payload
+                  ("--escorts", "0", "--obstacles", "20", "--total-steps", "400000", "--seed", "11",
+                   "--set", "payload.control=policy", "--set", "train.teacher=goal",
+                   "--set", "train.distill_steps=400000", "--set", "train.lr=1e-3", "--set", "train.bf16=false",
+                   "--set", "train.num_envs=128", "--set", "train.minibatch_size=4096",
+                   "--set", "train.eval_every=200000", "--set", "train.threads=1"),
+                  # 2: the standard PPO fine-tune (critic warm-up, KL toward the clone) from the team-less reward
+                  ("--escorts", "0", "--obstacles", "20", "--total-steps", "6000000", "--seed", "12",
+                   "--set", "payload.control=policy", "--set", "train.teacher=", "--set", "train.distill_steps=0",
+                   "--set", "train.separate_critic=true", "--set", "train.critic_warmup_steps=300000",
+                   "--set", "train.actor_lr_warmup_steps=300000", "--set", "train.lr=2e-4",
+                   "--set", "train.norm_value=true", "--set", "train.ref_kl_coef=0.3",
+                   "--set", "train.ref_kl_anneal_steps=1500000", "--set", "train.num_envs=128",
+                   "--set", "train.minibatch_size=4096", "--set", "train.target_kl=0.02",
+                   "--set", "train.finetune_log_std=-2.5", "--set", "train.eval_every=300000",
+                   "--set", "train.threads=1", "--set", "train.max_wall_s=3000"))),
 )}
 
 
