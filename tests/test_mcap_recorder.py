@@ -239,7 +239,8 @@ def test_write_many_records_what_write_serialized_would(tmp_path, process):
             assert rec.counts == {"/a": 10, "/b": 5} and rec.now_ns == 400
             if how == "many":
                 with pytest.raises(RecorderError, match="not registered"):
-                    rec.write_many([("/nope", b"x")], 500)
+                    rec.write_many([("/a", b"x"), ("/nope", b"x")], 500)
+                assert rec.counts == {"/a": 10, "/b": 5}  # refused as a whole
 
     def rows(path):
         r = open_recording(path, require_escort=False)

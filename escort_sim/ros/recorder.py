@@ -412,13 +412,13 @@ class McapRecorder:
             self._check_open()
             self._raise_writer_error()
             channels, seqs, counts = self._channels, self._seq, self._counts
-            rows = []
-            for topic, data in items:
-                entry = channels.get(topic)
-                if entry is None:
+            for topic, _ in items:  # all or nothing: no sequence number is used by a refused call
+                if topic not in channels:
                     raise RecorderError(f"topic {topic!r} is not registered with the recorder "
                                         f"(call register(topic, type, qos) first)")
-                cid = entry[0]
+            rows = []
+            for topic, data in items:
+                cid = channels[topic][0]
                 seq = seqs[cid] = seqs[cid] + 1
                 counts[topic] += 1
                 rows.append((cid, t, data, t, seq & 0xFFFFFFFF))
