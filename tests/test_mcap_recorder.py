@@ -203,7 +203,8 @@ def test_command_json_is_json_dumps_of_the_entry():
     from escort_sim.ros.recorder import command_json
 
     cases = [(0, 0, 0, 0.0, -0.0, "ok"), (7, 123456, 1_765_000_000_123_456_789, 1e-7, -2.5e300, "stale"),
-             (1, 2, 3, float("nan"), float("inf"), "nonfinite"), (2, 9, -5, -float("inf"), 0.1 + 0.2, 'we"ird\\ \u00e9'),
+             (1, 2, 3, float("nan"), float("inf"), "nonfinite"),
+             (2, 9, -5, -float("inf"), 0.1 + 0.2, 'we"ird\\ \u00e9'),
              (3, 4, 5, np.float32(0.3), np.float64(-1.25), "ok")]
     for e, st, t, vx, vy, status in cases:
         want = json.dumps({"escort": e, "step": st, "recv_time_ns": t,

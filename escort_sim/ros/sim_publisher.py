@@ -185,7 +185,8 @@ class SimPublisher:
         if (h := heard(self.tf)) is not None:
             mask = np.zeros(state.escort_pos.shape[1], bool)
             mask[shown] = True
-            self.publish(self.tf, self._tf_out.fill(stamp_ns, pos, mask, state.payload_pos[0]), stamp_ns, heard=h, step=step)
+            self.publish(self.tf, self._tf_out.fill(stamp_ns, pos, mask, state.payload_pos[0]), stamp_ns,
+                         heard=h, step=step)
         if (h := heard(self.obstacles)) is not None:
             self.publish(self.obstacles, self._obstacles_out.fill(stamp_ns, state.obstacle_pos[0]), stamp_ns,
                          heard=h, step=step)
