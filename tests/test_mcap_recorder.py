@@ -200,7 +200,7 @@ def test_recorder_api_errors_and_idempotent_close(tmp_path):
 
 
 def test_command_json_is_json_dumps_of_the_entry():
-    from escort_sim.ros.recorder import command_json
+    from escort_sim.ros.mcap_layout import command_json
 
     cases = [(0, 0, 0, 0.0, -0.0, "ok"), (7, 123456, 1_765_000_000_123_456_789, 1e-7, -2.5e300, "stale"),
              (1, 2, 3, float("nan"), float("inf"), "nonfinite"),

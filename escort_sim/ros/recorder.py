@@ -40,8 +40,6 @@ Metadata records: ``escort_config`` (dotted config keys -> str) and ``escort_ver
 
 from __future__ import annotations
 
-import json
-import math
 import os
 import platform
 import queue
@@ -55,7 +53,8 @@ from typing import Any, Mapping
 from escort_msgs_py.ros_env import ensure_ros_environment
 from escort_msgs_py.wire import string_cdr
 from escort_sim.ros import mcap_sink
-from escort_sim.ros.mcap_layout import COMMAND_LOG_TOPIC, META_VERSIONS, MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING
+from escort_sim.ros.mcap_layout import (COMMAND_LOG_TOPIC, META_VERSIONS, MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING,
+                                        command_json)
 from escort_sim.ros.mcap_qos import qos_to_yaml
 from escort_sim.ros.mcap_types import schema_text, type_hash, type_name_of
 
@@ -120,27 +119,6 @@ def versions_metadata() -> dict[str, str]:
         out["git_rev"] = rev
     out["rmw_implementation"] = os.environ.get("RMW_IMPLEMENTATION", "")
     return out
-
-
-def _json_num(x: float) -> str:
-    x = float(x)
-    return repr(x) if math.isfinite(x) else "null"  # JSON has no NaN/inf; repr is json's float form
-
-
-_STATUS_JSON: dict[str, str] = {}
-
-
-def command_json(escort_id: int, step_applied: int, recv_time_ns: int, vx: float, vy: float, status: str) -> str:
-    """One command-log entry, exactly ``json.dumps({...}, separators=(",", ":"))`` of
-    ``{"escort", "step", "recv_time_ns", "vx", "vy", "status"}`` (tests/test_mcap_recorder.py),
-    formatted directly: a few times cheaper, and it runs three times a step."""
-    st = _STATUS_JSON.get(status)
-    if st is None:
-        st = json.dumps(str(status))
-        if len(_STATUS_JSON) < 64:  # the node's few status words
-            _STATUS_JSON[status] = st
-    return (f'{{"escort":{int(escort_id)},"step":{int(step_applied)},"recv_time_ns":{int(recv_time_ns)},'
-            f'"vx":{_json_num(vx)},"vy":{_json_num(vy)},"status":{st}}}')
 
 
 class McapRecorder:
@@ -380,39 +358,23 @@ class McapRecorder:
                          publish_time_ns: int | None = None) -> None:
         """Append already-serialized CDR bytes (e.g. from a raw subscription). ``data`` must
         not change afterwards (``bytes`` cannot)."""
-        with self._lock:
-            entry = self._channels.get(topic)
-            if entry is None:
-                self._check_open()
-                raise RecorderError(f"topic {topic!r} is not registered with the recorder "
-                                    f"(call register(topic, type, qos) first)")
-            self._check_open()
-            self._raise_writer_error()
-            cid = entry[0]
-            seq = self._seq[cid] = self._seq[cid] + 1
-            t = int(log_time_ns)
-            if t > self._now_ns:
-                self._now_ns = t
-            self._counts[topic] += 1
-            pub_t = t if publish_time_ns is None else int(publish_time_ns)
-            if self._queue is None:
-                self._writer.add_message(channel_id=cid, log_time=t, data=data, publish_time=pub_t,
-                                         sequence=seq & 0xFFFFFFFF)
-                return
-            self._batch.append((cid, t, data, pub_t, seq & 0xFFFFFFFF))
-            full = len(self._batch) >= 1024
-        if full:
-            self.commit()
+        t = int(log_time_ns)
+        self._append([(topic, data)], t, t if publish_time_ns is None else int(publish_time_ns))
 
     def write_many(self, items: list[tuple[str, bytes]], log_time_ns: int) -> None:
         """:meth:`write_serialized` for several ``(topic, data)`` at one log time (a simulator
         step): one lock hold and one set of checks instead of one per message."""
         t = int(log_time_ns)
+        self._append(items, t, t)
+
+    def _append(self, items: list[tuple[str, bytes]], t: int, pub_t: int) -> None:
+        """The writes' one path: all or nothing (an unregistered topic refuses the whole call
+        before any sequence number is used), then to the writer or the pending batch."""
         with self._lock:
             self._check_open()
             self._raise_writer_error()
             channels, seqs, counts = self._channels, self._seq, self._counts
-            for topic, _ in items:  # all or nothing: no sequence number is used by a refused call
+            for topic, _ in items:
                 if topic not in channels:
                     raise RecorderError(f"topic {topic!r} is not registered with the recorder "
                                         f"(call register(topic, type, qos) first)")
@@ -421,12 +383,13 @@ class McapRecorder:
                 cid = channels[topic][0]
                 seq = seqs[cid] = seqs[cid] + 1
                 counts[topic] += 1
-                rows.append((cid, t, data, t, seq & 0xFFFFFFFF))
+                rows.append((cid, t, data, pub_t, seq & 0xFFFFFFFF))
             if t > self._now_ns:
                 self._now_ns = t
             if self._queue is None:
                 for cid, _, data, _, seq in rows:
-                    self._writer.add_message(channel_id=cid, log_time=t, data=data, publish_time=t, sequence=seq)
+                    self._writer.add_message(channel_id=cid, log_time=t, data=data, publish_time=pub_t,
+                                             sequence=seq)
                 return
             self._batch.extend(rows)
             full = len(self._batch) >= 1024
