@@ -190,8 +190,8 @@ class PayloadDRL(Experiment):
                 "Where the learned payload is below the straight line, the payload-DRL row measures the policy "
                 "(its recipe: docs/model.md, \"The payload driving itself\"), not the task; the straight-driving payload's pooled success "
                 "above 20 obstacles is the diagnostic row.")
-        one = next((ctx.result(p) for p in sp["DRL 1"] if p.obstacles == 30 and ctx.result(p)), None)
-        own = next((ctx.result(p) for p in drl if p.obstacles == 30 and ctx.result(p)), None)
+        one, _ = at(ctx, sp["DRL 1"], 30)
+        own, _ = at(ctx, drl, 30)
         if one and own:
             notes.append(
                 f"The gain's two terms at 30 obstacles, same episodes: 1 DRL escort {100 * rate(one)[0]:.0f}%, "
