@@ -3,8 +3,9 @@ directly: no DDS, no rclpy, no clock. Graph snapshots are built by hand."""
 
 from __future__ import annotations
 
-from escort_sim.ros.membership import (ACTIVE, AMBIGUOUS, EVICTED, PENDING, SUSPENDED, TIMEOUT, Discovered,
-                                       Endpoint, Left, Refused, Rejoin, Resume, Roster, Source, Suspend)
+from escort_sim.ros.membership import (ACTIVE, AMBIGUOUS, EVICTED, PENDING, PROBE_RETRY_S, SUSPENDED, TIMEOUT,
+                                       CommandCheck, Discovered, Endpoint, Left, Refused, Rejoin, Resume, Roster,
+                                       Source, Suspend)
 
 ST, PL = "cmd_vel_stamped", "cmd_vel"
 
@@ -126,10 +127,46 @@ def test_watchdog_suspends_in_place_and_the_owner_resumes():
     assert r.watchdog(now=1.51) == [Suspend(0, TIMEOUT)]
     m = r.get(0)
     assert m.state == SUSPENDED and m.timeouts == 1
-    # hung (SIGSTOP), then alive again (SIGCONT): its next command resumes it at once
+    # hung (SIGSTOP), then alive again (SIGCONT): a command that names no step resumes it at once
     check = r.command(0, ST, now=2.0)
     assert check.source == Source.OWNER and check.wake == Resume(0, "it is answering again")
     assert m.state == ACTIVE and r.watchdog(now=10.0) == []
+
+
+def test_a_stamped_escort_resumes_only_on_an_answer_to_a_triple_sent_since_its_suspension():
+    """After SIGCONT its first answers are its backlog (triples up to stamp 10): rejected as
+    behind, each asking for the current triple (at most every PROBE_RETRY_S); its answer to that
+    one (stamp 14) resumes it. A reliable reader may hold a newer triple back for up to 3 s (a
+    sample lost while hung): resuming on the backlog would stall the lockstep on it and suspend it
+    again."""
+    r = _roster()
+    _active(r)
+    r.triple_sent(0, now=1.0)
+    assert r.watchdog(now=1.6) == [Suspend(0, TIMEOUT)]
+    first = r.command(0, ST, now=2.0, answers_ns=10)
+    assert first == CommandCheck(Source.BEHIND, probe=True)
+    r.probe_sent(0, stamp_ns=14, now=2.0)
+    assert r.command(0, ST, now=2.0 + PROBE_RETRY_S / 2, answers_ns=10) == CommandCheck(Source.BEHIND, probe=False)
+    assert r.get(0).state == SUSPENDED
+    again = r.command(0, ST, now=2.0 + PROBE_RETRY_S * 1.5, answers_ns=13)  # still behind the probe
+    assert again == CommandCheck(Source.BEHIND, probe=True)
+    r.probe_sent(0, stamp_ns=15, now=2.0 + PROBE_RETRY_S * 1.5)
+    assert r.get(0).probe_stamp_ns == 14  # the first probe's stamp: an answer to any probe counts
+    check = r.command(0, ST, now=2.3, answers_ns=14)
+    assert check == CommandCheck(Source.OWNER, Resume(0, "it is answering again"))
+    assert r.get(0).state == ACTIVE
+    # a second hang starts afresh: the old probe's stamp does not count
+    r.triple_sent(0, now=3.0)
+    assert r.watchdog(now=3.6) == [Suspend(0, TIMEOUT)]
+    assert r.command(0, ST, now=4.0, answers_ns=16).source == Source.BEHIND
+
+
+def test_a_plain_escort_resumes_on_any_command():
+    r = _roster()
+    _active(r, topic=PL)
+    r.triple_sent(0, now=1.0)
+    assert r.watchdog(now=1.6) == [Suspend(0, TIMEOUT)]
+    assert r.command(0, PL, now=2.0).wake == Resume(0, "it is answering again")
 
 
 def test_suspended_too_long_leaves_the_world_and_rejoins_when_it_answers():

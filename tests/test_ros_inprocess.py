@@ -420,6 +420,42 @@ def test_hung_escort_is_suspended_in_place_and_resumes(harness, policy):
     assert len([e for e in sim.event_log if e["kind"] == events.ESCORT_JOINED and e["escort"] == 1]) == 2
 
 
+def test_a_stamped_escort_resumes_only_once_it_answers_a_current_triple(harness, policy):
+    """Hung, then answering again -- but first with its backlog (an old stamp): that answer is
+    rejected as late, the escort stays suspended, and the sim sends it the current triple alone (a
+    probe); its answer to a probe resumes it (membership, "Liveness")."""
+    from escort_sim.ros.membership import PROBE_RETRY_S
+
+    state = {"hung": False}
+    sim = make_sim(harness, wait_for_escorts=2, escort_timeout=0.4, step_timeout=0.3, escort_remove_timeout=30.0)
+    make_agent(harness, 0, policy)
+    fake = FakeEscort(harness, 1, lambda n, st: None if state["hung"] else (0.3, 0.0), stamped=True)
+    assert spin_until(harness.ex, lambda: sim.started and sim.steps >= 10, 30.0)
+    state["hung"] = True
+    assert spin_until(harness.ex, lambda: sim.roster.get(1).state == "suspended", 3.0)
+    old = fake.stamps[-1]
+    steps = sim.steps
+    assert spin_until(harness.ex, lambda: sim.steps >= steps + 10, 10.0)
+    assert fake.stamps[-1] == old, "a suspended escort gets no step triples"
+    backlog = convert.make_twist_stamped(0.1, 0.0, convert.stamp_from_nanoseconds(old))
+    fake.pub.publish(backlog)  # it reads its backlog, but (still deaf) does not answer the probe
+    assert spin_until(harness.ex, lambda: fake.stamps[-1] > old, 3.0), "no probe"
+    probe = fake.stamps[-1]
+    spin_until(harness.ex, lambda: False, 0.3)
+    assert sim.roster.get(1).state == "suspended", "resumed on its backlog"
+    rejected = [e for e in sim.event_log if e["kind"] == events.COMMAND_REJECTED and e["escort"] == 1]
+    assert rejected[0]["reason"] == "late" and rejected[0]["answered"] == old / 1e9
+    state["hung"] = False
+    time.sleep(PROBE_RETRY_S)
+    fake.pub.publish(backlog)  # once more: the next probe is answered
+    assert spin_until(harness.ex, lambda: sim.roster.get(1).state == "active", 3.0)
+    assert fake.stamps[-1] >= probe
+    assert [e["escort"] for e in sim.event_log if e["kind"] == events.ESCORT_RESUMED] == [1]
+    n = fake.n
+    assert spin_until(harness.ex, lambda: fake.n >= n + 5, 5.0)  # back in the lockstep
+    assert len([e for e in sim.event_log if e["kind"] == events.ESCORT_SUSPENDED]) == 1
+
+
 def test_clean_leave_and_join_mid_episode(harness, policy):
     sim = make_sim(harness, wait_for_escorts=1, escort_timeout=5.0, **{"episode.max_steps": 400,
                                                                        "payload.goal_distance": 20.0,

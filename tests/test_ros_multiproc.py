@@ -229,9 +229,11 @@ def test_join_kill_restart(ros_subprocess_env, ros_domain_id, zero_policy):
 
 @pytest.mark.timeout(120)
 def test_sigstop_sigcont_resumes_in_place(ros_subprocess_env, ros_domain_id, zero_policy):
-    """A hung-then-resumed escort (SIGSTOP, SIGCONT) is suspended and resumes on its next answer:
-    within 3.5 s of SIGCONT (typically 0.2 s), without the 2 s join fallback, without a respawn (no second
-    escort_joined), and without flapping (no second suspension once it runs again)."""
+    """A hung-then-resumed escort (SIGSTOP, SIGCONT) is suspended and resumes once it answers a
+    triple sent since its suspension: within 1.5 s of SIGCONT (0.02-0.11 s measured), without the
+    2 s join fallback, without a respawn (no second escort_joined), and without flapping (no second
+    suspension once it runs again: its first answers are its backlog, and resuming on those
+    stalled the lockstep on it while DDS still held its newer scans back)."""
     env = ros_subprocess_env
     procs: list[Proc] = []
     listener = EventListener(ros_domain_id)
@@ -253,10 +255,12 @@ def test_sigstop_sigcont_resumes_in_place(ros_subprocess_env, ros_domain_id, zer
         a1.kill(signal.SIGCONT)
         t_res, _ = listener.wait("escort_resumed", 5, after=t_cont, escort=1)
         time.sleep(3.0)
-        # typically 0.2 s; in about 1 run of 10, on a quiet machine too, exactly 3.0 s (likely the
-        # Fast DDS reliable-writer heartbeat period, 3 s, repairing a command lost while stopped):
-        # still well under the 4.4 s of the old join-timeout path and the 2 s join fallback + respawn
-        assert t_res - t_cont <= 3.5, f"resumed {t_res - t_cont:.2f} s after SIGCONT"
+        # Scans sent while it was stopped are lost; the reliable reader delivers nothing past them
+        # until the writer's heartbeat repairs the gap: 2.8-3.0 s at Fast DDS's 3 s heartbeat
+        # period, 0.02-0.11 s at the 0.1 s of the project's DDS profile (runtime.FASTDDS_PROFILE_XML)
+        assert t_res - t_cont <= 1.5, f"resumed {t_res - t_cont:.2f} s after SIGCONT"
+        rejected = listener.find("command_rejected", after=t_cont, escort=1)
+        assert rejected and rejected[0][1]["reason"] == "late", "its backlog answer must not be applied"
         assert len(listener.find("escort_joined", escort=1)) == 1, "respawned instead of resumed"
         assert len(listener.find("escort_suspended", escort=1)) == 1, "it flapped"
         assert not listener.find("escort_left", escort=1)
@@ -473,7 +477,9 @@ def test_launcher_fails_when_a_child_fails(ros_subprocess_env, ros_domain_id, ze
         la.kill(signal.SIGKILL)
     la._t.join(timeout=2)
     assert rc == 2, la.output()
-    assert "obstacles.count" in la.output()
+    # the reason is repeated last, after whatever the stopped escorts printed on their way out
+    assert "[launch] sim failed (exit status 2): escort-sim: error: parameter obstacles.count=-3 is invalid" \
+        in la.tail(3), la.output()
     pids = _launch_pids(la.lines)
     assert not any(_alive(p) for p in pids.values())
 

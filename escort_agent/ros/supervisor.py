@@ -53,6 +53,17 @@ class Child:
     respawns: int = 0
     reported: bool = False         # its unexpected exit has been logged
     respawn_at: float | None = None
+    last_line: str = ""            # its last non-empty output line (outside the summary)
+
+
+@dataclass(frozen=True)
+class Failure:
+    """A child that exited unexpectedly: its name, exit code and last output line (the reason,
+    repeated at the end of the launch's output, after everything the other children printed)."""
+
+    name: str
+    rc: int
+    last_line: str
 
 
 class Launcher:
@@ -68,7 +79,7 @@ class Launcher:
         self.out = out or sys.stdout
         self._lock = threading.Lock()
         self._stop = threading.Event()
-        self.failed: list[tuple[str, int]] = []
+        self.failed: list[Failure] = []
 
     # ---------------------------------------------------------------- output
     def log(self, name: str, line: str) -> None:
@@ -90,6 +101,8 @@ class Launcher:
             if in_summary:
                 child.summary.append(line)
             else:
+                if line.strip():
+                    child.last_line = line.strip()
                 self.log(child.name, line)
 
     # ---------------------------------------------------------------- lifecycle
@@ -105,6 +118,7 @@ class Launcher:
             stderr=subprocess.STDOUT, text=True, bufsize=1, preexec_fn=_child_preexec)
         child.started = time.monotonic()
         child.signalled = child.reported = False
+        child.last_line = ""
         child.respawn_at = None
         self.log("launch", f"started {child.name} (pid {child.proc.pid})")
         child.reader = threading.Thread(target=self._pump, args=(child,), daemon=True)
@@ -156,7 +170,12 @@ class Launcher:
         rc = child.proc.returncode
         ok = rc == 0 or (child.signalled and rc in (-signal.SIGINT, -signal.SIGTERM, 130, 143))
         if not ok and not child.reported:
-            self.failed.append((child.name, rc))
+            self.failed.append(self._failure(child))
+
+    def _failure(self, child: Child) -> Failure:
+        if child.reader is not None:
+            child.reader.join(timeout=1.0)  # its last lines are read before it is named
+        return Failure(child.name, child.proc.returncode, child.last_line)
 
     @staticmethod
     def _status(rc: int) -> str:
@@ -167,7 +186,7 @@ class Launcher:
         if the launch must stop (a configuration error)."""
         rc = child.proc.returncode
         child.reported = True
-        self.failed.append((child.name, rc))
+        self.failed.append(self._failure(child))
         if rc == 2:
             self.log("launch", f"{child.name} exited with status 2 (a configuration error); stopping the launch")
             return True
@@ -207,13 +226,14 @@ class Launcher:
         self.stop_all()
         for c in self.children:
             self._record_exit(c)
-        for name, rc in self.failed:
-            self.log("launch", f"{name} failed (exit {self._status(rc)})")
+        for f in self.failed:
+            said = f": {f.last_line}" if f.last_line else ""
+            self.log("launch", f"{f.name} failed (exit {self._status(f.rc)}){said}")
         if sim.summary:
             with self._lock:
                 self.out.write("\n".join(sim.summary) + "\n")
                 self.out.flush()
         if not self.failed:
             return 0
-        codes = [rc for _, rc in self.failed]
+        codes = [f.rc for f in self.failed]
         return 2 if 2 in codes else 1

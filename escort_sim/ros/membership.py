@@ -21,8 +21,16 @@ by its topic and the graph (:meth:`Roster.command`):
 **Liveness.** :meth:`Roster.watchdog`: an active escort that leaves a triple unanswered for
 ``escort_timeout_s`` is suspended (``timeout``: it stays where it is, idles, nobody waits for
 it); one suspended for ``remove_after_s`` more leaves the world (:class:`Left`, ``timeout``).
-The owner speaking again resumes a suspended escort at once, in place (:class:`Resume`), or
-re-adds an evicted one (:class:`Rejoin`, spawned anew). A new escort node instance appearing for
+The owner speaking again resumes a suspended escort in place (:class:`Resume`), or
+re-adds an evicted one (:class:`Rejoin`, spawned anew). A stamped escort suspended for ``timeout``
+resumes only on its answer to a triple sent *since* its suspension: its first answers after a hang
+are its backlog (``behind``: rejected as late), and a newer triple may still be held back by DDS
+(a reliable reader delivers nothing past a sample lost while it was hung until the writer's next
+heartbeat repairs it, up to 3 s). Each backlog answer asks for the current triple to be sent to
+it alone (``probe``, at most every :data:`PROBE_RETRY_S`); its answer to that one resumes it. So a
+resumed escort is one that receives current scans, and the lockstep never stalls on one that
+does not yet (which would suspend it again: flapping). A plain-``Twist`` escort names no step:
+any command resumes it. A new escort node instance appearing for
 a suspended or evicted id takes it over (a restart; the old instance is retired). Every command
 publisher of the owner gone from the graph -> :class:`Left` (``shutdown``).
 
@@ -37,6 +45,7 @@ carries the decisions out (env, publishers, events) and reports back (:meth:`Ros
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, field
 from typing import Iterable, Mapping, Union
 
@@ -48,6 +57,10 @@ PENDING, ACTIVE, SUSPENDED, EVICTED, REMOVED = "pending", "active", "suspended",
 
 TIMEOUT, AMBIGUOUS = "timeout", "ambiguous"
 """Why an escort is suspended."""
+
+PROBE_RETRY_S = 0.1
+"""A suspended escort answering triples from before its suspension is sent the current triple at
+most this often (:attr:`CommandCheck.probe`)."""
 
 COMMANDS_PER_STEP = 8
 """Default command budget per escort and step: one answer, up to three answers to re-sent triples,
@@ -83,6 +96,8 @@ class Member:
     first_unanswered: float | None = None     # when its oldest unanswered triple went out
     suspended_since: float | None = None
     suspend_reason: str = ""
+    probe_stamp_ns: int | None = None         # the first triple sent to it since its suspension
+    probe_wall: float = -math.inf             # when the last one went out
     shared: frozenset = frozenset()           # other live publishers on the owner's topic
     budget: int = COMMANDS_PER_STEP
     last_cmd_wall: float = 0.0
@@ -143,12 +158,14 @@ class Source(str, enum.Enum):
     FOREIGN = "foreign"      # not the owner's topic, or no owner: reject
     AMBIGUOUS = "ambiguous"  # the owner's topic is shared: nobody can tell: reject
     RATE = "rate"            # over the per-step budget: reject
+    BEHIND = "behind"        # the owner's, suspended, answering a triple from before: reject as late
 
 
 @dataclass(frozen=True)
 class CommandCheck:
     source: Source
     wake: Resume | Rejoin | None = None  # the owner spoke again after a suspension or eviction
+    probe: bool = False  # BEHIND: send it the current triple (then :meth:`Roster.probe_sent`)
 
 
 @dataclass(frozen=True)
@@ -291,10 +308,12 @@ class Roster:
         for m in self.members.values():
             m.budget = self.commands_per_step
 
-    def command(self, k: int, topic: str, now: float) -> CommandCheck:
-        """A command for escort ``k`` arrived on relative command topic ``topic``: whose is it?
-        Counts it against the owner's budget; the owner speaking again wakes a suspended
-        (:class:`Resume`) or evicted (:class:`Rejoin`) escort."""
+    def command(self, k: int, topic: str, now: float, *, answers_ns: int | None = None) -> CommandCheck:
+        """A command for escort ``k`` arrived on relative command topic ``topic``, answering the
+        triple stamped ``answers_ns`` (stamped commands; None: plain): whose is it? Counts it
+        against the owner's budget; the owner speaking again wakes a suspended (:class:`Resume`;
+        stamped and suspended for ``timeout``: only on an answer to a triple sent since, else
+        ``BEHIND``) or evicted (:class:`Rejoin`) escort."""
         m = self.members.get(k)
         if m is None or topic not in m.owner_topics:
             return CommandCheck(Source.FOREIGN)
@@ -307,6 +326,9 @@ class Roster:
         m.first_unanswered = None
         m.commands += 1
         if m.state == SUSPENDED:
+            if answers_ns is not None and m.suspend_reason == TIMEOUT and \
+                    (m.probe_stamp_ns is None or answers_ns < m.probe_stamp_ns):
+                return CommandCheck(Source.BEHIND, probe=now - m.probe_wall >= PROBE_RETRY_S)
             return CommandCheck(Source.OWNER, self._resume(m, "it is answering again"))
         if m.state == EVICTED:
             self._rejoin(m, now)
@@ -315,6 +337,13 @@ class Roster:
         if m.state == PENDING:
             return CommandCheck(Source.PENDING)
         return CommandCheck(Source.OWNER)
+
+    def probe_sent(self, k: int, stamp_ns: int, now: float) -> None:
+        """The current triple (stamp ``stamp_ns``) went out to suspended escort ``k`` alone."""
+        m = self.members[k]
+        m.probe_wall = now
+        if m.probe_stamp_ns is None:
+            m.probe_stamp_ns = int(stamp_ns)
 
     def rejected(self, k: int, reason: str, *, warn_once: bool = False) -> Rejection:
         """Count a rejected (or sanitized) command for escort ``k`` (member or not); ``warn_once``:
@@ -372,6 +401,7 @@ class Roster:
         m.state = SUSPENDED
         m.suspend_reason = reason
         m.suspended_since = now
+        m.probe_stamp_ns, m.probe_wall = None, -math.inf
 
     def _resume(self, m: Member, why: str) -> Resume:
         m.state = ACTIVE

@@ -81,6 +81,15 @@ FASTDDS_PROFILE_XML = """<?xml version="1.0" encoding="UTF-8" ?>
       </builtin>
     </rtps>
   </participant>
+  <!-- Reliable writers repair a lost sample when a reader answers their heartbeat; Fast DDS
+       heartbeats every 3 s, and a reader delivers nothing past a lost sample until then. A node
+       hung for a second (SIGSTOP, a swap storm) loses samples sent to it meanwhile, so its next
+       scans waited 2.8-3.0 s; heartbeating every 0.1 s repairs them within 0.1 s. -->
+  <data_writer profile_name="escort_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod><sec>0</sec><nanosec>100000000</nanosec></heartbeatPeriod>
+    </times>
+  </data_writer>
 </profiles>
 """
 

@@ -211,17 +211,27 @@ class EscortSimNode(JoinLeave, Node):
         if self.finished:
             return
         now = time.monotonic()
-        check = self.roster.command(k, topic, now)
+        stamped = topic == topics.CMD_VEL_STAMPED
+        try:
+            cmd = self._twist_reader.read(msg) if isinstance(msg, bytes) else templates.twist_view(msg)
+        except ValueError:
+            cmd = None
+        check = self.roster.command(k, topic, now, answers_ns=cmd.stamp_ns if stamped and cmd is not None else None)
         if check.source in (Source.FOREIGN, Source.AMBIGUOUS, Source.RATE):
             self._reject(k, check.source.value, math.nan, math.nan, 0, record=False)
             return
         recv_ns = time.time_ns()
-        try:
-            cmd = self._twist_reader.read(msg) if isinstance(msg, bytes) else templates.twist_view(msg)
-        except ValueError:
+        if cmd is None:
             self._reject(k, "malformed", math.nan, math.nan, recv_ns, record=False)
             return
         raw_vx, raw_vy = cmd.vx, cmd.vy
+        if check.source == Source.BEHIND:
+            # Hung, now answering its backlog: not caught up yet (membership, "Liveness").
+            if check.probe and self.started and not self.finished:
+                self.out.probe(k, self.env, self.stamp_ns)
+                self.roster.probe_sent(k, self.stamp_ns, now)
+            self._reject(k, "late", raw_vx, raw_vy, recv_ns, answered=cmd.stamp_ns / NS)
+            return
         if check.wake is not None:
             # Alive again (it was hung): back in the team; this answer to an old triple is not applied.
             self._carry_out(check.wake)
@@ -229,7 +239,6 @@ class EscortSimNode(JoinLeave, Node):
             return
         if check.source == Source.PENDING:
             return  # not in the world yet (its first scans have not been sent)
-        stamped = topic == topics.CMD_VEL_STAMPED
         vx, vy, status = convert.sanitize_velocity(raw_vx, raw_vy, self.max_speed)
         if status != convert.VELOCITY_OK:
             self._reject(k, status, raw_vx, raw_vy, recv_ns)

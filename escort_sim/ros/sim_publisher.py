@@ -145,6 +145,22 @@ class SimPublisher:
                 if data is not None:
                     pub.publish(data)
 
+    def probe(self, k: int, env, stamp_ns: int) -> None:
+        """Escort ``k``'s triple of the current step ``stamp_ns`` (already published to the
+        others), to ``k`` alone: a suspended escort that answers only old triples is asked whether
+        it receives current ones (membership, "Liveness"). Recorded like a step's triple."""
+        pubs = self.escorts.get(k)
+        if pubs is None:
+            return
+        scans = env.scans[0]
+        step: list | None = [] if self.recorder is not None else None
+        for c, out in enumerate(pubs.scan_out):
+            data = pubs.scan_last[c] = out.fill(stamp_ns, scans[k, c])
+            self.publish(pubs.scan[c], data, stamp_ns, step=step)
+        if step is not None:
+            self.recorder.write_many(step, stamp_ns)
+            self.recorder.commit()
+
     def marker_joined(self, k: int) -> None:
         self._markers_deleted.discard(k)
 
