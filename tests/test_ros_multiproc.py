@@ -452,8 +452,9 @@ def test_launcher_keeps_the_team_when_an_escort_dies(ros_subprocess_env, ros_dom
         else:
             assert "the team goes on without it" in la.output()
             time.sleep(2.0)
-            assert la.p.poll() is None and "escort 1 joined" not in "\n".join(
-                line for t, line in la.lines if t > t_kill)
+            # one join in the whole output: the first (a line's read time says little: the sim's
+            # lines reach us through the launcher's relay, late on loaded cores)
+            assert la.p.poll() is None and sum("escort 1 joined" in line for _, line in la.lines) == 1
         os.killpg(la.p.pid, signal.SIGINT)
         rc = la.p.wait(timeout=30)
     finally:
