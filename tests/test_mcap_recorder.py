@@ -498,3 +498,48 @@ def test_a_dead_writer_process_is_reported_with_its_reason(tmp_path):
     proc = subprocess.run([sys.executable, mcap_sink.__file__, str(bad)],
                           input=mcap_sink.frame(mcap_sink.MESSAGES, b""), capture_output=True, timeout=60)
     assert proc.returncode == 1 and b"the first frame must be START" in proc.stderr
+
+
+@pytest.mark.parametrize("compression", ["ZSTD", "NONE"])
+def test_the_writer_process_fast_path_writes_the_same_file_as_add_message(tmp_path, monkeypatch, compression):
+    """mcap_sink.fast_adder (mcap 1.6.0's internals, one packed head per record) against
+    Writer.add_message per message: the same bytes, over several chunks (a 4 KiB chunk size),
+    many channels and log times out of order."""
+    import io
+    import random
+
+    from escort_sim.ros import mcap_sink as S
+
+    rng = random.Random(7)
+    frames = [S.json_frame(S.START, {"profile": "ros2", "library": "test", "compression": compression,
+                                     "chunk_size": 4096, "metadata": {"m": {"k": "v"}}}),
+              S.json_frame(S.SCHEMA, {"id": 1, "name": "pkg/msg/T", "encoding": "ros2msg", "data": "int32 x"})]
+    frames += [S.json_frame(S.CHANNEL, {"id": c, "topic": f"/t{c}", "message_encoding": "cdr", "schema_id": 1,
+                                        "metadata": {}}) for c in range(1, 8)]
+    for step in range(120):
+        body = b""
+        for _ in range(rng.randrange(1, 12)):
+            c, t = rng.randrange(1, 8), step * 1000 + rng.randrange(-1500, 1500)  # not monotonic
+            data = rng.randbytes(rng.randrange(0, 900))
+            body += S.MESSAGE.pack(c, max(t, 0), t + 5 if t > 0 else 0, step, len(data)) + data
+        frames.append(S.frame(S.MESSAGES, body))
+        if step % 50 == 49:
+            frames.append(S.frame(S.FLUSH, b""))
+    frames.append(S.frame(S.CLOSE, b""))
+    stream = b"".join(frames)
+
+    def write(name: str) -> bytes:
+        path = tmp_path / name
+        path.write_bytes(b"")
+        assert S.serve(str(path), io.BytesIO(stream), io.BytesIO()) == 0
+        return path.read_bytes()
+
+    import mcap.writer
+
+    probe = mcap.writer.Writer(io.BytesIO())
+    assert S.fast_adder(probe) is not None, \
+        f"the fast path is off (mcap is not {S.FAST_MCAP_VERSION}): check its internals, then FAST_MCAP_VERSION"
+    fast = write("fast.mcap")
+    monkeypatch.setattr(S, "fast_adder", lambda writer: None)
+    slow = write("slow.mcap")
+    assert len(fast) > 3 * 4096 and fast == slow

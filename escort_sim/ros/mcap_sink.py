@@ -3,7 +3,7 @@
     python -m escort_sim.ros.mcap_sink PATH        (started by the recorder, not by hand)
 
 It owns the ``mcap.writer.Writer`` of PATH and does the recorder's per-message work (records,
-message indexes, statistics, compression) in its own interpreter, so none of it takes the
+message indexes, statistics, compression; messages through :func:`fast_adder`) in its own interpreter, so none of it takes the
 simulator's GIL: the simulator's writer thread only frames the bytes and writes them to this
 process's stdin (the pipe write releases the GIL). Imports neither ROS nor numpy.
 
@@ -38,6 +38,11 @@ FRAME = struct.Struct("<BI")
 MESSAGE = struct.Struct("<HQQII")
 REPLY = struct.Struct("<cQ")
 
+FAST_MCAP_VERSION = "1.6.0"
+"""The mcap release whose writer internals :func:`fast_adder` relies on (requirements.txt pins it)."""
+_RECORD_HEAD = struct.Struct("<BQHIQQ")  # a Message record: opcode, length, channel, sequence, log, publish
+_RECORD_FIXED = 2 + 4 + 8 + 8            # its length without the data
+
 
 def frame(kind: int, payload: bytes) -> bytes:
     """One frame of the protocol."""
@@ -61,6 +66,68 @@ def _read_exact(src: BinaryIO, n: int) -> bytes | None:
     return bytes(buf)
 
 
+def fast_adder(writer):
+    """``add(view, n)``: every message of a MESSAGES payload (``n`` bytes in ``view``) into the
+    chunked ``writer``, exactly as one ``writer.add_message`` call each would -- the same
+    records, message indexes, statistics and chunk boundaries, so the same file
+    (``tests/test_mcap_recorder.py`` compares them byte for byte) -- at half the CPU:
+    mcap-python's per-message path packs each field with its own ``struct.pack`` and seeks back to
+    patch the record length, ~4 us a message, ~90 us for the simulator's ~22 messages a step.
+
+    Reads mcap 1.6.0's private writer state; returns None (use ``add_message``) for any other
+    version or an unchunked writer."""
+    import mcap
+    from mcap.opcode import Opcode
+    from mcap.records import MessageIndex
+
+    if getattr(mcap, "__version__", "") != FAST_MCAP_VERSION:
+        return None
+    try:
+        stats = writer._Writer__statistics
+        builder = writer._Writer__chunk_builder
+        limit = writer._Writer__chunk_size
+        finalize = writer._Writer__maybe_finalize_chunk
+    except AttributeError:
+        return None
+    if builder is None or not hasattr(builder.record_writer, "_buffer"):
+        return None
+    op = int(Opcode.MESSAGE)
+    counts = stats.channel_message_counts
+    indices = builder.message_indices
+    unpack_from, msg_size, head = MESSAGE.unpack_from, MESSAGE.size, _RECORD_HEAD.pack
+
+    def add(view: memoryview, n: int) -> None:
+        pos = 0
+        while pos < n:
+            cid, t, pub_t, seq, size = unpack_from(view, pos)
+            pos += msg_size
+            # Writer.add_message: the file's statistics
+            if stats.message_count == 0 or t < stats.message_start_time:
+                stats.message_start_time = t
+            if t > stats.message_end_time:
+                stats.message_end_time = t
+            counts[cid] += 1
+            stats.message_count += 1
+            # ChunkBuilder.add_message: the chunk's times, its message index, the record
+            if builder.num_messages == 0 or t < builder.message_start_time:
+                builder.message_start_time = t
+            if t > builder.message_end_time:
+                builder.message_end_time = t
+            buf = builder.record_writer._buffer  # a new buffer after each chunk
+            index = indices.get(cid)
+            if not index:
+                index = indices[cid] = MessageIndex(channel_id=cid, records=[])
+            index.records.append((t, buf.tell()))
+            builder.num_messages += 1
+            buf.write(head(op, _RECORD_FIXED + size, cid, seq, t, pub_t))
+            buf.write(view[pos:pos + size])
+            pos += size
+            if buf.tell() > limit:
+                finalize()
+
+    return add
+
+
 def serve(path: str, src: BinaryIO, out: BinaryIO) -> int:
     """Run the protocol from ``src`` until CLOSE or end of input; returns the exit code."""
     from mcap.writer import CompressionType, Writer
@@ -80,6 +147,7 @@ def serve(path: str, src: BinaryIO, out: BinaryIO) -> int:
         writer.add_metadata(name, data)
     fh.flush()
     add = writer.add_message
+    add_frame = fast_adder(writer)
     unpack_from = MESSAGE.unpack_from
     msg_size = MESSAGE.size
     done = False
@@ -92,7 +160,9 @@ def serve(path: str, src: BinaryIO, out: BinaryIO) -> int:
             payload = _read_exact(src, n) if n else b""
             if payload is None:
                 raise EOFError("input ended inside a frame")
-            if kind == MESSAGES:
+            if kind == MESSAGES and add_frame is not None:
+                add_frame(memoryview(payload), n)
+            elif kind == MESSAGES:
                 view = memoryview(payload)
                 pos = 0
                 while pos < n:
