@@ -36,15 +36,18 @@ class RolloutBuffer:
     dones: Tensor        # (T, N) bool, terminated (no bootstrap)
     truncs: Tensor       # (T, N) bool, truncated or left (bootstrap from final_values)
     extra: Optional[Tensor] = None  # (T, N, F) privileged critic features (centralised critic)
+    labels: Optional[Tensor] = None  # (T, N, 2) a teacher's action at o_t (kickstarting PPO)
 
     @classmethod
-    def allocate(cls, T: int, N: int, input_shape: tuple[int, ...], extra_dim: int = 0) -> "RolloutBuffer":
+    def allocate(cls, T: int, N: int, input_shape: tuple[int, ...], extra_dim: int = 0,
+                 labels: bool = False) -> "RolloutBuffer":
         z = torch.zeros
         return cls(inputs=z((T, N) + tuple(input_shape)), actions=z((T, N, 2)), logp=z((T, N)),
                    values=z((T, N)), final_values=z((T, N)), rewards=z((T, N)),
                    valid=z((T, N), dtype=torch.bool), dones=z((T, N), dtype=torch.bool),
                    truncs=z((T, N), dtype=torch.bool),
-                   extra=z((T, N, extra_dim)) if extra_dim else None)
+                   extra=z((T, N, extra_dim)) if extra_dim else None,
+                   labels=z((T, N, 2)) if labels else None)
 
     @property
     def steps(self) -> int:
@@ -59,6 +62,7 @@ class Decision:
     stored: Tensor    # (N, 2) what the buffer keeps
     logp: Tensor      # (N,)
     value: Tensor     # (N,) return units
+    label: Optional[Tensor] = None  # (N, 2) a teacher's action at the state (kickstarting), or None
 
 
 class Behaviour(Protocol):
@@ -122,6 +126,8 @@ class Collector:
             c0 = time.perf_counter()
             d = behaviour(buf.inputs[t], idx, None if buf.extra is None else buf.extra[t])
             buf.actions[t], buf.logp[t], buf.values[t] = d.stored, d.logp, d.value
+            if buf.labels is not None:
+                buf.labels[t] = d.label
             c1 = time.perf_counter()
             self.obs_np, rew, term, trunc, info = env.step(d.executed.numpy().reshape(self.B, self.E, 2))
             c2 = time.perf_counter()
@@ -173,10 +179,13 @@ def flat(buf: RolloutBuffer) -> dict[str, Optional[Tensor]]:
 # --------------------------------------------------------------------------- behaviours
 
 class SampleBehaviour:
-    """PPO's behaviour: ``a ~ N(mean, std)`` (unclipped; the env clips the norm), fp32 log-prob."""
+    """PPO's behaviour: ``a ~ N(mean, std)`` (unclipped; the env clips the norm), fp32 log-prob;
+    with a ``teacher`` (kickstarting) also its action at the state as ``label``."""
 
-    def __init__(self, model, gen: torch.Generator, bf16: bool, to_real: Callable[[Tensor], Tensor]) -> None:
+    def __init__(self, model, gen: torch.Generator, bf16: bool, to_real: Callable[[Tensor], Tensor],
+                 teacher=None, collector: Optional["Collector"] = None) -> None:
         self.model, self.gen, self.bf16, self.to_real = model, gen, bf16, to_real
+        self.teacher, self.collector = teacher, collector
 
     def __call__(self, x: Tensor, idx: Tensor, extra: Optional[Tensor]) -> Decision:
         N = x.shape[0]
@@ -189,7 +198,10 @@ class SampleBehaviour:
                 a = mean + torch.exp(log_std) * torch.randn(mean.shape, generator=self.gen)
                 act[idx], logp[idx] = a, gaussian_log_prob(a, mean, log_std)
                 val[idx] = self.to_real(v.float())
-        return Decision(executed=act, stored=act, logp=logp, value=val)
+        label = None
+        if self.teacher is not None:
+            label = torch.from_numpy(self.teacher(self.collector.obs_np, self.collector.env).reshape(N, 2))
+        return Decision(executed=act, stored=act, logp=logp, value=val, label=label)
 
 
 class DaggerBehaviour:
@@ -238,11 +250,12 @@ class LocalRollouts:
     """
 
     def __init__(self, env, model, *, teacher: str, central_critic: bool, gen: torch.Generator, bf16: bool,
-                 ret_norm: Optional[RunningNorm]) -> None:
+                 ret_norm: Optional[RunningNorm], kickstart: str = "") -> None:
         from escort_sim.privileged import global_state
 
         self.model, self.gen, self.bf16, self.ret_norm = model, gen, bf16, ret_norm
         self.teacher = make_teacher(teacher)
+        self.kickstart = make_teacher(kickstart)
         self.collector = Collector(env, model.prepare, features=global_state if central_critic else None)
         self.N = self.collector.N
 
@@ -265,7 +278,9 @@ class LocalRollouts:
             behaviour: Behaviour = DaggerBehaviour(self.model, self.teacher, self.collector, beta, self.gen,
                                                    self.bf16, self.to_real)
         else:
-            behaviour = SampleBehaviour(self.model, self.gen, self.bf16, self.to_real)
+            behaviour = SampleBehaviour(self.model, self.gen, self.bf16, self.to_real,
+                                        teacher=self.kickstart if buf.labels is not None else None,
+                                        collector=self.collector)
         return self.collector.collect(buf, behaviour, self.value)
 
     def close(self) -> None:

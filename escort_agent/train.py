@@ -98,6 +98,9 @@ def resolve(args: argparse.Namespace) -> tuple[SimConfig, TrainConfig]:
         raise ConfigError(f"payload.control=policy trains the payload: set train.teacher= (from scratch) or "
                           f"train.teacher=goal (DAgger of driving straight at the goal), not {train.teacher!r}, "
                           f"and leave train.central_critic false")
+    if train.kickstart and (sim.payload.control == "policy" or args.ray is not None):
+        raise ConfigError(f"train.kickstart={train.kickstart!r} kickstarts escorts in local rollouts: not with "
+                          f"payload.control=policy or --ray")
     if train.teacher == "goal" and sim.payload.control != "policy":
         raise ConfigError("train.teacher=goal drives the payload: it needs --set payload.control=policy")
     if sim.escorts.count == 0 and sim.payload.control != "policy":
@@ -189,12 +192,14 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
     env_seed = tc.seed + 7919 * run.update
     if ray_address is None:
         rollouts = LocalRollouts(EscortEnv(sim, tc.num_envs, seed=env_seed), model, teacher=tc.teacher,
-                                 central_critic=tc.central_critic, gen=gen, bf16=tc.bf16, ret_norm=ret_norm)
+                                 central_critic=tc.central_critic, gen=gen, bf16=tc.bf16, ret_norm=ret_norm,
+                                 kickstart=tc.kickstart)
     else:
         from .ray_rollouts import RayRollouts
 
         rollouts = RayRollouts(sim, tc, model, env_seed, ret_norm, address=ray_address)
-    buf = RolloutBuffer.allocate(tc.rollout_steps, rollouts.N, model.input_shape, extra_dim)
+    buf = RolloutBuffer.allocate(tc.rollout_steps, rollouts.N, model.input_shape, extra_dim,
+                                 labels=bool(tc.kickstart))
     teacher = tc.teacher or None
     writer = _tensorboard(out)
     bar = None
@@ -247,6 +252,7 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
         else:
             coefs = PPOCoefs(clip=tc.clip_coef, vf=tc.vf_coef, ent=tc.ent_coef,
                              pg=0.0 if phase == "critic_warmup" else 1.0, ref_kl=tc.ref_kl(step),
+                             kick=tc.kick(step),
                              clip_vloss=tc.clip_vloss, target_kl=tc.target_kl, max_grad_norm=tc.max_grad_norm)
             last_stats = ppo_update(model, opt, batch, coefs, epochs=tc.epochs, minibatch_size=tc.minibatch_size,
                                     gen=gen, bf16=tc.bf16, ref_log_std=None if ref is None else ref.log_std)
@@ -457,7 +463,8 @@ def make_batch(buf, gae, ret_norm, ref: Optional[Reference], autocast, flat):
     return Batch(inputs=x, actions=take(f["actions"]), logp=take(f["logp"]),
                  advantages=take(gae.advantages.reshape(-1)), value_targets=ret, old_values=val,
                  extra=None if f["extra"] is None else take(f["extra"]),
-                 ref_mean=None if ref is None else ref.means(x, autocast))
+                 ref_mean=None if ref is None else ref.means(x, autocast),
+                 teacher_actions=None if f["labels"] is None else take(f["labels"]))
 
 
 def evaluate(model, sim: SimConfig, tc: TrainConfig, autocast) -> dict:

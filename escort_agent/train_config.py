@@ -74,6 +74,14 @@ class TrainConfig:
     """Weight of the KL penalty toward the policy as it was when reward learning started."""
     ref_kl_anneal_steps: int = 0
     """Samples over which ``ref_kl_coef`` decays linearly to 0 (0 = constant)."""
+    kickstart: str = ""
+    """Kickstarting (Schmitt et al. 2018): during PPO, also pull the actor's mean toward this
+    privileged controller's action at every visited state (a DAgger label), with weight
+    ``kickstart_coef`` annealed to 0 over ``kickstart_anneal_steps``. '' = off."""
+    kickstart_coef: float = 0.0
+    """Weight of the kickstart term, mean squared action error in (m/s)^2."""
+    kickstart_anneal_steps: int = 0
+    """Samples over which ``kickstart_coef`` decays linearly to 0 once PPO moves the actor (0 = constant)."""
     separate_critic: bool = False
     """Compact net: the critic gets its own LiDAR trunk (started as a copy of the actor's when
     fine-tuning a shared-trunk checkpoint)."""
@@ -106,6 +114,11 @@ class TrainConfig:
             (self.actor_lr_warmup_steps >= 0, "actor_lr_warmup_steps", ">= 0"),
             (self.ref_kl_coef >= 0, "ref_kl_coef", ">= 0"),
             (self.ref_kl_anneal_steps >= 0, "ref_kl_anneal_steps", ">= 0"),
+            (self.kickstart in ("", "interceptor", "static"), "kickstart",
+             "'', 'interceptor' or 'static' (an escort teacher)"),
+            (self.kickstart_coef >= 0 and (self.kickstart_coef > 0) == bool(self.kickstart), "kickstart_coef",
+             "> 0 with train.kickstart, 0 without"),
+            (self.kickstart_anneal_steps >= 0, "kickstart_anneal_steps", ">= 0"),
             (not (self.separate_critic and self.arch == "paper"), "separate_critic",
              "false with arch='paper' (its critic is always separate)"),
             (self.max_wall_s >= 0, "max_wall_s", ">= 0"),
@@ -150,6 +163,14 @@ class TrainConfig:
         if not self.ref_kl_anneal_steps:
             return self.ref_kl_coef
         return self.ref_kl_coef * max(0.0, 1.0 - (step - self.warmup_end) / self.ref_kl_anneal_steps)
+
+    def kick(self, step: int) -> float:
+        """The kickstart term's weight at sample ``step`` (0 outside the ``ppo`` phase)."""
+        if not self.kickstart or self.phase(step) != "ppo":
+            return 0.0
+        if not self.kickstart_anneal_steps:
+            return self.kickstart_coef
+        return self.kickstart_coef * max(0.0, 1.0 - (step - self.warmup_end) / self.kickstart_anneal_steps)
 
     def dagger_beta(self, step: int) -> float:
         """Probability of executing the teacher's action during distillation."""

@@ -3,8 +3,9 @@
 :func:`distill_update`  DAgger: regress the actor's mean onto the teacher's labels and the critic
                         onto the returns of the executed behaviour.
 :func:`ppo_update`      PPO's clipped objective (:func:`escort_agent.ppo.ppo_loss`), optionally
-                        critic-only (``pg_coef = 0``: the warm-up with the actor frozen) and with a
-                        KL penalty toward a frozen reference policy (the distilled clone).
+                        critic-only (``pg_coef = 0``: the warm-up with the actor frozen), with a
+                        KL penalty toward a frozen reference policy (the distilled clone) and with
+                        a kickstart term toward a teacher's actions at the visited states.
 
 Both take a :class:`Batch` (the valid samples of a rollout, flat) and return mean statistics.
 """
@@ -36,6 +37,7 @@ class Batch:
     old_values: Tensor     # (M,) the critic's outputs at collection, same units as value_targets
     extra: Optional[Tensor] = None     # (M, F) privileged critic features
     ref_mean: Optional[Tensor] = None  # (M, 2) the reference policy's mean (KL penalty)
+    teacher_actions: Optional[Tensor] = None  # (M, 2) a teacher's labels (kickstart term)
 
     def __len__(self) -> int:
         return self.inputs.shape[0]
@@ -43,7 +45,7 @@ class Batch:
     def rows(self, i: Tensor) -> "Batch":
         return Batch(*(None if v is None else v[i] for v in (
             self.inputs, self.actions, self.logp, self.advantages, self.value_targets, self.old_values,
-            self.extra, self.ref_mean)))
+            self.extra, self.ref_mean, self.teacher_actions)))
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,9 @@ class PPOCoefs:
     """0 = critic-only update (actor frozen)."""
     ref_kl: float = 0.0
     """Weight of ``mean KL(pi || pi_ref)``; needs ``Batch.ref_mean`` and ``ref_log_std``."""
+    kick: float = 0.0
+    """Weight of the kickstart term, the mean squared error between the actor's mean and
+    ``Batch.teacher_actions`` (DAgger's ``bc_loss``), in (m/s)^2."""
     clip_vloss: bool = True
     target_kl: float = 0.0
     """Stop the epochs once a minibatch's approx KL exceeds this (0 = never)."""
@@ -95,6 +100,8 @@ def ppo_update(model, opt: torch.optim.Optimizer, batch: Batch, coefs: PPOCoefs,
     use_ref = coefs.ref_kl > 0 and batch.ref_mean is not None
     if coefs.ref_kl > 0 and (batch.ref_mean is None or ref_log_std is None):
         raise ValueError("ref_kl > 0 needs batch.ref_mean and ref_log_std")
+    if coefs.kick > 0 and batch.teacher_actions is None:
+        raise ValueError("kick > 0 needs batch.teacher_actions")
     for epoch, i in minibatches(len(batch), minibatch_size, epochs, gen):
         mb = batch.rows(i)
         with _autocast(bf16):
@@ -109,6 +116,10 @@ def ppo_update(model, opt: torch.optim.Optimizer, batch: Batch, coefs: PPOCoefs,
             kl = gaussian_kl(mean, log_std, mb.ref_mean, ref_log_std).mean()
             loss = loss + coefs.pg * coefs.ref_kl * kl
             st["ref_kl"] = float(kl.detach())
+        if coefs.kick > 0:
+            bc = F.mse_loss(mean, mb.teacher_actions)
+            loss = loss + coefs.pg * coefs.kick * bc
+            st["kick_bc"] = float(bc.detach())
         st["grad_norm"] = _step(opt, params, loss, coefs.max_grad_norm)
         for k, v in st.items():
             acc[k] = acc.get(k, 0.0) + float(v)

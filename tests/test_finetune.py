@@ -42,10 +42,24 @@ def test_phase_boundaries_and_lr_factors():
     assert TrainConfig(teacher="", distill_steps=100).phase(0) == "ppo"
 
 
+def test_kickstart_schedule():
+    tc = TrainConfig(total_steps=1000, teacher="", critic_warmup_steps=100, kickstart="interceptor",
+                     kickstart_coef=2.0, kickstart_anneal_steps=400)
+    assert tc.kick(50) == 0.0                                     # not in the critic warm-up
+    assert tc.kick(100) == pytest.approx(2.0) and tc.kick(300) == pytest.approx(1.0)
+    assert tc.kick(500) == 0.0 and tc.kick(900) == 0.0
+    assert TrainConfig(teacher="", kickstart="static", kickstart_coef=0.3).kick(10 ** 6) == pytest.approx(0.3)
+    assert TrainConfig().kick(10 ** 7) == 0.0
+
+
 @pytest.mark.parametrize("kw,match", [
     ({"critic_warmup_steps": -1}, "train.critic_warmup_steps=-1"),
     ({"ref_kl_coef": -0.1}, "train.ref_kl_coef=-0.1"),
     ({"arch": "paper", "separate_critic": True}, "train.separate_critic=True"),
+    ({"kickstart": "goal", "kickstart_coef": 1.0}, "train.kickstart='goal'"),
+    ({"kickstart": "interceptor"}, "train.kickstart_coef=0.0 is invalid: expected > 0 with train.kickstart"),
+    ({"kickstart_coef": 0.5}, "train.kickstart_coef=0.5"),
+    ({"kickstart": "static", "kickstart_coef": 1.0, "kickstart_anneal_steps": -1}, "train.kickstart_anneal_steps"),
 ])
 def test_bad_train_keys(kw, match):
     with pytest.raises(ConfigError, match=match):
@@ -124,6 +138,67 @@ def test_ref_kl_penalty_pulls_the_mean_toward_the_reference():
                    gen=torch.Generator().manual_seed(2))
 
 
+def test_kickstart_term_hand_computed_and_pulls_the_mean_to_the_teacher():
+    """With zero advantages and vf = 0 the loss is kick * mean((mu - a)^2) (hand-computed from
+    the model's means), the stat kick_bc is that MSE, and a few updates shrink it."""
+    torch.manual_seed(0)
+    model = build_model("compact", cfg=SMALL)
+    b = _batch(model)
+    label = torch.full((len(b), 2), 0.8)
+    b = Batch(**{**b.__dict__, "advantages": torch.zeros(len(b)), "teacher_actions": label})
+    with torch.no_grad():
+        mse0 = float(((model.forward_prepared(b.inputs)[0] - label) ** 2).mean())
+    head = model.actor_head[-1].weight
+
+    def sgd_delta(kick: float) -> torch.Tensor:
+        w0 = {k: v.clone() for k, v in model.state_dict().items()}
+        opt = torch.optim.SGD(model.parameters(), lr=1e-3)
+        st = ppo_update(model, opt, b, PPOCoefs(kick=kick, vf=0.0, ent=0.0, max_grad_norm=1e9), epochs=1,
+                        minibatch_size=64, gen=torch.Generator().manual_seed(2))
+        assert st["kick_bc"] == pytest.approx(mse0, rel=1e-5)
+        d = head.detach() - w0["actor_head.2.weight"]
+        model.load_state_dict(w0)
+        return d
+    # zero advantages: the only gradient is the kick term's, linear in its weight
+    d1, d2 = sgd_delta(1.0), sgd_delta(2.0)
+    assert float(d1.abs().max()) > 0 and torch.allclose(d2, 2 * d1, rtol=1e-4, atol=1e-9)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    for _ in range(5):
+        st = ppo_update(model, opt, b, PPOCoefs(kick=1.0, vf=0.0), epochs=1, minibatch_size=64,
+                        gen=torch.Generator().manual_seed(2))
+    assert st["kick_bc"] < 0.8 * mse0
+    with pytest.raises(ValueError, match="kick > 0 needs"):
+        ppo_update(model, opt, _batch(model), PPOCoefs(kick=1.0), epochs=1, minibatch_size=64,
+                   gen=torch.Generator().manual_seed(2))
+
+
+def test_kickstart_rollout_stores_the_teachers_actions_at_the_visited_states():
+    """LocalRollouts with kickstart: the PPO behaviour executes its own samples and stores the
+    interceptor's action at each state as the label (recomputed here from a twin env)."""
+    from escort_agent.rollout import LocalRollouts
+    from escort_sim.baselines import Interceptor
+
+    model = build_model("compact", cfg=SMALL)
+    envs = [EscortEnv(SMALL, 2, seed=5) for _ in range(2)]
+    r = LocalRollouts(envs[0], model, teacher="", central_critic=False, gen=torch.Generator().manual_seed(0),
+                      bf16=False, ret_norm=None, kickstart="interceptor")
+    buf = RolloutBuffer.allocate(6, r.N, model.input_shape, labels=True)
+    r.collect(buf, "ppo", 0.0)
+    twin, obs, teacher = envs[1], envs[1].reset(), Interceptor()
+    for t in range(6):
+        want = teacher(obs, twin).reshape(r.N, 2)
+        assert torch.allclose(buf.labels[t], torch.from_numpy(want)), t
+        obs = twin.step(buf.actions[t].numpy().reshape(2, -1, 2))[0]
+    assert not torch.equal(buf.labels, buf.actions)  # it executed (and stored) its own samples
+
+
+def test_kickstart_is_refused_where_it_does_not_apply(tmp_path, capsys):
+    rc = train.main(["--escorts", "0", "--out", str(tmp_path / "k"), "--no-progress",
+                     "--set", "payload.control=policy", "--set", "train.teacher=",
+                     "--set", "train.kickstart=interceptor", "--set", "train.kickstart_coef=1"])
+    assert rc == 2 and "train.kickstart='interceptor' kickstarts escorts" in capsys.readouterr().err
+
+
 # ----------------------------------------------------------------------------- warm starts
 
 def test_warm_start_into_separate_central_critic_keeps_actor_and_value():
@@ -168,7 +243,8 @@ def test_distill_then_finetune_with_every_lever(tmp_path):
     argv = base + ["--out", str(f), "--total-steps", "600", "--init", str(d / "checkpoint.pt"),
                    "--set", "train.teacher=", "--set", "train.critic_warmup_steps=300",
                    "--set", "train.actor_lr_warmup_steps=100", "--set", "train.ref_kl_coef=0.5",
-                   "--set", "train.central_critic=true", "--set", "train.separate_critic=true"]
+                   "--set", "train.central_critic=true", "--set", "train.separate_critic=true",
+                   "--set", "train.kickstart=interceptor", "--set", "train.kickstart_coef=0.5"]
     assert train.main(argv) == 0
     ck2 = torch.load(f / "checkpoint.pt", weights_only=False)
     assert ck2["init_report"]["source_samples"] == ck["global_step"]
