@@ -50,14 +50,12 @@ class RolloutWorker:
 
     def __init__(self, sim: dict, tc: dict, arch: str, model_kwargs: dict, env_seed: int, first_env: int,
                  count: int, total_envs: int) -> None:
-        import numba
-
         from escort_sim.env import EscortEnv
 
         from .model import build_model
+        from .threads import set_threads
 
-        torch.set_num_threads(1)
-        numba.set_num_threads(1)
+        set_threads(1)
         self.sim = from_dict(sim, SimConfig)
         self.tc = from_dict(tc, TrainConfig)
         self.model = build_model(arch, **model_kwargs)

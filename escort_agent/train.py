@@ -146,7 +146,6 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
     logs, held-out evaluation, checkpoint. ``ray_address`` (not None) collects the rollouts in
     Ray actors (``escort_agent.ray_rollouts``): ``"local"`` starts a Ray instance on this
     machine, ``"auto"`` or ``HOST:PORT`` joins a running cluster (``ray start --head``)."""
-    import numba
     import torch
 
     from escort_sim.env import EscortEnv
@@ -154,11 +153,11 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
 
     from .ppo import RunningNorm, explained_variance
     from .rollout import LocalRollouts, RolloutBuffer, advantages, flat
+    from .threads import set_threads
     from .updates import PPOCoefs, distill_update, ppo_update
 
     # ---------------------------------------------------------------- setup
-    torch.set_num_threads(tc.threads)
-    numba.set_num_threads(min(tc.threads, numba.config.NUMBA_NUM_THREADS))
+    set_threads(tc.threads)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps({"sim": to_dict(sim), "train": dataclasses.asdict(tc)}, indent=2))
     torch.manual_seed(tc.seed)

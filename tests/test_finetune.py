@@ -401,3 +401,33 @@ def test_warm_start_from_an_exported_policy_copies_the_actor(tmp_path):
     with torch.no_grad():
         got = dst.act_deterministic(torch.from_numpy(obs)).numpy()
     np.testing.assert_allclose(got, want, atol=1e-6)
+
+
+def test_set_threads_survives_numbas_pool_launch():
+    """escort_agent.threads.set_threads(1), then a numba parallel kernel (16 envs): torch's
+    OpenMP runtime still runs one thread. In the other order (torch first) numba's pool launch
+    set it back to NUMBA_NUM_THREADS, so a 1-thread training ran its torch kernels on two."""
+    import subprocess
+    import sys
+
+    code = """
+import ctypes, glob, os, sys, numpy as np, torch
+from escort_agent.threads import set_threads
+from escort_sim.config import SimConfig
+from escort_sim.env import EscortEnv
+gomp = glob.glob(os.path.join(os.path.dirname(torch.__file__), "lib", "libgomp*.so*"))
+max_threads = ctypes.CDLL(gomp[0]).omp_get_max_threads if gomp else (lambda: 1)
+if sys.argv[1] == "torch-first":
+    torch.set_num_threads(1)
+set_threads(1)
+env = EscortEnv(SimConfig(), 16, seed=0)
+env.reset()
+env.step(np.zeros((16, env.max_escorts, 2), np.float32))
+print(max_threads())
+"""
+    env = {**__import__("os").environ, "NUMBA_NUM_THREADS": "2"}
+    got = [subprocess.run([sys.executable, "-c", code, order], capture_output=True, text=True, env=env,
+                          timeout=300) for order in ("fresh", "torch-first")]
+    for r in got:
+        assert r.returncode == 0, r.stderr[-2000:]
+        assert r.stdout.strip().splitlines()[-1] == "1"

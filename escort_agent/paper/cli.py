@@ -134,11 +134,9 @@ def _commit() -> str:
 
 
 def _threads(n: int) -> None:
-    import numba
-    import torch
+    from escort_agent.threads import set_threads
 
-    torch.set_num_threads(n)
-    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+    set_threads(n)
 
 
 def main(argv: list[str] | None = None) -> int:
