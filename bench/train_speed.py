@@ -3,6 +3,7 @@
     .venv/bin/python bench/train_speed.py speed [--seconds 60]       # samples/s per variant
     .venv/bin/python bench/train_speed.py ttq runs/e3_o50 [--static-episodes 200]
     .venv/bin/python bench/train_speed.py ray [--seconds 60] [--workers 1 2]   # escort-train --ray
+    .venv/bin/python bench/train_speed.py pair [--seconds 60]   # two 1-thread trainings at once
 
 ``speed`` runs escort-train's loop (3 escorts, 50 obstacles) for a fixed wall time per variant,
 side by side in one process: compact fp32 / compact bf16 / paper bf16, PPO phase and DAgger phase,
@@ -10,6 +11,9 @@ and prints where the time went: env step (numba), policy inference during the ro
 bookkeeping + GAE, and the update (the shares of ``train_ppo``'s ``timing``).
 ``ray`` runs the same loop (compact bf16, PPO, 64 envs) in this process and then with the
 rollouts in 1, 2, ... Ray actors on a local Ray (``escort-train --ray``), side by side.
+``pair`` runs two 1-thread compact bf16 PPO loops at the same time, each in its own process (the
+way this project trains two runs on two cores), and prints each one's samples/s and the CPU
+seconds of its busiest threads (one busy thread each is the intended picture).
 ``ttq`` reads a run's held-out evaluations (``evals.jsonl``) and reports the wall time at which the
 policy first beat the static 3-escort formation at 50 obstacles: its success CI's lower bound above
 the static formation's CI upper bound (both Wilson 95%, evaluated on the same held-out seed).
@@ -60,6 +64,48 @@ def speed(seconds: float, threads: int) -> list[dict]:
     return rows
 
 
+def _pair_child(seconds: float) -> None:
+    import os
+    import threading
+    import time
+
+    cpu: dict = {}
+
+    def watch() -> None:  # per-thread CPU seconds over the middle of the run
+        def snap() -> dict:
+            out = {}
+            for t in os.listdir(f"/proc/{os.getpid()}/task"):
+                f = open(f"/proc/{os.getpid()}/task/{t}/stat").read().rsplit(")", 1)[1].split()
+                out[t] = (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+            return out
+        time.sleep(seconds * 0.25)
+        a = snap()
+        time.sleep(seconds * 0.5)
+        b = snap()
+        cpu.update(sorted(((t, round(b[t] - a.get(t, 0.0), 2)) for t in b), key=lambda kv: -kv[1])[:3])
+
+    threading.Thread(target=watch, daemon=True).start()
+    res, sps = _timed_run(seconds, 1, arch="compact", bf16=True, teacher="")
+    print(json.dumps({"samples_per_s": round(sps), "samples": res["samples"], "wall_s": res["wall_s"],
+                      "busiest_threads_cpu_s": list(cpu.values()), "window_s": seconds * 0.5}), flush=True)
+
+
+def pair(seconds: float) -> list[dict]:
+    import os
+    import subprocess
+    import sys
+
+    code = f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); import train_speed; " \
+           f"train_speed._pair_child({seconds!r})"
+    procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, env=dict(os.environ))
+             for _ in range(2)]
+    rows = [json.loads(p.communicate()[0].strip().splitlines()[-1]) for p in procs]
+    for i, r in enumerate(rows):
+        print(f"training {i}: {r['samples_per_s']:6d} samples/s; busiest threads' CPU over {r['window_s']:.0f} s: "
+              f"{r['busiest_threads_cpu_s']}", flush=True)
+    return rows
+
+
 def ray_speed(seconds: float, workers: list[int], threads: int) -> list[dict]:
     rows = []
     for w in [0, *workers]:
@@ -95,6 +141,8 @@ def main() -> None:
     r.add_argument("--seconds", type=float, default=60.0)
     r.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     r.add_argument("--threads", type=int, default=1, help="the learner's torch/numba threads")
+    q = sub.add_parser("pair")
+    q.add_argument("--seconds", type=float, default=60.0)
     t = sub.add_parser("ttq")
     t.add_argument("run", type=Path)
     t.add_argument("--static-episodes", type=int, default=200)
@@ -104,6 +152,10 @@ def main() -> None:
         speed(a.seconds, a.threads)
     elif a.cmd == "ray":
         ray_speed(a.seconds, a.workers, a.threads)
+    elif a.cmd == "pair":
+        if a.seconds < 8:
+            p.error("--seconds must be >= 8")
+        pair(a.seconds)
     else:
         ttq(a.run, a.static_episodes, a.seed)
 
