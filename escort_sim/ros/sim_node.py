@@ -222,6 +222,8 @@ class EscortSimNode(JoinLeave, Node):
             return
         recv_ns = time.time_ns()
         if cmd is None:
+            if check.wake is not None:  # the roster has already woken it: carry that out
+                self._carry_out(check.wake)
             self._reject(k, "malformed", math.nan, math.nan, recv_ns, record=False)
             return
         raw_vx, raw_vy = cmd.vx, cmd.vy
