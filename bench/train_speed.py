@@ -3,7 +3,7 @@
     .venv/bin/python bench/train_speed.py speed [--seconds 60]       # samples/s per variant
     .venv/bin/python bench/train_speed.py ttq runs/e3_o50 [--static-episodes 200]
     .venv/bin/python bench/train_speed.py ray [--seconds 60] [--workers 1 2]   # escort-train --ray
-    .venv/bin/python bench/train_speed.py pair [--seconds 60]   # two 1-thread trainings at once
+    .venv/bin/python bench/train_speed.py pair [--seconds 60] [--init CKPT]   # two 1-thread trainings at once
 
 ``speed`` runs escort-train's loop (3 escorts, 50 obstacles) for a fixed wall time per variant,
 side by side in one process: compact fp32 / compact bf16 / paper bf16, PPO phase and DAgger phase,
@@ -11,9 +11,9 @@ and prints where the time went: env step (numba), policy inference during the ro
 bookkeeping + GAE, and the update (the shares of ``train_ppo``'s ``timing``).
 ``ray`` runs the same loop (compact bf16, PPO, 64 envs) in this process and then with the
 rollouts in 1, 2, ... Ray actors on a local Ray (``escort-train --ray``), side by side.
-``pair`` runs two 1-thread compact bf16 PPO loops at the same time, each in its own process (the
-way this project trains two runs on two cores), and prints each one's samples/s and the CPU
-seconds of its busiest threads (one busy thread each is the intended picture).
+``pair`` runs two ``escort-train`` processes (``train.threads=1``, compact bf16 PPO) at the same
+time, the way this project trains two runs on two cores, and prints each one's samples/s and the
+CPU seconds of its busiest threads (one busy thread each is the intended picture).
 ``ttq`` reads a run's held-out evaluations (``evals.jsonl``) and reports the wall time at which the
 policy first beat the static 3-escort formation at 50 obstacles: its success CI's lower bound above
 the static formation's CI upper bound (both Wilson 95%, evaluated on the same held-out seed).
@@ -64,40 +64,55 @@ def speed(seconds: float, threads: int) -> list[dict]:
     return rows
 
 
-def _pair_child(seconds: float) -> None:
-    import os
-    import threading
-    import time
+_PAIR_CHILD = """
+import json, os, sys, tempfile, threading, time
+seconds = float(sys.argv[1])
+init = sys.argv[2:] and ["--init", sys.argv[2], "--set", "train.separate_critic=true", "--set", "train.num_envs=128",
+                        "--set", "train.minibatch_size=4096"]  # the fine-tune recipe's batch
+cpu = {}
 
-    cpu: dict = {}
+def snap():
+    out = {}
+    for t in os.listdir(f"/proc/{os.getpid()}/task"):
+        f = open(f"/proc/{os.getpid()}/task/{t}/stat").read().rsplit(")", 1)[1].split()
+        out[t] = (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+    return out
 
-    def watch() -> None:  # per-thread CPU seconds over the middle of the run
-        def snap() -> dict:
-            out = {}
-            for t in os.listdir(f"/proc/{os.getpid()}/task"):
-                f = open(f"/proc/{os.getpid()}/task/{t}/stat").read().rsplit(")", 1)[1].split()
-                out[t] = (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
-            return out
-        time.sleep(seconds * 0.25)
-        a = snap()
-        time.sleep(seconds * 0.5)
-        b = snap()
-        cpu.update(sorted(((t, round(b[t] - a.get(t, 0.0), 2)) for t in b), key=lambda kv: -kv[1])[:3])
+def watch():  # per-thread CPU seconds over the middle half of the run
+    time.sleep(seconds * 0.25)
+    a = snap()
+    time.sleep(seconds * 0.5)
+    b = snap()
+    cpu["top"] = sorted((round(b[t] - a.get(t, 0.0), 2) for t in b), reverse=True)[:3]
 
-    threading.Thread(target=watch, daemon=True).start()
-    res, sps = _timed_run(seconds, 1, arch="compact", bf16=True, teacher="")
-    print(json.dumps({"samples_per_s": round(sps), "samples": res["samples"], "wall_s": res["wall_s"],
-                      "busiest_threads_cpu_s": list(cpu.values()), "window_s": seconds * 0.5}), flush=True)
+threading.Thread(target=watch, daemon=True).start()
+from escort_agent import train  # the escort-train entry point, imported as the CLI imports it
+with tempfile.TemporaryDirectory() as d:
+    import contextlib, io
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = train.main(["--escorts", "3", "--obstacles", "50", "--out", d, "--no-progress",
+                         "--total-steps", "1000000000", "--set", "train.teacher=", "--set", "train.distill_steps=0",
+                         "--set", "train.threads=1", "--set", f"train.max_wall_s={seconds}",
+                         "--set", "train.eval_every=0", "--set", "train.eval_episodes=2", *(init or [])])
+    res = json.loads(buf.getvalue().strip().splitlines()[-1])
+print(json.dumps({"rc": rc, "samples_per_s": round(res["samples"] / res["wall_s"]), "samples": res["samples"],
+                  "busiest_threads_cpu_s": cpu.get("top"), "window_s": seconds * 0.5}), flush=True)
+"""
 
 
-def pair(seconds: float) -> list[dict]:
+def pair(seconds: float, init: str | None = None) -> list[dict]:
+    """Two ``escort-train`` runs (compact bf16 PPO, ``train.threads=1``; from scratch, or a
+    fine-tune of ``init`` with a separate critic) at once, each in its own process started as the
+    CLI starts: samples/s and the CPU seconds of each one's three busiest threads over the middle
+    half of the run."""
     import os
     import subprocess
     import sys
 
-    code = f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); import train_speed; " \
-           f"train_speed._pair_child({seconds!r})"
-    procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, env=dict(os.environ))
+    procs = [subprocess.Popen([sys.executable, "-c", _PAIR_CHILD, str(seconds), *([init] if init else [])],
+                              stdout=subprocess.PIPE, text=True, env=dict(os.environ),
+                              cwd=tempfile.gettempdir())  # not the repo: PYTHONPATH picks the code
              for _ in range(2)]
     rows = [json.loads(p.communicate()[0].strip().splitlines()[-1]) for p in procs]
     for i, r in enumerate(rows):
@@ -143,6 +158,7 @@ def main() -> None:
     r.add_argument("--threads", type=int, default=1, help="the learner's torch/numba threads")
     q = sub.add_parser("pair")
     q.add_argument("--seconds", type=float, default=60.0)
+    q.add_argument("--init", help="fine-tune this checkpoint (escort-train --init) instead of training from scratch")
     t = sub.add_parser("ttq")
     t.add_argument("run", type=Path)
     t.add_argument("--static-episodes", type=int, default=200)
@@ -155,7 +171,7 @@ def main() -> None:
     elif a.cmd == "pair":
         if a.seconds < 8:
             p.error("--seconds must be >= 8")
-        pair(a.seconds)
+        pair(a.seconds, a.init)
     else:
         ttq(a.run, a.static_episodes, a.seed)
 
