@@ -157,6 +157,8 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
     from .updates import PPOCoefs, distill_update, ppo_update
 
     # ---------------------------------------------------------------- setup
+    if tc.kickstart and ray_address is not None:  # before anything is written or built
+        raise ConfigError(f"train.kickstart={tc.kickstart!r} needs local rollouts (the Ray actors do not label states)")
     set_threads(tc.threads)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps({"sim": to_dict(sim), "train": dataclasses.asdict(tc)}, indent=2))
@@ -189,8 +191,6 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
 
     # a resumed run continues the episode stream where it stopped (seed offset by the update)
     env_seed = tc.seed + 7919 * run.update
-    if tc.kickstart and ray_address is not None:
-        raise ConfigError(f"train.kickstart={tc.kickstart!r} needs local rollouts (the Ray actors do not label states)")
     if ray_address is None:
         rollouts = LocalRollouts(EscortEnv(sim, tc.num_envs, seed=env_seed), model, teacher=tc.teacher,
                                  central_critic=tc.central_critic, gen=gen, bf16=tc.bf16, ret_norm=ret_norm,

@@ -128,6 +128,21 @@ def fast_adder(writer):
     return add
 
 
+def _adder(writer):
+    """``add(view, n)`` through ``writer.add_message``, one call per message (any mcap version)."""
+    add, unpack_from, msg_size = writer.add_message, MESSAGE.unpack_from, MESSAGE.size
+
+    def add_frame(view: memoryview, n: int) -> None:
+        pos = 0
+        while pos < n:
+            cid, t, pub_t, seq, size = unpack_from(view, pos)
+            pos += msg_size
+            add(channel_id=cid, log_time=t, data=bytes(view[pos:pos + size]), publish_time=pub_t, sequence=seq)
+            pos += size
+
+    return add_frame
+
+
 def serve(path: str, src: BinaryIO, out: BinaryIO) -> int:
     """Run the protocol from ``src`` until CLOSE or end of input; returns the exit code."""
     from mcap.writer import CompressionType, Writer
@@ -146,10 +161,7 @@ def serve(path: str, src: BinaryIO, out: BinaryIO) -> int:
     for name, data in cfg.get("metadata", {}).items():
         writer.add_metadata(name, data)
     fh.flush()
-    add = writer.add_message
-    add_frame = fast_adder(writer)
-    unpack_from = MESSAGE.unpack_from
-    msg_size = MESSAGE.size
+    add_frame = fast_adder(writer) or _adder(writer)
     done = False
     try:
         while True:
@@ -160,17 +172,8 @@ def serve(path: str, src: BinaryIO, out: BinaryIO) -> int:
             payload = _read_exact(src, n) if n else b""
             if payload is None:
                 raise EOFError("input ended inside a frame")
-            if kind == MESSAGES and add_frame is not None:
+            if kind == MESSAGES:
                 add_frame(memoryview(payload), n)
-            elif kind == MESSAGES:
-                view = memoryview(payload)
-                pos = 0
-                while pos < n:
-                    cid, t, pub_t, seq, size = unpack_from(view, pos)
-                    pos += msg_size
-                    add(channel_id=cid, log_time=t, data=bytes(view[pos:pos + size]), publish_time=pub_t,
-                        sequence=seq)
-                    pos += size
             elif kind == FLUSH:
                 writer.flush()
                 out.write(REPLY.pack(b"F", fh.tell()))

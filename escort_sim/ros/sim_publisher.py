@@ -149,17 +149,20 @@ class SimPublisher:
         """Escort ``k``'s triple of the current step ``stamp_ns`` (already published to the
         others), to ``k`` alone: a suspended escort that answers only old triples is asked whether
         it receives current ones (membership, "Liveness"). Recorded like a step's triple."""
-        pubs = self.escorts.get(k)
-        if pubs is None:
+        if k not in self.escorts:
             return
-        scans = env.scans[0]
         step: list | None = [] if self.recorder is not None else None
-        for c, out in enumerate(pubs.scan_out):
-            data = pubs.scan_last[c] = out.fill(stamp_ns, scans[k, c])
-            self.publish(pubs.scan[c], data, stamp_ns, step=step)
+        self._publish_triple(k, env.scans[0], stamp_ns, step)
         if step is not None:
             self.recorder.write_many(step, stamp_ns)
             self.recorder.commit()
+
+    def _publish_triple(self, k: int, scans, stamp_ns: int, step: list | None) -> None:
+        """Escort ``k``'s three scans of ``scans (E, 3, R)`` at ``stamp_ns`` (kept for :meth:`resend`)."""
+        pubs = self.escorts[k]
+        for c, out in enumerate(pubs.scan_out):
+            data = pubs.scan_last[c] = out.fill(stamp_ns, scans[k, c])
+            self.publish(pubs.scan[c], data, stamp_ns, step=step)
 
     def marker_joined(self, k: int) -> None:
         self._markers_deleted.discard(k)
@@ -181,10 +184,7 @@ class SimPublisher:
         scans = env.scans[0]
         step: list | None = [] if self.recorder is not None else None
         for k in answering:
-            pubs = self.escorts[k]
-            for c, out in enumerate(pubs.scan_out):
-                data = pubs.scan_last[c] = out.fill(stamp_ns, scans[k, c])
-                self.publish(pubs.scan[c], data, stamp_ns, step=step)
+            self._publish_triple(k, scans, stamp_ns, step)
         # Ground truth, /tf, /clock and markers are volatile (markers: the complete scene each
         # time): published only when a subscription has matched (a message nobody has matched is
         # lost anyway), built and recorded whenever recording.
