@@ -66,6 +66,18 @@ def _read_exact(src: BinaryIO, n: int) -> bytes | None:
     return bytes(buf)
 
 
+def messages(view: memoryview, n: int):
+    """The messages of a MESSAGES payload (``n`` bytes in ``view``), in order:
+    ``(channel, log_time, publish_time, sequence, data view)``."""
+    unpack_from, msg_size = MESSAGE.unpack_from, MESSAGE.size
+    pos = 0
+    while pos < n:
+        cid, t, pub_t, seq, size = unpack_from(view, pos)
+        pos += msg_size
+        yield cid, t, pub_t, seq, view[pos:pos + size]
+        pos += size
+
+
 def fast_adder(writer):
     """``add(view, n)``: every message of a MESSAGES payload (``n`` bytes in ``view``) into the
     chunked ``writer``, exactly as one ``writer.add_message`` call each would -- the same
@@ -94,13 +106,10 @@ def fast_adder(writer):
     op = int(Opcode.MESSAGE)
     counts = stats.channel_message_counts
     indices = builder.message_indices
-    unpack_from, msg_size, head = MESSAGE.unpack_from, MESSAGE.size, _RECORD_HEAD.pack
+    head = _RECORD_HEAD.pack
 
     def add(view: memoryview, n: int) -> None:
-        pos = 0
-        while pos < n:
-            cid, t, pub_t, seq, size = unpack_from(view, pos)
-            pos += msg_size
+        for cid, t, pub_t, seq, data in messages(view, n):
             # Writer.add_message: the file's statistics
             if stats.message_count == 0 or t < stats.message_start_time:
                 stats.message_start_time = t
@@ -119,9 +128,8 @@ def fast_adder(writer):
                 index = indices[cid] = MessageIndex(channel_id=cid, records=[])
             index.records.append((t, buf.tell()))
             builder.num_messages += 1
-            buf.write(head(op, _RECORD_FIXED + size, cid, seq, t, pub_t))
-            buf.write(view[pos:pos + size])
-            pos += size
+            buf.write(head(op, _RECORD_FIXED + len(data), cid, seq, t, pub_t))
+            buf.write(data)
             if buf.tell() > limit:
                 finalize()
 
@@ -130,15 +138,11 @@ def fast_adder(writer):
 
 def _adder(writer):
     """``add(view, n)`` through ``writer.add_message``, one call per message (any mcap version)."""
-    add, unpack_from, msg_size = writer.add_message, MESSAGE.unpack_from, MESSAGE.size
+    add = writer.add_message
 
     def add_frame(view: memoryview, n: int) -> None:
-        pos = 0
-        while pos < n:
-            cid, t, pub_t, seq, size = unpack_from(view, pos)
-            pos += msg_size
-            add(channel_id=cid, log_time=t, data=bytes(view[pos:pos + size]), publish_time=pub_t, sequence=seq)
-            pos += size
+        for cid, t, pub_t, seq, data in messages(view, n):
+            add(channel_id=cid, log_time=t, data=bytes(data), publish_time=pub_t, sequence=seq)
 
     return add_frame
 
