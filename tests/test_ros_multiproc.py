@@ -272,6 +272,47 @@ def test_sigstop_sigcont_resumes_in_place(ros_subprocess_env, ros_domain_id, zer
         _kill_all(procs, listener)
 
 
+@pytest.mark.timeout(120)
+def test_sigstop_past_the_remove_timeout_rejoins_without_flapping(ros_subprocess_env, ros_domain_id,
+                                                                   zero_policy):
+    """An escort hung for longer than escort_timeout + escort_remove_timeout leaves the world; on
+    SIGCONT the same instance rejoins (spawned anew) on its first answer -- a backlog one, as
+    nothing is sent to an evicted escort -- and then keeps answering: no second suspension (the
+    flapping the 0.1 s heartbeat of the project's DDS profile prevents: a newer scan held back
+    behind a lost one would otherwise arrive up to 3 s late)."""
+    env = ros_subprocess_env
+    procs: list[Proc] = []
+    listener = EventListener(ros_domain_id)
+    try:
+        sim = _sim(env, wait_for_escorts=2, escort_timeout=1.0, step_timeout=1.0, escort_remove_timeout=1.0)
+        procs.append(sim)
+        sim.wait_line("escort_sim: mode=lockstep", 40)
+        procs += [_agent(env, 0, zero_policy), _agent(env, 1, zero_policy)]
+        a1 = procs[-1]
+        listener.wait("escort_joined", 60, escort=1)
+        listener.wait("escort_joined", 10, escort=0)
+        time.sleep(1.0)
+        t_stop = time.monotonic()
+        a1.kill(signal.SIGSTOP)
+        t_sus, _ = listener.wait("escort_suspended", 5, after=t_stop, escort=1)
+        t_left, ev = listener.wait("escort_left", 5, after=t_sus, escort=1)
+        assert ev["reason"] == "timeout"
+        time.sleep(0.5)
+        t_cont = time.monotonic()
+        a1.kill(signal.SIGCONT)
+        t_join, _ = listener.wait("escort_joined", 5, after=t_cont, escort=1)
+        time.sleep(3.0)
+        assert t_join - t_cont <= 1.5, f"rejoined {t_join - t_cont:.2f} s after SIGCONT"
+        assert not listener.find("escort_suspended", after=t_join, escort=1), "it flapped"
+        assert len(listener.find("escort_left", escort=1)) == 1
+        assert a1.p.poll() is None and a1.first("scan triples") is None
+        print(f"rejoined {t_join - t_cont:.3f} s after SIGCONT")
+    finally:
+        for pr in procs:
+            pr.kill(signal.SIGCONT)
+        _kill_all(procs, listener)
+
+
 def _sleeper_policy(path: str) -> str:
     """Passes the load probe (random inputs), then emits NaN as soon as its obstacle channel sees
     nothing at all -- always, in the quiet world."""
