@@ -153,12 +153,16 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
 
     from .ppo import RunningNorm, explained_variance
     from .rollout import LocalRollouts, RolloutBuffer, advantages, flat
+    from .precision import native_bf16
     from .threads import set_threads
     from .updates import PPOCoefs, distill_update, ppo_update
 
     # ---------------------------------------------------------------- setup
     if tc.kickstart and ray_address is not None:  # before anything is written or built
         raise ConfigError(f"train.kickstart={tc.kickstart!r} needs local rollouts (the Ray actors do not label states)")
+    if tc.bf16 and not native_bf16():
+        print("escort-train: warning: train.bf16=true on a CPU without native bf16 (AMX or AVX512-BF16): "
+              "torch's fallback runs ~10x fewer samples/s than fp32 (train.bf16=false)", file=sys.stderr)
     set_threads(tc.threads)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps({"sim": to_dict(sim), "train": dataclasses.asdict(tc)}, indent=2))

@@ -16,9 +16,11 @@ Both learning rates also anneal linearly with the whole run (``anneal_lr``; floo
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from escort_sim.config import ConfigError
+
+from .precision import native_bf16
 
 PHASES = ("distill", "critic_warmup", "ppo")
 LR_FLOOR = 0.05
@@ -45,8 +47,10 @@ class TrainConfig:
     target_kl: float = 0.05
     """Stop an update's epochs early once approx KL exceeds this (0 = never)."""
     log_std_init: float = 0.0
-    bf16: bool = True
-    """bf16 autocast for the network trunk (AMX on this CPU); heads and optimizer state stay fp32."""
+    bf16: bool = field(default_factory=native_bf16)
+    """bf16 autocast for the network trunk; heads and optimizer state stay fp32. Default: on where
+    the CPU computes bf16 natively (AMX or AVX512-BF16, :mod:`escort_agent.precision`), off
+    elsewhere (torch's fallback is ~10x slower than fp32 there)."""
     seed: int = 1000
     eval_every: int = 200_000
     """Samples between held-out evaluations (0 = only at the end)."""
