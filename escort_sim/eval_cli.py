@@ -26,7 +26,7 @@ from typing import Callable
 from .baselines import Interceptor, NoEscorts, StaticFormation, StaticFormationConfig
 from .config import ConfigError, SimConfig, check_task, load_yaml, parse_set_args, to_dict, with_overrides
 from .evaluation import Controller, run_episodes
-from .metrics import summarize, summary_table
+from .metrics import per_episode, summarize, summary_table
 
 EXIT_BAD_INPUT = 2
 
@@ -140,7 +140,8 @@ def main(argv: list[str] | None = None, *, load_policy: PolicyLoader | None = No
     if args.json:
         out = dict(stats)
         out.update({"controller": desc, "seed": args.seed, "escorts": cfg.escorts.count,
-                    "obstacles": cfg.obstacles.count, "wall_time_s": round(wall, 3), "config": to_dict(cfg)})
+                    "obstacles": cfg.obstacles.count, "wall_time_s": round(wall, 3), "config": to_dict(cfg),
+                    "per_episode": per_episode(records)})
         print(json.dumps(out, indent=None))
     else:
         print(f"controller {args.controller}: {cfg.escorts.count} escorts, {cfg.obstacles.count} obstacles, "

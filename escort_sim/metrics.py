@@ -75,6 +75,15 @@ def summarize(records: Sequence[EpisodeRecord]) -> dict:
     }
 
 
+def per_episode(records: Sequence[EpisodeRecord]) -> dict[str, list]:
+    """The records as columns, in episode order (``escort-eval --json``'s ``per_episode``: what
+    ``escort-compare`` pairs): ``episode_id``, ``outcome``, ``length``, ``breach_time``, ``return``."""
+    rs = sorted(records, key=lambda r: r.episode_id)
+    return {"episode_id": [r.episode_id for r in rs], "outcome": [r.outcome for r in rs],
+            "length": [r.length for r in rs], "breach_time": [round(r.breach_time, 4) for r in rs],
+            "return": [round(r.return_, 6) for r in rs]}
+
+
 def format_table(rows: Iterable[tuple[str, str]]) -> str:
     rows = list(rows)
     width = max((len(k) for k, _ in rows), default=0)
