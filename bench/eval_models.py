@@ -1,11 +1,18 @@
-"""Evaluate the shipped policies and the baselines with escort-eval (200 held-out episodes).
+"""Evaluate the shipped policies and the baselines with escort-eval (2,000 held-out episodes).
 
-    .venv/bin/python bench/eval_models.py [--episodes 200] [--seed 2] [--only NAME ...]
+    .venv/bin/python bench/eval_models.py [--episodes 2000] [--seed 2] [--only NAME ...]
 
 Writes ``models/<name>.eval.json`` (escort-eval --json output) for every row of ``ROWS`` and
 prints a markdown table for models/README.md. The default seed 2 is used neither by training
 (``train.seed`` = 1000) nor by the in-training evaluations that chose checkpoints (seed 1):
 episode j of seed s is seeded from (s, j) alone.
+
+2,000 episodes by default (about 2 minutes a policy on one core): at 200, a 95% interval is
+about +-6 points, and the shipped fine-tune's +6.5 points over its distilled start on 200
+episodes was sampling noise -- on 2,000 the two have the same success (docs/training.md).
+The episodes of a policy are reproducible on one machine but not across CPUs: torch's float
+kernels differ (AVX2 against AVX-512/AMX) and the dynamics amplify the last bit; the baselines
+(numba only) are bit-identical everywhere.
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ ROWS = [
     ("none_obs30", "none", 0, 30, []),
     ("static1_obs30", "static", 1, 30, []),
     ("escorts2_obs50", "models/escorts2_obs50.pt", 2, 50, []),
+    ("escorts2_obs90", "models/escorts2_obs50.pt", 2, 90, []),  # the paper's 24% at 90 obstacles
     ("static2_obs50", "static", 2, 50, []),
     ("variable_3of6_obs50", "models/escorts1-6_obs50.pt", 3, 50, []),
     ("variable_6_obs50", "models/escorts1-6_obs50.pt", 6, 50, []),
@@ -58,7 +66,7 @@ def run(name: str, controller: str, escorts: int, obstacles: int, extra: list[st
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--episodes", type=int, default=200)
+    p.add_argument("--episodes", type=int, default=2000)
     p.add_argument("--seed", type=int, default=2)
     p.add_argument("--only", nargs="*", default=None)
     a = p.parse_args()
