@@ -19,6 +19,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 EXPECTED_SCRIPTS = {
     "escort-eval": "escort_agent.eval_cli:main",
+    "escort-compare": "escort_sim.compare_cli:main",
     "escort-sim": "escort_sim.ros.sim_node:main",
     "escort-launch": "escort_agent.ros.launcher:main",
     "escort-replay": "escort_sim.ros.replay_cli:main",
