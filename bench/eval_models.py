@@ -60,8 +60,18 @@ def run(name: str, controller: str, escorts: int, obstacles: int, extra: list[st
         raise SystemExit(f"{name}: escort-eval failed ({out.returncode}): {out.stderr.strip()}")
     res = json.loads(out.stdout)
     res["command"] = "escort-eval " + " ".join(cmd[len(EVAL):])
-    (MODELS / f"{name}.eval.json").write_text(json.dumps(res, indent=1) + "\n")
+    (MODELS / f"{name}.eval.json").write_text(dumps(res) + "\n")
     return res
+
+
+def dumps(res: dict) -> str:
+    """``res`` with one key a line (indent 1), ``per_episode``'s columns one line each."""
+    top = {k: v for k, v in res.items() if k != "per_episode"}
+    text = json.dumps(top, indent=1)
+    if "per_episode" not in res:
+        return text
+    cols = ",\n".join(f"  {json.dumps(k)}: {json.dumps(v)}" for k, v in res["per_episode"].items())
+    return text[:-2] + ',\n "per_episode": {\n' + cols + "\n }\n}"
 
 
 def main() -> None:
