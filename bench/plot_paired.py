@@ -20,7 +20,7 @@ sys.path.insert(0, str(REPO))
 
 
 def main(argv=None) -> int:
-    from escort_sim.compare_cli import CompareError, load_eval, pair
+    from escort_sim.compare_cli import CompareError, load_pair
     from escort_sim.metrics import wilson_interval
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -32,8 +32,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     try:
-        a, b = load_eval(args.a), load_eval(args.b)
-        c = pair(a, b, args.a, args.b)
+        a, b, c = load_pair(args.a, args.b)
     except CompareError as exc:
         print(f"plot_paired: error: {exc}", file=sys.stderr)
         return 2

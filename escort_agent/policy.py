@@ -21,7 +21,7 @@ from typing import Any, Union
 import numpy as np
 import torch
 
-from escort_sim.config import LidarConfig, SimConfig, config_hash, flatten
+from escort_sim.config import LidarConfig, SimConfig, config_hash, flatten, flatten_mapping
 from escort_sim.observation import CHANNELS, OBS_LAYOUT
 
 from .export import FORMAT, META_FILE, quiet_jit
@@ -131,7 +131,7 @@ def _compare(path: str, meta: dict[str, Any], cfg: Union[SimConfig, LidarConfig,
             try:
                 mine = flatten(cfg)
                 defaults = flatten(SimConfig())
-                theirs_cfg = _flatten_dict(meta["config"])
+                theirs_cfg = flatten_mapping(meta["config"])
                 for key in sorted(set(mine) | set(theirs_cfg)):
                     if key in TEAM_KEYS:
                         continue
@@ -149,16 +149,6 @@ def _compare(path: str, meta: dict[str, Any], cfg: Union[SimConfig, LidarConfig,
         warns.append(f"config differs from the training config (hash {meta['config_hash']} vs "
                      f"{config_hash(cfg)}): {detail}")
     return warns
-
-
-def _flatten_dict(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flatten_dict(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
 
 
 def _probe(path: str, module: torch.jit.ScriptModule, meta: dict[str, Any]) -> None:

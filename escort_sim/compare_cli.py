@@ -19,6 +19,7 @@ import json
 import sys
 from pathlib import Path
 
+from .config import flatten_mapping
 from .paired import PairedComparison, compare
 
 EXIT_BAD_INPUT = 2
@@ -26,17 +27,6 @@ EXIT_BAD_INPUT = 2
 
 class CompareError(ValueError):
     """Two evaluations that cannot be paired, or a file that is not one."""
-
-
-def flatten_dict(d: dict, prefix: str = "") -> dict:
-    """``{"obstacles": {"count": 50}}`` -> ``{"obstacles.count": 50}``."""
-    out: dict = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(flatten_dict(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
 
 
 def load_eval(path: str) -> dict:
@@ -65,7 +55,7 @@ def pair(a: dict, b: dict, name_a: str, name_b: str) -> PairedComparison:
     if ia != ib:
         raise CompareError(f"not paired: {name_a} has {len(ia)} episodes, {name_b} {len(ib)} "
                            f"(or other episode ids): evaluate both with the same --episodes")
-    fa, fb = flatten_dict(a["config"]), flatten_dict(b["config"])
+    fa, fb = flatten_mapping(a["config"]), flatten_mapping(b["config"])
     diff = sorted(k for k in set(fa) | set(fb) if fa.get(k) != fb.get(k))
     if diff:
         k = diff[0]
@@ -74,6 +64,12 @@ def pair(a: dict, b: dict, name_a: str, name_b: str) -> PairedComparison:
     sa = [o == "goal" for o in a["per_episode"]["outcome"]]
     sb = [o == "goal" for o in b["per_episode"]["outcome"]]
     return compare(sa, sb, a["per_episode"]["breach_time"], b["per_episode"]["breach_time"])
+
+
+def load_pair(path_a: str, path_b: str) -> tuple[dict, dict, PairedComparison]:
+    """Both files and their paired comparison; CompareError for anything that is not a pair."""
+    a, b = load_eval(path_a), load_eval(path_b)
+    return a, b, pair(a, b, path_a, path_b)
 
 
 def report(c: PairedComparison, name_a: str, name_b: str, seed: int) -> str:
@@ -97,8 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the report")
     args = p.parse_args(argv)
     try:
-        a, b = load_eval(args.a), load_eval(args.b)
-        c = pair(a, b, args.a, args.b)
+        a, _, c = load_pair(args.a, args.b)
     except CompareError as exc:
         print(f"escort-compare: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -310,6 +310,18 @@ def to_dict(cfg: Any) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 
 
+def flatten_mapping(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{"obstacles": {"count": 50}}`` -> ``{"obstacles.count": 50}`` (nested plain mappings, e.g.
+    a config as JSON)."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, Mapping):
+            out.update(flatten_mapping(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
 def flatten(cfg: Any, prefix: str = "") -> dict[str, Any]:
     """``{"obstacles.count": 50, ...}`` for every leaf, in declaration order."""
     out: dict[str, Any] = {}

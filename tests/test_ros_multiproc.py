@@ -227,6 +227,24 @@ def test_join_kill_restart(ros_subprocess_env, ros_domain_id, zero_policy):
         _kill_all(procs, listener)
 
 
+def _two_escorts_then_stop_one(env, procs: list, listener, policy: str, *, escort_remove_timeout: float):
+    """A lockstep sim (1 s escort and step timeouts) with escorts 0 and 1; SIGSTOP escort 1 once
+    both have joined. Returns (sim, escort 1's Proc, time of its escort_suspended event)."""
+    sim = _sim(env, wait_for_escorts=2, escort_timeout=1.0, step_timeout=1.0,
+               escort_remove_timeout=escort_remove_timeout)
+    procs.append(sim)
+    sim.wait_line("escort_sim: mode=lockstep", 40)
+    procs += [_agent(env, 0, policy), _agent(env, 1, policy)]
+    a1 = procs[-1]
+    listener.wait("escort_joined", 60, escort=1)
+    listener.wait("escort_joined", 10, escort=0)
+    time.sleep(1.0)
+    t_stop = time.monotonic()
+    a1.kill(signal.SIGSTOP)
+    t_sus, _ = listener.wait("escort_suspended", 5, after=t_stop, escort=1)
+    return sim, a1, t_sus
+
+
 @pytest.mark.timeout(120)
 def test_sigstop_sigcont_resumes_in_place(ros_subprocess_env, ros_domain_id, zero_policy):
     """A hung-then-resumed escort (SIGSTOP, SIGCONT) is suspended and resumes once it answers a
@@ -239,17 +257,7 @@ def test_sigstop_sigcont_resumes_in_place(ros_subprocess_env, ros_domain_id, zer
     listener = EventListener(ros_domain_id)
     try:
         # 1 s timeouts: on two loaded cores a 0.5 s answer is not a hang (the flapping check below)
-        sim = _sim(env, wait_for_escorts=2, escort_timeout=1.0, step_timeout=1.0, escort_remove_timeout=5.0)
-        procs.append(sim)
-        sim.wait_line("escort_sim: mode=lockstep", 40)
-        procs += [_agent(env, 0, zero_policy), _agent(env, 1, zero_policy)]
-        a1 = procs[-1]
-        listener.wait("escort_joined", 60, escort=1)
-        listener.wait("escort_joined", 10, escort=0)
-        time.sleep(1.0)
-        t_stop = time.monotonic()
-        a1.kill(signal.SIGSTOP)
-        listener.wait("escort_suspended", 5, after=t_stop, escort=1)
+        sim, a1, _ = _two_escorts_then_stop_one(env, procs, listener, zero_policy, escort_remove_timeout=5.0)
         time.sleep(1.0)  # hung for ~2 s in all: well within escort_timeout + escort_remove_timeout
         t_cont = time.monotonic()
         a1.kill(signal.SIGCONT)
@@ -284,17 +292,7 @@ def test_sigstop_past_the_remove_timeout_rejoins_without_flapping(ros_subprocess
     procs: list[Proc] = []
     listener = EventListener(ros_domain_id)
     try:
-        sim = _sim(env, wait_for_escorts=2, escort_timeout=1.0, step_timeout=1.0, escort_remove_timeout=1.0)
-        procs.append(sim)
-        sim.wait_line("escort_sim: mode=lockstep", 40)
-        procs += [_agent(env, 0, zero_policy), _agent(env, 1, zero_policy)]
-        a1 = procs[-1]
-        listener.wait("escort_joined", 60, escort=1)
-        listener.wait("escort_joined", 10, escort=0)
-        time.sleep(1.0)
-        t_stop = time.monotonic()
-        a1.kill(signal.SIGSTOP)
-        t_sus, _ = listener.wait("escort_suspended", 5, after=t_stop, escort=1)
+        sim, a1, t_sus = _two_escorts_then_stop_one(env, procs, listener, zero_policy, escort_remove_timeout=1.0)
         t_left, ev = listener.wait("escort_left", 5, after=t_sus, escort=1)
         assert ev["reason"] == "timeout"
         time.sleep(0.5)

@@ -14,21 +14,11 @@ import pytest
 
 yaml = pytest.importorskip("yaml")
 
-from escort_sim.config import SimConfig, flatten  # noqa: E402
+from escort_sim.config import SimConfig, flatten, flatten_mapping  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BRINGUP = os.path.join(ROOT, "ros_ws", "src", "escort_bringup")
 PARAMS_YAML = os.path.join(BRINGUP, "config", "escort.yaml")
-
-
-def _flat(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
 
 
 # ====================================================================== the params file
@@ -40,7 +30,7 @@ def test_params_yaml_matches_config_tree():
     with open(PARAMS_YAML, encoding="utf-8") as fh:
         data = yaml.safe_load(fh)
     assert set(data) == {"/**", "escort_sim", "/*/*"}
-    shared = _flat(data["/**"]["ros__parameters"])
+    shared = flatten_mapping(data["/**"]["ros__parameters"])
     defaults = flatten(SimConfig())
     assert list(shared) == list(defaults), "config leaves missing or extra in escort.yaml"
     for key, value in defaults.items():
