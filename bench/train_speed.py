@@ -6,7 +6,8 @@
     .venv/bin/python bench/train_speed.py pair [--seconds 60] [--init CKPT]   # two 1-thread trainings at once
 
 ``speed`` runs escort-train's loop (3 escorts, 50 obstacles) for a fixed wall time per variant,
-side by side in one process: compact fp32 / compact bf16 / paper bf16, PPO phase and DAgger phase,
+side by side in one process: compact fp32 / compact bf16 / paper bf16, PPO phase and DAgger phase
+(bf16 only where the CPU has it natively),
 and prints where the time went: env step (numba), policy inference during the rollout, buffer
 bookkeeping + GAE, and the update (the shares of ``train_ppo``'s ``timing``).
 ``ray`` runs the same loop (compact bf16, PPO, 64 envs) in this process and then with the
@@ -44,8 +45,11 @@ def _timed_run(seconds: float, threads: int, ray_address: str | None = None, **k
 
 
 def speed(seconds: float, threads: int) -> list[dict]:
+    from escort_agent.precision import native_bf16
+
     variants = [
         ("compact fp32, PPO", dict(arch="compact", bf16=False, teacher="")),
+        ("compact fp32, DAgger", dict(arch="compact", bf16=False, teacher="interceptor", distill_steps=10**9)),
         ("compact bf16, PPO", dict(arch="compact", bf16=True, teacher="")),
         ("compact bf16, DAgger", dict(arch="compact", bf16=True, teacher="interceptor", distill_steps=10**9)),
         ("paper bf16, PPO", dict(arch="paper", bf16=True, teacher="")),
@@ -53,6 +57,9 @@ def speed(seconds: float, threads: int) -> list[dict]:
     ]
     rows = []
     for name, kw in variants:
+        if kw["bf16"] and not native_bf16():  # torch's fallback: one update can outlast the wall limit
+            print(f"{name:24s} skipped: this CPU has no native bf16 (escort_agent.precision)", flush=True)
+            continue
         res, sps = _timed_run(seconds, threads, **kw)
         tm = res["timing"]
         total = sum(tm.values()) or 1.0
