@@ -41,6 +41,8 @@ def load_eval(path: str) -> dict:
         raise CompareError(f"{path}: no per_episode, seed or config: expected the output of escort-eval --json "
                            f"(files written before per_episode existed must be re-run)")
     pe = data["per_episode"]
+    if not isinstance(pe, dict) or not isinstance(data["config"], dict):
+        raise CompareError(f"{path}: per_episode and config must be JSON objects (escort-eval --json output)")
     n = len(pe.get("episode_id", []))
     if n == 0 or any(len(pe.get(k, [])) != n for k in ("outcome", "breach_time")):
         raise CompareError(f"{path}: per_episode columns are empty or of different lengths")

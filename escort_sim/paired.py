@@ -37,8 +37,8 @@ def mcnemar_exact(b: int, c: int) -> float:
     if n == 0:
         return 1.0
     k = min(b, c)
-    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0 ** n
-    return min(1.0, 2.0 * tail)
+    tail = sum(math.comb(n, i) for i in range(k + 1))  # exact integers: 2.0 ** n overflows past n = 1023
+    return min(1.0, (2 * tail) / (1 << n))
 
 
 def paired_diff_ci(both: int, only_a: int, only_b: int, neither: int,

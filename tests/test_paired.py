@@ -20,6 +20,10 @@ def test_mcnemar_exact_by_hand() -> None:
     assert mcnemar_exact(3, 3) == 1.0  # 2 * 42/64 capped
     with pytest.raises(ValueError):
         mcnemar_exact(-1, 2)
+    # thousands of discordant episodes (2,000-episode runs of very different controllers)
+    assert mcnemar_exact(1500, 300) < 1e-100
+    assert mcnemar_exact(900, 900) == 1.0
+    assert mcnemar_exact(1100, 1000) == pytest.approx(0.0312, abs=0.002)  # normal approx. 2*(1-Phi(2.16))
 
 
 def test_uncorrelated_cells_give_the_unpaired_newcombe_interval() -> None:
@@ -121,6 +125,9 @@ def test_escort_compare_refuses_what_is_not_paired(tmp_path, capsys) -> None:
     assert "per_episode" in capsys.readouterr().err
     assert compare_cli.main([a, str(tmp_path / "missing.json")]) == 2
     assert "cannot read" in capsys.readouterr().err
+    (tmp_path / "list.json").write_text(json.dumps({"seed": 3, "config": {}, "per_episode": [1, 2]}))
+    assert compare_cli.main([a, str(tmp_path / "list.json")]) == 2
+    assert "JSON objects" in capsys.readouterr().err
     (tmp_path / "bad.json").write_text("{")
     assert compare_cli.main([a, str(tmp_path / "bad.json")]) == 2
     assert "not JSON" in capsys.readouterr().err
