@@ -7,6 +7,8 @@ from dataclasses import asdict, dataclass
 from enum import IntEnum
 from typing import Iterable, Sequence
 
+import numpy as np
+
 
 class Outcome(IntEnum):
     RUNNING = 0
@@ -42,7 +44,11 @@ class EpisodeRecord:
         return d
 
 
-def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+Z95 = 1.959963984540054
+"""The standard normal's 97.5% quantile: every 95% interval here."""
+
+
+def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
     """Wilson score interval for a binomial proportion (95% by default)."""
     if n <= 0:
         return (0.0, 1.0)
@@ -73,6 +79,19 @@ def summarize(records: Sequence[EpisodeRecord]) -> dict:
         "length_mean": mean([r.length for r in records]),
         "return_mean": mean([r.return_ for r in records]),
     }
+
+
+def mean_ci(values: Sequence[float]) -> tuple[float, float, float]:
+    """``(mean, lo, hi)``: normal 95% interval with the sample standard deviation (NaN when empty,
+    unbounded for one value)."""
+    x = np.asarray(values, np.float64)
+    if x.size == 0:
+        return float("nan"), float("nan"), float("nan")
+    m = float(x.mean())
+    if x.size < 2:
+        return m, float("-inf"), float("inf")
+    h = Z95 * float(x.std(ddof=1)) / math.sqrt(x.size)
+    return m, m - h, m + h
 
 
 def per_episode(records: Sequence[EpisodeRecord]) -> dict[str, list]:

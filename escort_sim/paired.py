@@ -23,9 +23,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .metrics import wilson_interval
-
-Z95 = 1.959963984540054
+from .metrics import Z95, mean_ci, wilson_interval
 
 
 def mcnemar_exact(b: int, c: int) -> float:
@@ -94,10 +92,8 @@ def compare(success_a: Sequence[bool], success_b: Sequence[bool],
     both, only_a = int(np.sum(sa & sb)), int(np.sum(sa & ~sb))
     only_b, neither = int(np.sum(~sa & sb)), int(np.sum(~sa & ~sb))
     diff, lo, hi = paired_diff_ci(both, only_a, only_b, neither)
-    dd = ba - bb
-    m = float(dd.mean())
-    h = Z95 * float(dd.std(ddof=1)) / math.sqrt(n) if n > 1 else math.inf
+    m, blo, bhi = mean_ci(ba - bb)
     return PairedComparison(n=n, both=both, only_a=only_a, only_b=only_b, neither=neither,
                             success_a=float(sa.mean()), success_b=float(sb.mean()), diff=diff,
                             diff_ci95=(lo, hi), p_value=mcnemar_exact(only_a, only_b),
-                            breach_diff=m, breach_diff_ci95=(m - h, m + h))
+                            breach_diff=m, breach_diff_ci95=(blo, bhi))

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from escort_sim.eval_hooks import TeamEvent
+from escort_sim.metrics import mean_ci
 
 from .experiment import Context, Experiment, Settings
 from .exp_density import missing_note, point
@@ -16,7 +17,6 @@ from .loss_gain import CURVES, HOW, initial_positioning, repositioning
 from .maps import ValueMapTask
 from .points import EvalPoint
 from .rows import breach_mean, breach_reduction_ratio, missing_row, rate, rate_ratio, row
-from .stats import mean_ci
 
 
 class NoCordon(Experiment):

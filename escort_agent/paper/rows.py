@@ -16,7 +16,9 @@ from typing import Optional
 
 import numpy as np
 
-from .stats import NOT_RUN, bootstrap_ci, diff_ci, mean_ci, rate_ci, ratio_ci, verdict
+from escort_sim.metrics import mean_ci
+
+from .stats import NOT_RUN, bootstrap_ci, diff_ci, rate_ci, ratio_ci, verdict
 
 NO_NUMBER = "no number"
 """Verdict of a row the paper gives no number for (a diagnostic or our own parameter)."""

@@ -3,7 +3,7 @@
 * success rates: Wilson score intervals (:func:`escort_sim.metrics.wilson_interval`);
 * a difference of two rates: Newcombe's hybrid score interval (method 10);
 * a ratio of two rates: the Katz log interval (0.5 added to empty counts);
-* means (breach time): normal interval with the sample standard deviation;
+* means (breach time): normal interval with the sample standard deviation (escort_sim.metrics.mean_ci);
 * anything else (a ratio of breach reductions): a percentile bootstrap over episodes with a
   fixed generator, resampling episode ids jointly -- every point of one run uses the same seed,
   so episode ``j`` starts from the same world in all of them (paired).
@@ -19,9 +19,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from escort_sim.metrics import wilson_interval
-
-Z95 = 1.959963984540054
+from escort_sim.metrics import Z95, wilson_interval
 
 REPRODUCED, BETTER, WORSE = "reproduced", "better", "worse"
 NOT_RUN = "not run"
@@ -50,17 +48,6 @@ def ratio_ci(x1: int, n1: int, x0: int, n0: int) -> tuple[float, float, float]:
     se = math.sqrt(max(0.0, 1 / a - 1 / n1 + 1 / c - 1 / n0))
     rc = (a / n1) / (c / n0)
     return r, rc * math.exp(-Z95 * se) if x1 > 0 else 0.0, rc * math.exp(Z95 * se)
-
-
-def mean_ci(values: Sequence[float]) -> tuple[float, float, float]:
-    x = np.asarray(values, np.float64)
-    if x.size == 0:
-        return float("nan"), float("nan"), float("nan")
-    m = float(x.mean())
-    if x.size < 2:
-        return m, float("-inf"), float("inf")
-    h = Z95 * float(x.std(ddof=1)) / math.sqrt(x.size)
-    return m, m - h, m + h
 
 
 def bootstrap_ci(stat: Callable[..., float], arrays: Sequence[np.ndarray], n_boot: int = 2000,
