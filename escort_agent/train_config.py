@@ -11,7 +11,8 @@ Training runs in up to three phases, by samples (environment steps x active esco
                    ``actor_lr_warmup_steps``, and a KL penalty toward the policy at the start of
                    the warm-up (the distilled clone) decays linearly from ``ref_kl_coef`` to 0 over
                    ``ref_kl_anneal_steps`` (0 = constant).
-Both learning rates also anneal linearly with the whole run (``anneal_lr``; floor 5%).
+Both learning rates also anneal linearly (``anneal_lr``; floor 5%) over ``lr_anneal_steps`` samples
+(0 = the whole run, ``total_steps``): a horizon longer than the run keeps the rate near ``lr`` to the end.
 """
 
 from __future__ import annotations
@@ -37,6 +38,9 @@ class TrainConfig:
     minibatch_size: int = 2048
     lr: float = 3e-4
     anneal_lr: bool = True
+    lr_anneal_steps: int = 0
+    """Samples over which both learning rates fall linearly to the 5% floor (0 = ``total_steps``).
+    The shipped fine-tune anneals over 12 M samples and stops at 3 M (docs/training.md)."""
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip_coef: float = 0.2
@@ -105,7 +109,8 @@ class TrainConfig:
             (self.arch in ("compact", "paper"), "arch", "'compact' or 'paper'"),
             (self.num_envs >= 1, "num_envs", ">= 1"), (self.rollout_steps >= 1, "rollout_steps", ">= 1"),
             (self.epochs >= 1, "epochs", ">= 1"), (self.minibatch_size >= 1, "minibatch_size", ">= 1"),
-            (self.lr > 0, "lr", "> 0"), (0 < self.gamma <= 1, "gamma", "in (0, 1]"),
+            (self.lr > 0, "lr", "> 0"), (self.lr_anneal_steps >= 0, "lr_anneal_steps", ">= 0 (0 = total_steps)"),
+            (0 < self.gamma <= 1, "gamma", "in (0, 1]"),
             (0 <= self.gae_lambda <= 1, "gae_lambda", "in [0, 1]"), (self.clip_coef > 0, "clip_coef", "> 0"),
             (self.max_grad_norm > 0, "max_grad_norm", "> 0"), (self.eval_episodes >= 1, "eval_episodes", ">= 1"),
             (self.seed != self.eval_seed, "eval_seed", "different from seed (held-out episodes)"),
@@ -151,7 +156,8 @@ class TrainConfig:
 
     def lr_factors(self, step: int) -> tuple[float, float]:
         """``(actor, critic)`` multipliers of ``lr`` at sample ``step``."""
-        anneal = max(LR_FLOOR, 1.0 - step / self.total_steps) if self.anneal_lr else 1.0
+        horizon = self.lr_anneal_steps or self.total_steps
+        anneal = max(LR_FLOOR, 1.0 - step / horizon) if self.anneal_lr else 1.0
         ph = self.phase(step)
         if ph == "critic_warmup":
             return 0.0, anneal

@@ -42,6 +42,19 @@ def test_phase_boundaries_and_lr_factors():
     assert TrainConfig(teacher="", distill_steps=100).phase(0) == "ppo"
 
 
+def test_lr_anneal_steps_sets_the_annealing_horizon_apart_from_the_run_length():
+    short = TrainConfig(total_steps=300, lr_anneal_steps=1200, teacher="")
+    long = TrainConfig(total_steps=1200, teacher="")                 # the same schedule, run to its end
+    for step in (0, 150, 299):
+        assert short.lr_factors(step) == long.lr_factors(step)
+    assert short.lr_factors(299)[0] == pytest.approx(1 - 299 / 1200)  # not 1 - 299/300
+    assert TrainConfig(total_steps=300, teacher="").lr_factors(299)[0] == pytest.approx(0.05)
+    assert TrainConfig(total_steps=300, lr_anneal_steps=100, teacher="").lr_factors(200)[0] == pytest.approx(0.05)
+    assert TrainConfig(total_steps=300, lr_anneal_steps=1200, anneal_lr=False, teacher="").lr_factors(299) == (1.0, 1.0)
+    with pytest.raises(ConfigError, match=r"train.lr_anneal_steps=-1 is invalid: expected >= 0"):
+        TrainConfig(lr_anneal_steps=-1)
+
+
 def test_kickstart_schedule():
     tc = TrainConfig(total_steps=1000, teacher="", critic_warmup_steps=100, kickstart="interceptor",
                      kickstart_coef=2.0, kickstart_anneal_steps=400)

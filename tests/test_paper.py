@@ -122,6 +122,18 @@ def test_a_present_start_checkpoint_stands_for_stage_0(tmp_path, monkeypatch):
     assert f"skipped when {start} exists" in models.MODELS["nocordon"].train_text()
 
 
+def test_the_no_cordon_policy_is_the_standard_fine_tune_with_only_the_reward_changed():
+    """The no-cordon experiment compares two policies: their recipes differ in the cordon term alone."""
+    from escort_agent.paper import models
+
+    std, nc = models.MODELS["drl3"], models.MODELS["nocordon"]
+    assert std.start == nc.start == "models/escorts3_obs50_distilled.pt"
+    assert std.train_stages[0] == nc.train_stages[0]
+    extra = list(nc.train_stages[1][len(std.train_stages[1]):])
+    assert nc.train_stages[1][:len(std.train_stages[1])] == std.train_stages[1] and extra == ["--set", "reward.cordon_coef=0"]
+    assert "train.lr_anneal_steps=12000000" in std.train_stages[1] and "3000000" in std.train_stages[1]
+
+
 def _tiny_policy(out: Path, *extra: str) -> Path:
     from escort_agent import train
 

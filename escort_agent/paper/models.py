@@ -63,28 +63,34 @@ _DISTILL = ("--set", "train.distill_steps=3000000", "--set", "train.distill_beta
             "--set", "train.eval_every=1000000", "--set", "train.threads=1")
 """The distilled start: DAgger imitation of the interceptor (escort-train's default teacher), whose
 critic learns the teacher's returns under the standard reward (cordon term on). The run that made
-runs/distill_e3_ckpt.pt (a copy of its checkpoint.pt)."""
-_DISTILLED_START = "runs/distill_e3_ckpt.pt"
+models/escorts3_obs50_distilled.pt (its export), the start of both 3-escort fine-tunes."""
+_DISTILLED_START = "models/escorts3_obs50_distilled.pt"
 _FINETUNE = ("--set", "train.teacher=", "--set", "train.distill_steps=0", "--set", "train.separate_critic=true",
              "--set", "train.critic_warmup_steps=300000", "--set", "train.actor_lr_warmup_steps=300000",
              "--set", "train.lr=1e-4", "--set", "train.norm_value=true", "--set", "train.ref_kl_coef=0.3",
              "--set", "train.ref_kl_anneal_steps=1500000", "--set", "train.num_envs=128",
-             "--set", "train.minibatch_size=4096", "--set", "train.target_kl=0.02", "--set", "train.eval_every=300000",
-             "--set", "train.threads=1", "--set", "train.max_wall_s=14400")
-"""The standard PPO fine-tune from the distilled start (the RL work's recipe, runs/ft_common.txt)."""
+             "--set", "train.minibatch_size=4096", "--set", "train.target_kl=0.02",
+             "--set", "train.lr_anneal_steps=12000000", "--set", "train.eval_every=1000000",
+             "--set", "train.bf16=false", "--set", "train.threads=1", "--set", "train.max_wall_s=14400")
+"""The standard PPO fine-tune from the distilled start (docs/training.md): the learning rate anneals over
+12 M samples and the run stops at 3 M, so it stays at 75-100% of 1e-4; fp32 (as the shipped runs)."""
+_FT_3 = ("--escorts", "3", "--obstacles", "50", "--total-steps", "3000000")
 
 MODELS: dict[str, ModelSpec] = {m.name: m for m in (
     ModelSpec("drl1", "escorts1_obs30.pt", "1 escort, trained at 30 obstacles", (1,)),
     ModelSpec("drl2", "escorts2_obs50.pt", "2 escorts, trained at 50 obstacles", (2,)),
-    ModelSpec("drl3", "escorts3_obs50.pt", "3 escorts, trained at 50 obstacles (the standard policy)", (3,)),
+    ModelSpec("drl3", "escorts3_obs50.pt",
+              "3 escorts at 50 obstacles (the standard policy): the distilled start (DAgger of the interceptor), "
+              "then the standard PPO fine-tune", (3,), start=_DISTILLED_START,
+              train_stages=(("--escorts", "3", "--obstacles", "50", "--total-steps", "3000000") + _DISTILL,
+                            _FT_3 + _FINETUNE + ("--seed", "1000"))),
     ModelSpec("variable", "escorts1-6_obs50.pt", "1-6 escorts, random team per episode, churn", (3, 4)),
     ModelSpec("nocordon", "escorts3_obs50_nocordon.pt",
               "3 escorts at 50 obstacles: the shared distilled start (DAgger of the interceptor; its critic saw "
               "the cordon reward), then the standard PPO fine-tune with reward.cordon_coef=0 (no cordon term)",
               (3,), start=_DISTILLED_START,
               train_stages=(("--escorts", "3", "--obstacles", "50", "--total-steps", "3000000") + _DISTILL,
-                            ("--escorts", "3", "--obstacles", "50", "--total-steps", "3000000") + _FINETUNE
-                            + ("--set", "reward.cordon_coef=0", "--set", "train.max_wall_s=2400"))),
+                            _FT_3 + _FINETUNE + ("--seed", "1000", "--set", "reward.cordon_coef=0"))),
     ModelSpec("payload", "payload_drl.pt",
               "the payload alone, driving itself from its own LiDAR (payload.control=policy)", (0,),
               agent="payload",

@@ -3,7 +3,7 @@
 Each trainable :class:`~escort_agent.paper.models.ModelSpec` has its escort-train stages; stage
 ``i`` runs in ``DIR/train/<name>/s<i>`` and starts from stage ``i-1``'s checkpoint (``--init``);
 a spec's ``start`` checkpoint, when present, stands for stage 0 (the no-cordon policy fine-tunes
-the shared distilled start runs/distill_e3_ckpt.pt).
+the shipped distilled start models/escorts3_obs50_distilled.pt).
 The last stage's ``policy_best.pt`` (chosen on the in-training evaluation seed, never on the
 published seed 2) and the critic beside it are copied into the models directory under the
 spec's file name. Every command is written to
