@@ -229,3 +229,32 @@ def test_initial_positioning_of_one_curve_with_bootstrap():
     assert 14 <= got["steps"] <= 20 and got["boot_valid"] >= 20
     assert got["lo"] <= got["steps"] <= got["hi"]
     assert initial_positioning(base)["lo"] is None  # no runs: no interval
+
+
+def test_curves_that_never_settle_count_as_infinite_not_as_missing():
+    """Dropping the unsettled bootstrap curves would bias the interval toward fast settling."""
+    from escort_agent.paper.loss_gain import _interval
+
+    settled = [10.0] * 290 + [float("nan")] * 10              # 3.3% never settle: no upper bound
+    got = _interval(10.0, settled)
+    assert got == {"steps": 10.0, "lo": 10.0, "hi": float("inf"), "boot_valid": 290}
+    got = _interval(10.0, [10.0] * 295 + [float("nan")] * 5)  # 1.7%: bounded
+    assert got["hi"] == 10.0 and got["boot_valid"] == 295
+    assert _interval(10.0, list(np.arange(20.0)))["lo"] == 0.0 and _interval(10.0, [1.0] * 19)["lo"] is None
+
+
+def test_rows_for_unbounded_and_unsettled_times():
+    from escort_agent.paper.exp_policies import _time_row
+    from escort_agent.paper.rows import fmt_row
+    from escort_agent.paper.stats import NOT_SETTLED
+
+    r = _time_row("loss", "≈ 15 steps", 15.0, {"steps": 43.0, "lo": 8.0, "hi": float("inf"), "boot_valid": 150}, "n")
+    assert r["verdict"] == REPRODUCED and r["hi"] is None and r["hi_unbounded"] and fmt_row(r) == "43 steps (8 to ∞)"
+    json.dumps(r, allow_nan=False)                            # results.json stays plain JSON
+    r = _time_row("loss", "≈ 15 steps", 15.0, {"steps": 43.0, "lo": 20.0, "hi": float("inf"), "boot_valid": 150}, "n")
+    assert r["verdict"] == WORSE                              # [20, ∞) excludes 15
+    r = _time_row("loss", "≈ 15 steps", 15.0, {"steps": float("nan"), "lo": 60.0, "hi": float("inf"),
+                                               "boot_valid": 128}, "128/300 bootstrap curves settled")
+    assert r["verdict"] == NOT_SETTLED and fmt_row(r) == "–" and r["note"].startswith("the mean curve never settled")
+    r = _time_row("x", "≈ 15 steps", 15.0, {"steps": 5.0, "lo": 5.0, "hi": 6.0, "boot_valid": 300}, "n")
+    assert r["verdict"] == BETTER and "hi_unbounded" not in r and fmt_row(r) == "5 steps (5 to 6)"

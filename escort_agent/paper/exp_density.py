@@ -132,7 +132,7 @@ class Density(Experiment):
                     best_i = (n, d)
         if ib:
             sr = rate(ib)
-            above = (f" The paper's 24% lies above that interval: in our world two escorts that see the true "
+            above = (" The paper's 24% lies above that interval: in our world two escorts that see the true "
                      f"positions and velocities do not reach it either, so the 90-obstacle crowd here is harder for "
                      f"two escorts than the paper's, and the row's gap is not the learned policy's alone."
                      if sr[2] < 0.24 else "")

@@ -16,7 +16,7 @@ from .exp_density import missing_note, point
 from .loss_gain import CURVES, HOW, initial_positioning, repositioning
 from .maps import ValueMapTask
 from .points import EvalPoint
-from .rows import breach_mean, breach_reduction_ratio, missing_row, rate, rate_ratio, row
+from .rows import breach_mean, breach_reduction_ratio, missing_row, rate, rate_ratio, row, unsettled_row
 
 
 class NoCordon(Experiment):
@@ -73,6 +73,14 @@ class NoCordon(Experiment):
 
 
 LOSS_STEP, GAIN_STEP = 125, 250
+
+
+def _time_row(claim: str, paper: str, paper_value: float | None, t: dict, note: str) -> dict:
+    """A settling-time row from :func:`~escort_agent.paper.loss_gain.repositioning`'s ``t``; a mean
+    curve that never settled reads "not settled" (the runs exist; there is no time to compare)."""
+    if not math.isfinite(t["steps"]):
+        return unsettled_row(claim, paper, paper_value, "steps", "the mean curve never settled; " + note)
+    return row(claim, paper, paper_value, "steps", t["steps"], t["lo"], t["hi"], higher_is_better=False, note=note)
 
 
 def _reference_note(ref: dict, policy_steps: float) -> list[str]:
@@ -141,10 +149,8 @@ class LossGain(Experiment):
         times = {kind: repositioning({k: np.asarray(v["mean"]) for k, v in tr.items()}, LOSS_STEP, GAIN_STEP,
                                      runs={k: np.asarray(v["runs"], np.float64) for k, v in tr.items()})
                  for kind, tr in traces.items()}
-        rows = [row(claim, paper, val, "steps", times[kind][key]["steps"], times[kind][key]["lo"],
-                    times[kind][key]["hi"], higher_is_better=False,
-                    note=f"{times[kind][key]['boot_valid']}/300 bootstrap curves settled")
-                for kind, key, claim, paper, val in claims]
+        rows = [_time_row(claim, paper, val, times[kind][key], f"{times[kind][key]['boot_valid']}/300 bootstrap "
+                          "curves settled") for kind, key, claim, paper, val in claims]
         ref = ctx.result(self._reference(s))
         ref_times = {}
         if ref and ref["traces"]["cordon"]["n"] >= 2:
@@ -152,10 +158,9 @@ class LossGain(Experiment):
                 t = ref["traces"][kind]
                 ref_times[kind] = rt = initial_positioning(np.asarray(t["mean"], np.float64),
                                                            np.asarray(t["runs"], np.float64), LOSS_STEP)
-                rows.append(row(f"diagnostic: privileged interceptor, fixed 4, initial positioning ({label})", "–",
-                                None, "steps", rt["steps"], rt["lo"], rt["hi"], higher_is_better=False,
-                                note=f"{rt['boot_valid']}/300 bootstrap curves settled; "
-                                     f"{ref['traces']['cordon']['n']} successful runs"))
+                rows.append(_time_row(f"diagnostic: privileged interceptor, fixed 4, initial positioning ({label})",
+                                      "–", None, rt, f"{rt['boot_valid']}/300 bootstrap curves settled; "
+                                                     f"{ref['traces']['cordon']['n']} successful runs"))
         return {"rows": rows, "series": series, "successes": n_ok, "times": times,
                 "success_rates": {nm: rate(r)[0] for nm, r in zip(CURVES, res)},
                 "notes": [f"Times: {HOW}.",

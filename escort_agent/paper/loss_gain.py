@@ -15,7 +15,9 @@ value in the :data:`PEAK` steps after ``t0``, for :data:`HOLD` steps. Targets: f
 positioning (``t0 = 0``, fixed 4) the curve's own plateau (its mean over steps
 :data:`PLATEAU`); after the loss at 125 the ``fixed 3`` curve, after the gain at 250 the
 ``fixed 4`` curve (the team it has now). Intervals: percentile bootstrap over the successful
-runs of each curve, resampled independently.
+runs of each curve, resampled independently; a resampled curve that never settles counts as an
+infinite time (so the interval can be unbounded above), and a mean curve that never settles
+gives the verdict :data:`~escort_agent.paper.stats.NOT_SETTLED`.
 """
 
 from __future__ import annotations
@@ -75,11 +77,17 @@ def _initial(curve: np.ndarray, end: int) -> float:
 
 
 def _interval(steps: float, boot: list[float]) -> dict:
-    """``{"steps", "lo", "hi", "boot_valid"}``: percentile interval of the finite bootstrap values
-    (none with fewer than 20)."""
-    b = np.asarray([x for x in boot if math.isfinite(x)])
-    lo, hi = (float(np.percentile(b, 2.5)), float(np.percentile(b, 97.5))) if b.size >= 20 else (None, None)
-    return {"steps": steps, "lo": lo, "hi": hi, "boot_valid": int(b.size)}
+    """``{"steps", "lo", "hi", "boot_valid"}``: percentile interval of the bootstrap values (none
+    with fewer than 20). A resampled curve that never settles within the window counts as an
+    infinite time, not as a missing one: dropping those would bias the interval toward fast
+    settling. So ``hi`` is ``inf`` when more than 2.5% of the curves never settle, and both ends
+    are ``inf`` when more than 97.5% never do. ``boot_valid``: how many settled."""
+    b = np.asarray([x if math.isfinite(x) else math.inf for x in boot], np.float64)
+    lo = hi = None
+    if b.size >= 20:
+        lo = float(np.percentile(b, 2.5, method="lower"))
+        hi = float(np.percentile(b, 97.5, method="higher"))
+    return {"steps": steps, "lo": lo, "hi": hi, "boot_valid": int(np.isfinite(b).sum())}
 
 
 def times(curves: dict[str, np.ndarray], loss: int, gain: int) -> dict[str, float]:

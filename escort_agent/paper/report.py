@@ -7,12 +7,14 @@ from collections import Counter
 from pathlib import Path
 
 from .rows import fmt_row
-from .stats import BETTER, NOT_RUN, REPRODUCED, WORSE
+from .stats import BETTER, NOT_RUN, NOT_SETTLED, REPRODUCED, WORSE
 
 LEGEND = (f"**{REPRODUCED}**: the paper's number lies in our 95% interval (for \"more than X\" claims: the "
           f"interval reaches X); **{BETTER}** / **{WORSE}**: the whole interval is on the better / worse side; "
           f"**{NOT_RUN}**: a policy or critic the experiment needs is missing (the note says which and how to "
-          f"make it); **no number**: a diagnostic or a parameter the paper does not give.")
+          f"make it); **{NOT_SETTLED}**: a settling time whose curve ran but never settled within its window "
+          f"(the note says how many bootstrap curves did); **no number**: a diagnostic or a parameter the paper "
+          f"does not give. An interval \"lo to ∞\": more than 2.5% of the bootstrap curves never settled.")
 
 
 def _cell(text: str) -> str:

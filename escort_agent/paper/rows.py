@@ -18,7 +18,7 @@ import numpy as np
 
 from escort_sim.metrics import mean_ci
 
-from .stats import NOT_RUN, bootstrap_ci, diff_ci, rate_ci, ratio_ci, verdict
+from .stats import NOT_RUN, NOT_SETTLED, bootstrap_ci, diff_ci, rate_ci, ratio_ci, verdict
 
 NO_NUMBER = "no number"
 """Verdict of a row the paper gives no number for (a diagnostic or our own parameter)."""
@@ -37,8 +37,17 @@ def row(claim: str, paper: str, paper_value: Optional[float], unit: str, ours: O
         v = verdict(paper_value, ours if lo is None else lo, ours if hi is None else hi,
                     higher_is_better=higher_is_better, claim=kind)
     clean = (lambda x: None if x is None or (isinstance(x, float) and not math.isfinite(x)) else float(x))
-    return {"claim": claim, "paper": paper, "paper_value": paper_value, "unit": unit, "ours": clean(ours),
-            "lo": clean(lo), "hi": clean(hi), "verdict": v, "note": note}
+    out = {"claim": claim, "paper": paper, "paper_value": paper_value, "unit": unit, "ours": clean(ours),
+           "lo": clean(lo), "hi": clean(hi), "verdict": v, "note": note}
+    if clean(ours) is not None and lo is not None and hi is not None and hi == math.inf:
+        out["hi_unbounded"] = True  # results.json stays plain JSON (no Infinity); shown as "lo to ∞"
+    return out
+
+
+def unsettled_row(claim: str, paper: str, paper_value: Optional[float], unit: str, note: str) -> dict:
+    """A settling time whose experiment ran but whose mean curve never settled (verdict
+    :data:`NOT_SETTLED`, not :data:`NOT_RUN`: nothing is missing)."""
+    return {**row(claim, paper, paper_value, unit, None, None, None, note=note), "verdict": NOT_SETTLED}
 
 
 def missing_row(claim: str, paper: str, note: str) -> dict:
@@ -124,6 +133,8 @@ def fmt_row(r: dict) -> str:
     u = r["unit"]
     if r["ours"] is None:
         return "–"
+    if r.get("hi_unbounded") and r["lo"] is not None:
+        return f"{fmt(r['ours'], u)}{UNITS.get(u, '')} ({fmt(r['lo'], u)} to ∞)"
     if r["lo"] is None or r["hi"] is None:
         return f"{fmt(r['ours'], u)}{UNITS.get(u, '')}"
     return f"{fmt(r['ours'], u)}{UNITS.get(u, '')} ({fmt(r['lo'], u)} to {fmt(r['hi'], u)})"

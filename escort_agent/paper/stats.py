@@ -23,6 +23,8 @@ from escort_sim.metrics import Z95, wilson_interval
 
 REPRODUCED, BETTER, WORSE = "reproduced", "better", "worse"
 NOT_RUN = "not run"
+NOT_SETTLED = "not settled"
+"""Verdict of a settling time whose curve ran but never settled within its window (loss/gain)."""
 
 
 def rate_ci(successes: int, n: int) -> tuple[float, float]:
