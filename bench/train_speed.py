@@ -4,6 +4,8 @@
     .venv/bin/python bench/train_speed.py ttq runs/e3_o50 [--static-episodes 200]
     .venv/bin/python bench/train_speed.py ray [--seconds 60] [--workers 1 2]   # escort-train --ray
     .venv/bin/python bench/train_speed.py pair [--seconds 60] [--init CKPT]   # two 1-thread trainings at once
+    .venv/bin/python bench/train_speed.py roofline [--threads 2]   # the update's FLOPs against this CPU's sgemm
+    .venv/bin/python bench/train_speed.py padding [--threads 1]    # circular padding: built-in vs CircularConv1d
 
 ``speed`` runs escort-train's loop (3 escorts, 50 obstacles) for a fixed wall time per variant,
 side by side in one process: compact fp32 / compact bf16 / paper bf16, PPO phase and DAgger phase
@@ -15,6 +17,13 @@ rollouts in 1, 2, ... Ray actors on a local Ray (``escort-train --ray``), side b
 ``pair`` runs two ``escort-train`` processes (``train.threads=1``, compact bf16 PPO) at the same
 time, the way this project trains two runs on two cores, and prints each one's samples/s and the
 CPU seconds of its busiest threads (one busy thread each is the intended picture).
+``roofline`` counts the FLOPs of one PPO update per sample (torch's FlopCounterMode over a
+minibatch's forward and backward, times the epochs), times that forward + backward + Adam step
+in fp32, and times a large fp32 matrix product (this CPU's practical peak): the ratio bounds
+what any faster update kernel could give on this CPU.
+``padding`` times one minibatch update step (forward, backward, Adam; 4,096 samples) of the
+compact net with ``nn.Conv1d(padding_mode="circular")`` against :class:`CircularConv1d` (the
+same weights), interleaved.
 ``ttq`` reads a run's held-out evaluations (``evals.jsonl``) and reports the wall time at which the
 policy first beat the static 3-escort formation at 50 obstacles: its success CI's lower bound above
 the static formation's CI upper bound (both Wilson 95%, evaluated on the same held-out seed).
@@ -153,6 +162,118 @@ def ttq(run: Path, static_episodes: int, seed: int) -> dict:
     return out
 
 
+def roofline(threads: int, minibatch: int = 4096, epochs: int = 4, reps: int = 10) -> dict:
+    import time
+
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from escort_agent.model import CompactActorCritic
+
+    torch.set_num_threads(threads)
+    gen = torch.Generator().manual_seed(0)
+    out: dict = {"threads": threads, "minibatch": minibatch, "epochs": epochs, "variants": []}
+    for name, sep in (("compact, shared trunk (escort-train default)", False),
+                      ("compact, separate critic (the fine-tune recipe)", True)):
+        net = CompactActorCritic(separate_critic=sep)
+        opt = torch.optim.Adam(net.parameters(), lr=1e-4)
+        x = torch.rand((minibatch, *net.input_shape), generator=gen)
+
+        def step() -> None:
+            mean, log_std, value = net.forward_prepared(x)
+            loss = mean.square().mean() + log_std.sum() + value.square().mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+
+        with FlopCounterMode(display=False) as fc:
+            step()
+        flops = fc.get_total_flops()
+        for _ in range(2):
+            step()
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            step()
+        dt = (time.perf_counter() - t0) / reps
+        per_sample = flops / minibatch * epochs
+        row = {"variant": name, "flops_per_minibatch": flops, "update_flops_per_sample": per_sample,
+               "step_s": dt, "achieved_gflops": flops / dt / 1e9, "update_samples_per_s": minibatch / dt / epochs}
+        out["variants"].append(row)
+        print(f"{name:48s} {per_sample / 1e6:6.1f} MFLOP per sample (x{epochs} epochs)  "
+              f"{row['achieved_gflops']:6.1f} GFLOP/s  -> update alone {row['update_samples_per_s']:6.0f} samples/s",
+              flush=True)
+    n = 2048
+    a, b = torch.rand((n, n), generator=gen), torch.rand((n, n), generator=gen)
+    for _ in range(2):
+        a @ b
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        a @ b
+    peak = 2 * n ** 3 / ((time.perf_counter() - t0) / reps) / 1e9
+    out["sgemm_gflops"] = peak
+    print(f"fp32 sgemm {n}x{n}: {peak:.1f} GFLOP/s (this CPU's practical peak with {threads} threads)", flush=True)
+    for row in out["variants"]:
+        row["share_of_peak"] = row["achieved_gflops"] / peak
+        row["update_samples_per_s_at_peak"] = peak * 1e9 / row["update_flops_per_sample"]
+        print(f"  {row['variant']}: {100 * row['share_of_peak']:.0f}% of peak; at peak the update alone would "
+              f"take {row['update_samples_per_s_at_peak']:.0f} samples/s", flush=True)
+    return out
+
+
+def padding(threads: int, rounds: int = 8, minibatch: int = 4096) -> list[dict]:
+    import statistics
+    import time
+
+    import torch
+    import torch.nn as nn
+
+    from escort_agent.model import CircularConv1d, CompactActorCritic
+
+    torch.set_num_threads(threads)
+
+    def builtin(net):
+        for enc in (net.actor_encoder, net.critic_encoder):
+            for i, m in enumerate(enc.convs if enc is not None else []):
+                if isinstance(m, CircularConv1d):
+                    ref = nn.Conv1d(m.in_channels, m.out_channels, m.kernel_size[0], stride=m.stride[0],
+                                    padding=m.wrap, padding_mode="circular")
+                    ref.load_state_dict(m.state_dict())
+                    enc.convs[i] = ref
+        return net
+
+    rows = []
+    for sep in (False, True):
+        torch.manual_seed(0)
+        nets = {"cat": CompactActorCritic(separate_critic=sep)}
+        torch.manual_seed(0)
+        nets["builtin"] = builtin(CompactActorCritic(separate_critic=sep))
+        opts = {k: torch.optim.Adam(m.parameters(), lr=1e-4) for k, m in nets.items()}
+        x = torch.rand((minibatch, *nets["cat"].input_shape), generator=torch.Generator().manual_seed(0))
+
+        def once(k: str) -> float:
+            t0 = time.perf_counter()
+            mean, log_std, value = nets[k].forward_prepared(x)
+            loss = mean.square().mean() + log_std.sum() + value.square().mean()
+            opts[k].zero_grad(set_to_none=True)
+            loss.backward()
+            opts[k].step()
+            return time.perf_counter() - t0
+
+        for k in nets:
+            once(k), once(k)
+        t: dict[str, list[float]] = {k: [] for k in nets}
+        for _ in range(rounds):
+            for k in nets:
+                t[k].append(once(k))
+        med = {k: statistics.median(v) for k, v in t.items()}
+        rows.append({"separate_critic": sep, "builtin_s": med["builtin"], "cat_s": med["cat"], "threads": threads,
+                     "change": med["cat"] / med["builtin"] - 1})
+        print(f"separate_critic={sep}: built-in circular padding {med['builtin']:.3f} s, CircularConv1d "
+              f"{med['cat']:.3f} s per update step of {minibatch} ({rows[-1]['change']:+.1%}, medians of {rounds})",
+              flush=True)
+    return rows
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -166,6 +287,11 @@ def main() -> None:
     q = sub.add_parser("pair")
     q.add_argument("--seconds", type=float, default=60.0)
     q.add_argument("--init", help="fine-tune this checkpoint (escort-train --init) instead of training from scratch")
+    f = sub.add_parser("roofline")
+    f.add_argument("--threads", type=int, default=2)
+    f.add_argument("--json", type=Path, help="also write the figures here")
+    d = sub.add_parser("padding")
+    d.add_argument("--threads", type=int, default=1)
     t = sub.add_parser("ttq")
     t.add_argument("run", type=Path)
     t.add_argument("--static-episodes", type=int, default=200)
@@ -175,6 +301,12 @@ def main() -> None:
         speed(a.seconds, a.threads)
     elif a.cmd == "ray":
         ray_speed(a.seconds, a.workers, a.threads)
+    elif a.cmd == "roofline":
+        res = roofline(a.threads)
+        if a.json:
+            a.json.write_text(json.dumps(res, indent=1))
+    elif a.cmd == "padding":
+        padding(a.threads)
     elif a.cmd == "pair":
         if a.seconds < 8:
             p.error("--seconds must be >= 8")

@@ -302,6 +302,26 @@ class PaperActorCritic(ActorCriticBase):
 
 # =========================================================================== compact network
 
+class CircularConv1d(nn.Conv1d):
+    """``nn.Conv1d(..., padding=k // 2, padding_mode="circular")`` with the wrap-around built by
+    one ``torch.cat``: the same arithmetic (equal outputs and gradients, tests/test_model.py) and
+    the same parameter names, but its backward takes views of the gradient where the built-in
+    circular pad's slice-assignments allocate and fill a zero tensor per slice: one update step
+    10-20% faster (``bench/train_speed.py padding``, docs/performance.md "Training throughput")."""
+
+    def __init__(self, in_channels: int, out_channels: int, kernel_size: int, stride: int = 1) -> None:
+        if kernel_size % 2 == 0:
+            raise ValueError("compact conv kernels must be odd (symmetric circular padding)")
+        super().__init__(in_channels, out_channels, kernel_size, stride=stride, padding=0)
+        self.wrap = kernel_size // 2
+
+    def forward(self, x: Tensor) -> Tensor:
+        p = self.wrap
+        if p > 0:
+            x = torch.cat([x[..., -p:], x, x[..., :p]], -1)
+        return F.conv1d(x, self.weight, self.bias, self.stride)
+
+
 class CompactEncoder(nn.Module):
     """Min-pooled proximity scans -> circular Conv1d stack -> MLP: ``(B, H, C) -> (B, hidden)``."""
 
@@ -319,10 +339,7 @@ class CompactEncoder(nn.Module):
         layers: list[nn.Module] = []
         c_in, length = self.in_channels, n_beams // pool
         for c_out, k, s in zip(channels, kernels, strides):
-            if k % 2 == 0:
-                raise ValueError("compact conv kernels must be odd (symmetric circular padding)")
-            layers += [layer_init(nn.Conv1d(c_in, c_out, k, stride=s, padding=k // 2,
-                                            padding_mode="circular")), nn.ReLU()]
+            layers += [layer_init(CircularConv1d(c_in, c_out, k, stride=s)), nn.ReLU()]
             c_in, length = c_out, (length + 2 * (k // 2) - k) // s + 1
         self.convs = nn.Sequential(*layers)
         self.flat_dim = c_in * length

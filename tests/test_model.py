@@ -78,6 +78,32 @@ def _roll_beams(obs: torch.Tensor, k: int) -> torch.Tensor:
     return torch.roll(obs.reshape(b, H, 3, R), k, dims=-1).reshape(b, H, C)
 
 
+@pytest.mark.parametrize("k,stride", [(5, 2), (3, 2), (3, 1), (1, 1)])
+def test_circular_conv_equals_the_builtin_circular_padding(k, stride):
+    """The cat-padded conv is the same arithmetic as nn.Conv1d(padding_mode="circular"): equal
+    outputs and equal gradients (inputs and weights), and the same parameter names."""
+    import torch.nn as nn
+
+    from escort_agent.model import CircularConv1d
+
+    torch.manual_seed(1)
+    ref = nn.Conv1d(9, 16, k, stride=stride, padding=k // 2, padding_mode="circular")
+    new = CircularConv1d(9, 16, k, stride=stride)
+    new.load_state_dict(ref.state_dict())
+    assert list(new.state_dict()) == list(ref.state_dict())
+    x1 = torch.rand(7, 9, 32, generator=torch.Generator().manual_seed(2), requires_grad=True)
+    x2 = x1.detach().clone().requires_grad_(True)
+    y1, y2 = ref(x1), new(x2)
+    assert torch.equal(y1, y2)
+    w = torch.rand(y1.shape, generator=torch.Generator().manual_seed(3))
+    g1 = torch.autograd.grad((y1 * w).sum(), [x1, *ref.parameters()])
+    g2 = torch.autograd.grad((y2 * w).sum(), [x2, *new.parameters()])
+    for a, b in zip(g1, g2):
+        assert torch.allclose(a, b, rtol=0, atol=1e-6)
+    with pytest.raises(ValueError, match="odd"):
+        CircularConv1d(9, 16, 4)
+
+
 def test_min_pool_and_circular_equivariance(models):
     enc = models["compact"].actor_encoder
     obs = torch.ones(1, H, C)
