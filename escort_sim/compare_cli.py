@@ -74,6 +74,11 @@ def load_pair(path_a: str, path_b: str) -> tuple[dict, dict, PairedComparison]:
     return a, b, pair(a, b, path_a, path_b)
 
 
+def _p_text(p: float) -> str:
+    """``= 0.0005``; a p-value below the smallest float (it underflows to 0.0) reads ``< 1e-300``."""
+    return "< 1e-300" if p == 0.0 else f"= {p:.3g}"
+
+
 def report(c: PairedComparison, name_a: str, name_b: str, seed: int) -> str:
     lo, hi = c.diff_ci95
     blo, bhi = c.breach_diff_ci95
@@ -83,7 +88,7 @@ def report(c: PairedComparison, name_a: str, name_b: str, seed: int) -> str:
         f"paired episodes: {c.n} (seed {seed})",
         f"  both succeeded {c.both}, only A {c.only_a}, only B {c.only_b}, neither {c.neither}",
         f"success A - B:     {100 * c.diff:+.1f} pp  (95% CI {100 * lo:+.1f} to {100 * hi:+.1f}, Newcombe paired)"
-        f"  exact McNemar p = {c.p_value:.3g}",
+        f"  exact McNemar p {_p_text(c.p_value)}",
         f"breach time A - B: {c.breach_diff:+.2f} pp  (95% CI {blo:+.2f} to {bhi:+.2f}, paired mean)",
     ])
 

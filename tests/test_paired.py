@@ -108,6 +108,15 @@ def test_escort_compare_end_to_end(tmp_path, capsys) -> None:
     assert "exact McNemar p" in capsys.readouterr().out
 
 
+def test_a_p_value_below_the_smallest_float_is_not_printed_as_zero() -> None:
+    assert mcnemar_exact(9, 1376) == 0.0                     # 2 * sum C(1385, i<=9) / 2**1385 < 1e-308
+    c = compare(np.array([1] * 9 + [0] * 1376), np.array([0] * 9 + [1] * 1376), np.zeros(1385), np.zeros(1385))
+    text = compare_cli.report(c, "a", "b", 2)
+    assert "exact McNemar p < 1e-300" in text and "p = 0" not in text
+    c = compare(np.array([1, 0, 1, 1]), np.array([0, 1, 1, 1]), np.zeros(4), np.zeros(4))
+    assert "exact McNemar p = 1" in compare_cli.report(c, "a", "b", 2)
+
+
 def test_escort_compare_refuses_what_is_not_paired(tmp_path, capsys) -> None:
     a = _eval_json(tmp_path, "a.json", "static")
     cases = {
