@@ -155,8 +155,7 @@ def value_map_figure(entry: dict, path: Path) -> list[Path]:
         off = np.asarray(m["offsets"])
         v = np.array([[np.nan if x is None else x for x in r] for r in m["values"]], np.float64)
         h = (off[1] - off[0]) / 2 if len(off) > 1 else 0.5
-        cmap = plt.get_cmap("viridis").copy()
-        cmap.set_bad("0.85")  # grid points where the escort would collide
+        cmap = plt.get_cmap("viridis").with_extremes(bad="0.85")  # grey: where the escort would collide
         im = ax.imshow(v, origin="lower", extent=(off[0] - h, off[-1] + h, off[0] - h, off[-1] + h), cmap=cmap)
         fig.colorbar(im, ax=ax, shrink=0.85, label="V (critic)")
         circ = lambda xy, r, **kw: ax.add_patch(plt.Circle(xy, r, fill=False, **kw))  # noqa: E731
