@@ -86,8 +86,8 @@ MODELS: dict[str, ModelSpec] = {m.name: m for m in (
                             _FT_3 + _FINETUNE + ("--seed", "1000"))),
     ModelSpec("variable", "escorts1-6_obs50.pt", "1-6 escorts, random team per episode, churn", (3, 4)),
     ModelSpec("nocordon", "escorts3_obs50_nocordon.pt",
-              "3 escorts at 50 obstacles: the shared distilled start (DAgger of the interceptor; its critic saw "
-              "the cordon reward), then the standard PPO fine-tune with reward.cordon_coef=0 (no cordon term)",
+              "3 escorts at 50 obstacles: the same distilled start as drl3 (DAgger of the interceptor), then the "
+              "standard PPO fine-tune with reward.cordon_coef=0 (no cordon term); seed, recipe and start as drl3",
               (3,), start=_DISTILLED_START,
               train_stages=(("--escorts", "3", "--obstacles", "50", "--total-steps", "3000000") + _DISTILL,
                             _FT_3 + _FINETUNE + ("--seed", "1000", "--set", "reward.cordon_coef=0"))),
