@@ -307,7 +307,8 @@ class CircularConv1d(nn.Conv1d):
     one ``torch.cat``: the same arithmetic (equal outputs and gradients, tests/test_model.py) and
     the same parameter names, but its backward takes views of the gradient where the built-in
     circular pad's slice-assignments allocate and fill a zero tensor per slice: one update step
-    10-20% faster (``bench/train_speed.py padding``, docs/performance.md "Training throughput")."""
+    5-12% faster on a quiet 2-core machine (``bench/train_speed.py padding``; docs/performance.md,
+    "The update against this CPU's peak, and the circular padding")."""
 
     def __init__(self, in_channels: int, out_channels: int, kernel_size: int, stride: int = 1) -> None:
         if kernel_size % 2 == 0:
