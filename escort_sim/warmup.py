@@ -22,14 +22,17 @@ import numpy as np
 from . import jit_notice
 from .baselines import Interceptor, NoEscorts, StaticFormation
 from .config import SimConfig, with_overrides
-from .env import EscortEnv
+from .env import PARALLEL_MIN_ENVS, EscortEnv
 
 
 def warm(steps: int = 3) -> None:
     """Compile (or load from the cache) every kernel of the entry points' code paths."""
     cfg = with_overrides(SimConfig(), {"escorts.count": 2, "escorts.max_count": 3, "obstacles.count": 4})
-    # escort-eval / escort-train: batched, auto-reset, the baselines as controllers
-    env = EscortEnv(cfg, 2, seed=0)
+    # escort-eval / escort-train: batched, auto-reset, the baselines as controllers. PARALLEL_MIN_ENVS
+    # envs take the parallel step kernel whatever the thread count (a 1-thread warm-up of 2 envs
+    # compiled only the serial twin, and the first multi-env escort-eval compiled the other);
+    # the one-env simulator below takes the serial one.
+    env = EscortEnv(cfg, PARALLEL_MIN_ENVS, seed=0)
     obs = env.reset()
     for controller in (StaticFormation(), Interceptor(), NoEscorts()):
         for _ in range(steps):

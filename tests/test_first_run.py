@@ -22,15 +22,19 @@ BIN = Path(sys.executable).parent
 NOTICE = "escort-teams: compiling the numba kernels"
 
 
-def _env(cache_dir: Path) -> dict[str, str]:
+def _env(cache_dir: Path, threads: str | None = None) -> dict[str, str]:
     env = dict(os.environ)
     env["NUMBA_CACHE_DIR"] = str(cache_dir)
+    env.pop("NUMBA_NUM_THREADS", None)
+    if threads is not None:
+        env["NUMBA_NUM_THREADS"] = threads
     return env
 
 
-def _run(args, cache_dir: Path, timeout: float):
+def _run(args, cache_dir: Path, timeout: float, threads: str | None = None):
     t0 = time.monotonic()
-    res = subprocess.run(args, cwd=REPO, env=_env(cache_dir), capture_output=True, text=True, timeout=timeout)
+    res = subprocess.run(args, cwd=REPO, env=_env(cache_dir, threads), capture_output=True, text=True,
+                         timeout=timeout)
     return res, time.monotonic() - t0
 
 
@@ -63,7 +67,8 @@ def test_notice_once_on_a_cold_compile_and_never_on_a_cache_hit(tmp_path):
 
 @pytest.mark.slow
 def test_first_escort_eval_after_warmup_is_fast(tmp_path):
-    warm, warm_s = _run([sys.executable, "-m", "escort_sim.warmup"], tmp_path, 600)
+    # a 1-thread warm-up must still cover the multi-threaded runs after it (both step kernels)
+    warm, warm_s = _run([sys.executable, "-m", "escort_sim.warmup"], tmp_path, 600, threads="1")
     assert warm.returncode == 0, warm.stderr
     assert "compiled (the cache was cold)" in warm.stdout, warm.stdout
     assert NOTICE not in warm.stderr  # the warm-up prints its own summary instead
