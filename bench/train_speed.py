@@ -162,6 +162,16 @@ def ttq(run: Path, static_episodes: int, seed: int) -> dict:
     return out
 
 
+def _update_step(net, opt, x) -> None:
+    """One minibatch update of ``net`` on prepared input ``x``: forward (actor mean, log std,
+    value), a loss touching every output, backward, Adam step (what ``roofline`` and ``padding`` time)."""
+    mean, log_std, value = net.forward_prepared(x)
+    loss = mean.square().mean() + log_std.sum() + value.square().mean()
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    opt.step()
+
+
 def roofline(threads: int, minibatch: int = 4096, epochs: int = 4, reps: int = 10) -> dict:
     import time
 
@@ -179,21 +189,14 @@ def roofline(threads: int, minibatch: int = 4096, epochs: int = 4, reps: int = 1
         opt = torch.optim.Adam(net.parameters(), lr=1e-4)
         x = torch.rand((minibatch, *net.input_shape), generator=gen)
 
-        def step() -> None:
-            mean, log_std, value = net.forward_prepared(x)
-            loss = mean.square().mean() + log_std.sum() + value.square().mean()
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-
         with FlopCounterMode(display=False) as fc:
-            step()
+            _update_step(net, opt, x)
         flops = fc.get_total_flops()
         for _ in range(2):
-            step()
+            _update_step(net, opt, x)
         t0 = time.perf_counter()
         for _ in range(reps):
-            step()
+            _update_step(net, opt, x)
         dt = (time.perf_counter() - t0) / reps
         per_sample = flops / minibatch * epochs
         row = {"variant": name, "flops_per_minibatch": flops, "update_flops_per_sample": per_sample,
@@ -252,11 +255,7 @@ def padding(threads: int, rounds: int = 8, minibatch: int = 4096) -> list[dict]:
 
         def once(k: str) -> float:
             t0 = time.perf_counter()
-            mean, log_std, value = nets[k].forward_prepared(x)
-            loss = mean.square().mean() + log_std.sum() + value.square().mean()
-            opts[k].zero_grad(set_to_none=True)
-            loss.backward()
-            opts[k].step()
+            _update_step(nets[k], opts[k], x)
             return time.perf_counter() - t0
 
         for k in nets:
