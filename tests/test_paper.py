@@ -85,7 +85,7 @@ def test_missing_policies_are_reported_not_fatal(tmp_path, capsys):
     rc, err = _run(["--out", str(tmp_path / "o"), "--quick", "--episodes", "1", "--only", "transform", "no_cordon",
                     "--models", str(empty), "--no-progress"], capsys)
     assert rc == 0, err
-    assert "skipped: policy 'drl3'" in err and "skipped: policy 'nocordon'" in err
+    assert "skipped: policy 'drl3'" in err and "skipped: policy 'nocordon'" in err and "skipped: policy 'twin'" in err
     res = json.loads((tmp_path / "o" / "results.json").read_text())
     for name in ("transform", "no_cordon"):
         claims = [r for r in res[name]["rows"] if not r["claim"].startswith("diagnostic")]
@@ -122,16 +122,25 @@ def test_a_present_start_checkpoint_stands_for_stage_0(tmp_path, monkeypatch):
     assert f"skipped when {start} exists" in models.MODELS["nocordon"].train_text()
 
 
-def test_the_no_cordon_policy_is_the_standard_fine_tune_with_only_the_reward_changed():
-    """The no-cordon experiment compares two policies: their recipes differ in the cordon term alone."""
-    from escort_agent.paper import models
+def test_the_no_cordon_policy_is_its_twins_fine_tune_with_only_the_reward_changed():
+    """The no-cordon experiment compares two policies: their recipes differ in the cordon term alone,
+    and both start where the standard policy starts."""
+    from escort_agent.paper import exp_policies, models
+    from escort_agent.paper.experiment import Settings
 
-    std, nc = models.MODELS["drl3"], models.MODELS["nocordon"]
-    assert std.start == nc.start == "models/escorts3_obs50_distilled.pt"
-    assert std.train_stages[0] == nc.train_stages[0]
-    extra = list(nc.train_stages[1][len(std.train_stages[1]):])
-    assert nc.train_stages[1][:len(std.train_stages[1])] == std.train_stages[1] and extra == ["--set", "reward.cordon_coef=0"]
-    assert "train.lr_anneal_steps=12000000" in std.train_stages[1] and "3000000" in std.train_stages[1]
+    std, twin, nc = models.MODELS["drl3"], models.MODELS["twin"], models.MODELS["nocordon"]
+    assert std.start == twin.start == nc.start == "models/escorts3_obs50_distilled.pt"
+    assert std.train_stages[0] == twin.train_stages[0] == nc.train_stages[0]
+    extra = list(nc.train_stages[1][len(twin.train_stages[1]):])
+    assert nc.train_stages[1][:len(twin.train_stages[1])] == twin.train_stages[1] and extra == ["--set", "reward.cordon_coef=0"]
+    for spec, samples in ((twin, "5000000"), (std, "6000000")):
+        args = spec.train_stages[1]
+        assert "train.lr_anneal_steps=12000000" in args and args[args.index("--total-steps") + 1] == samples
+    # the two experiments that need the pair run the twin, not the standard policy
+    s = Settings(quick=True)
+    assert {p.controller for p in exp_policies.NoCordon().tasks(s)} == {"twin", "nocordon", "none"}
+    (vm,) = exp_policies.ValueMap().tasks(s)
+    assert vm.critics == ("twin", "nocordon") and vm.scene_policy == "twin"
 
 
 def _tiny_policy(out: Path, *extra: str) -> Path:
@@ -151,7 +160,7 @@ def test_value_maps_from_tiny_trained_policies(tmp_path, capsys):
     standard and no-cordon policies; both maps come out with numbers."""
     models = tmp_path / "models"
     models.mkdir()
-    for name, extra in (("escorts3_obs50", ()), ("escorts3_obs50_nocordon", ("--set", "train.central_critic=true"))):
+    for name, extra in (("escorts3_obs50_twin", ()), ("escorts3_obs50_nocordon", ("--set", "train.central_critic=true"))):
         src = _tiny_policy(tmp_path / name, *extra)
         shutil.copyfile(src, models / f"{name}.pt")
         shutil.copyfile(src.with_name("policy.critic.pt"), models / f"{name}.critic.pt")
@@ -160,8 +169,8 @@ def test_value_maps_from_tiny_trained_policies(tmp_path, capsys):
                     "--no-progress"], capsys)
     assert rc == 0, err
     res = json.loads((tmp_path / "o" / "results.json").read_text())["value_map"]
-    assert res["maps"]["nocordon"]["critic_extra_dim"] > 0 and res["maps"]["drl3"]["critic_extra_dim"] == 0
-    for name in ("drl3", "nocordon"):
+    assert res["maps"]["nocordon"]["critic_extra_dim"] > 0 and res["maps"]["twin"]["critic_extra_dim"] == 0
+    for name in ("twin", "nocordon"):
         v = np.array([[np.nan if x is None else x for x in r] for r in res["maps"][name]["values"]])
         assert v.shape == (11, 11) and np.isfinite(v).sum() > 60
     assert all(r["ours"] is not None for r in res["rows"]), res["rows"]

@@ -24,8 +24,9 @@ class NoCordon(Experiment):
     title = "Reward without the cordon term (Fig. 6 c-d)"
     paper = ("Retrained with no penalty for obstacles in the cordon, the escorts are up to 26% better at getting "
              "the payload to the goal than the standard policy, but protect the cordon only up to 12% as well.")
-    method = ("`models/escorts3_obs50_nocordon.pt` (trained with `reward.cordon_coef=0`, otherwise as the "
-              "standard 3-escort policy) against `models/escorts3_obs50.pt`, 3 escorts. Success: ratio "
+    method = ("`models/escorts3_obs50_nocordon.pt` (trained with `reward.cordon_coef=0`) against its twin "
+              "`models/escorts3_obs50_twin.pt` (the standard reward; the same start, training seed, recipe and "
+              "samples), 3 escorts. Success: ratio "
               "no-cordon / standard (Katz), the largest over densities. Cordon protection: the share of the "
               "standard policy's breach-time reduction against the payload alone that the no-cordon policy "
               "keeps, (B_none - B_nocordon) / (B_none - B_standard), paired bootstrap over episodes; the largest "
@@ -35,7 +36,7 @@ class NoCordon(Experiment):
         return (50,) if s.quick else (10, 30, 50, 70, 90)
 
     def _pts(self, s: Settings):
-        return {n: (point("drl3", 3, n, s), point("nocordon", 3, n, s), point("none", 0, n, s))
+        return {n: (point("twin", 3, n, s), point("nocordon", 3, n, s), point("none", 0, n, s))
                 for n in self.densities(s)}
 
     def tasks(self, s: Settings) -> list:
@@ -184,13 +185,14 @@ class ValueMap(Experiment):
     paper = ("For each point of a 10 m x 10 m grid around the payload, the critic's value of an escort there "
              "(3-step observation): the standard escorts prefer to keep the cordon area; the no-cordon escorts "
              "show no strong preference for it.")
-    method = ("`escort_agent/paper/maps.py`: scenes of the standard policy (3 escorts, 50 obstacles) at step 60, "
-              "escort 0 moved to each grid point (it stands there for the 3 observed steps), both critics on the "
+    method = ("`escort_agent/paper/maps.py`: scenes of the standard-reward twin of the no-cordon policy "
+              "(`models/escorts3_obs50_twin.pt`, 3 escorts, 50 obstacles) at step 60, escort 0 moved to each "
+              "grid point (it stands there for the 3 observed steps), the twin's and the no-cordon critics on the "
               "same scenes. Cordon preference = (mean value 3-5 m from the payload - mean value 5-7 m) / value "
               "range, per scene; the paper's claim is preference(standard) > preference(no-cordon).")
 
     def _task(self, s: Settings) -> ValueMapTask:
-        return ValueMapTask(critics=("drl3", "nocordon"), scene_policy="drl3", seed=s.seed,
+        return ValueMapTask(critics=("twin", "nocordon"), scene_policy="twin", seed=s.seed,
                             scenes=2 if s.quick else 10, grid=11 if s.quick else 21)
 
     def tasks(self, s: Settings) -> list:
@@ -209,14 +211,14 @@ class ValueMap(Experiment):
         pref = {k: np.asarray([np.nan if v is None else v for v in m.get("cordon_preference", [])], np.float64)
                 for k, m in maps.items()}
         rows = []
-        for name, claim, paper in (("drl3", c_std, "> 0 (keeps the cordon)"), ("nocordon", c_nc, "≈ 0 (no preference)")):
+        for name, claim, paper in (("twin", c_std, "> 0 (keeps the cordon)"), ("nocordon", c_nc, "≈ 0 (no preference)")):
             m = maps.get(name, {})
             if "missing" in m or not len(pref.get(name, [])):
                 rows.append(missing_row(claim, paper, m.get("missing", "no scenes")))
             else:
                 rows.append(row(claim, paper, None, "", *mean_ci(pref[name][np.isfinite(pref[name])])))
-        if all(len(pref.get(k, [])) for k in ("drl3", "nocordon")) and not any("missing" in maps[k] for k in maps):
-            d = pref["drl3"] - pref["nocordon"]
+        if all(len(pref.get(k, [])) for k in ("twin", "nocordon")) and not any("missing" in maps[k] for k in maps):
+            d = pref["twin"] - pref["nocordon"]
             rows.append(row(c_d, "> 0", 0.0, "", *mean_ci(d[np.isfinite(d)]), kind="above"))
         else:
             rows.append(missing_row(c_d, "> 0", "needs both critics"))

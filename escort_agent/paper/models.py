@@ -63,7 +63,7 @@ _DISTILL = ("--set", "train.distill_steps=3000000", "--set", "train.distill_beta
             "--set", "train.eval_every=1000000", "--set", "train.threads=1")
 """The distilled start: DAgger imitation of the interceptor (escort-train's default teacher), whose
 critic learns the teacher's returns under the standard reward (cordon term on). The run that made
-models/escorts3_obs50_distilled.pt (its export), the start of both 3-escort fine-tunes."""
+models/escorts3_obs50_distilled.pt (its export), the start of every 3-escort fine-tune."""
 _DISTILLED_START = "models/escorts3_obs50_distilled.pt"
 _FINETUNE = ("--set", "train.teacher=", "--set", "train.distill_steps=0", "--set", "train.separate_critic=true",
              "--set", "train.critic_warmup_steps=300000", "--set", "train.actor_lr_warmup_steps=300000",
@@ -73,24 +73,35 @@ _FINETUNE = ("--set", "train.teacher=", "--set", "train.distill_steps=0", "--set
              "--set", "train.lr_anneal_steps=12000000", "--set", "train.eval_every=1000000",
              "--set", "train.bf16=false", "--set", "train.threads=1", "--set", "train.max_wall_s=14400")
 """The standard PPO fine-tune from the distilled start (docs/training.md): the learning rate anneals over
-12 M samples and the run stops at 3 M, so it stays at 75-100% of 1e-4; fp32 (as the shipped runs)."""
-_FT_3 = ("--escorts", "3", "--obstacles", "50", "--total-steps", "3000000")
+12 M samples and the run stops at its stage's --total-steps (5-6 M), so it stays at 50-100% of 1e-4;
+fp32 (as the shipped runs)."""
+_FT_3 = ("--escorts", "3", "--obstacles", "50", "--total-steps", "6000000")
+"""The standard policy's fine-tune: the schedule above run to 6 M samples (the shipped run, training
+seed 1001, was stopped by its wall limit at 2.90 M and resumed to 5.95 M; the seed-1 rule kept its
+5.01 M export)."""
+_FT_3_TWIN = ("--escorts", "3", "--obstacles", "50", "--total-steps", "5000000")
+"""The no-cordon experiment's pair (training seed 1000): the same schedule to 5 M samples, for the
+standard reward and for ``reward.cordon_coef=0`` alike (3.0-3.07 M, then resumed to 5 M)."""
+_DISTILL_3 = ("--escorts", "3", "--obstacles", "50", "--total-steps", "3000000") + _DISTILL
 
 MODELS: dict[str, ModelSpec] = {m.name: m for m in (
     ModelSpec("drl1", "escorts1_obs30.pt", "1 escort, trained at 30 obstacles", (1,)),
     ModelSpec("drl2", "escorts2_obs50.pt", "2 escorts, trained at 50 obstacles", (2,)),
     ModelSpec("drl3", "escorts3_obs50.pt",
               "3 escorts at 50 obstacles (the standard policy): the distilled start (DAgger of the interceptor), "
-              "then the standard PPO fine-tune", (3,), start=_DISTILLED_START,
-              train_stages=(("--escorts", "3", "--obstacles", "50", "--total-steps", "3000000") + _DISTILL,
-                            _FT_3 + _FINETUNE + ("--seed", "1000"))),
+              "then the standard PPO fine-tune to 6 M samples", (3,), start=_DISTILLED_START,
+              train_stages=(_DISTILL_3, _FT_3 + _FINETUNE + ("--seed", "1001"))),
+    ModelSpec("twin", "escorts3_obs50_twin.pt",
+              "3 escorts at 50 obstacles, the standard reward's twin of nocordon: the same distilled start, "
+              "training seed 1000, recipe and samples (5 M), only the reward differs; the no-cordon and "
+              "value-map experiments compare the two", (3,), start=_DISTILLED_START,
+              train_stages=(_DISTILL_3, _FT_3_TWIN + _FINETUNE + ("--seed", "1000"))),
     ModelSpec("variable", "escorts1-6_obs50.pt", "1-6 escorts, random team per episode, churn", (3, 4)),
     ModelSpec("nocordon", "escorts3_obs50_nocordon.pt",
-              "3 escorts at 50 obstacles: the same distilled start as drl3 (DAgger of the interceptor), then the "
-              "standard PPO fine-tune with reward.cordon_coef=0 (no cordon term); seed, recipe and start as drl3",
-              (3,), start=_DISTILLED_START,
-              train_stages=(("--escorts", "3", "--obstacles", "50", "--total-steps", "3000000") + _DISTILL,
-                            _FT_3 + _FINETUNE + ("--seed", "1000", "--set", "reward.cordon_coef=0"))),
+              "3 escorts at 50 obstacles: the same distilled start as drl3 and twin (DAgger of the interceptor), then the "
+              "standard PPO fine-tune with reward.cordon_coef=0 (no cordon term); seed, recipe, samples and start "
+              "as twin", (3,), start=_DISTILLED_START,
+              train_stages=(_DISTILL_3, _FT_3_TWIN + _FINETUNE + ("--seed", "1000", "--set", "reward.cordon_coef=0"))),
     ModelSpec("payload", "payload_drl.pt",
               "the payload alone, driving itself from its own LiDAR (payload.control=policy)", (0,),
               agent="payload",
