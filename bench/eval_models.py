@@ -33,6 +33,7 @@ ROWS = [
     ("escorts3_obs50_distilled", "models/escorts3_obs50_distilled.pt", 3, 50, []),
     ("escorts3_obs50_scratch", "models/escorts3_obs50_scratch.pt", 3, 50, []),
     ("escorts3_obs50_nocordon", "models/escorts3_obs50_nocordon.pt", 3, 50, []),
+    ("escorts3_obs50_twin", "models/escorts3_obs50_twin.pt", 3, 50, []),
     ("static3_obs50", "static", 3, 50, []),
     ("static5_obs50", "static", 5, 50, []),
     ("interceptor3_obs50", "interceptor", 3, 50, []),
