@@ -143,6 +143,18 @@ def test_the_no_cordon_policy_is_its_twins_fine_tune_with_only_the_reward_change
     assert vm.critics == ("twin", "nocordon") and vm.scene_policy == "twin"
 
 
+def test_the_no_cordon_pair_ships_its_ends_and_the_others_their_seed_1_best(tmp_path):
+    from escort_agent.paper import training
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "policy.pt").write_bytes(b"end")
+    assert training.shipped_export("drl3", run) == run / "policy.pt"  # no best written: the end
+    (run / "policy_best.pt").write_bytes(b"best")
+    assert training.shipped_export("drl3", run) == run / "policy_best.pt"
+    assert training.shipped_export("twin", run) == training.shipped_export("nocordon", run) == run / "policy.pt"
+
+
 def _tiny_policy(out: Path, *extra: str) -> Path:
     from escort_agent import train
 

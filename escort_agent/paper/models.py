@@ -39,6 +39,9 @@ class ModelSpec:
     train_stages: tuple[tuple[str, ...], ...] = ()
     """escort-train arguments of each training stage (``escort-paper --train``), without
     ``--out``; a later stage starts from the previous one (``--init``, escort_agent/paper/training.py)."""
+    keep: str = "best"
+    """Which export of the last stage ``escort-paper --train`` ships: ``"best"`` (``policy_best.pt``,
+    the seed-1 rule) or ``"end"`` (``policy.pt``: the no-cordon pair is compared at equal samples)."""
     start: str = ""
     """A checkpoint (path relative to the repository) that stands for stage 0's output: when the
     file exists, stage 0 is not run and stage 1 starts from it (``--init``)."""
@@ -94,13 +97,13 @@ MODELS: dict[str, ModelSpec] = {m.name: m for m in (
     ModelSpec("twin", "escorts3_obs50_twin.pt",
               "3 escorts at 50 obstacles, the standard reward's twin of nocordon: the same distilled start, "
               "training seed 1000, recipe and samples (5 M), only the reward differs; the no-cordon and "
-              "value-map experiments compare the two", (3,), start=_DISTILLED_START,
+              "value-map experiments compare the two at their ends", (3,), start=_DISTILLED_START, keep="end",
               train_stages=(_DISTILL_3, _FT_3_TWIN + _FINETUNE + ("--seed", "1000"))),
     ModelSpec("variable", "escorts1-6_obs50.pt", "1-6 escorts, random team per episode, churn", (3, 4)),
     ModelSpec("nocordon", "escorts3_obs50_nocordon.pt",
               "3 escorts at 50 obstacles: the same distilled start as drl3 and twin (DAgger of the interceptor), then the "
               "standard PPO fine-tune with reward.cordon_coef=0 (no cordon term); seed, recipe, samples and start "
-              "as twin", (3,), start=_DISTILLED_START,
+              "as twin", (3,), start=_DISTILLED_START, keep="end",
               train_stages=(_DISTILL_3, _FT_3_TWIN + _FINETUNE + ("--seed", "1000", "--set", "reward.cordon_coef=0"))),
     ModelSpec("payload", "payload_drl.pt",
               "the payload alone, driving itself from its own LiDAR (payload.control=policy)", (0,),

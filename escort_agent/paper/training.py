@@ -5,7 +5,7 @@ Each trainable :class:`~escort_agent.paper.models.ModelSpec` has its escort-trai
 a spec's ``start`` checkpoint, when present, stands for stage 0 (the no-cordon policy fine-tunes
 the shipped distilled start models/escorts3_obs50_distilled.pt).
 The last stage's ``policy_best.pt`` (chosen on the in-training evaluation seed, never on the
-published seed 2) and the critic beside it are copied into the models directory under the
+published seed 2; ``policy.pt``, its end, for a spec with ``keep="end"``) and the critic beside it are copied into the models directory under the
 spec's file name. Every command is written to
 ``DIR/train/commands.json`` before it starts (the record of how the shipped files were made).
 """
@@ -42,6 +42,13 @@ def commands(name: str, out_dir: Path, extra: list[str] | None = None) -> list[l
             for i in range(first, len(runs))]
 
 
+def shipped_export(name: str, run: Path) -> Path:
+    """The export of ``run`` (the last stage's output) that ships as ``name``'s file: its end for
+    ``keep="end"``, else ``policy_best.pt`` (the end when the run wrote no best)."""
+    best, end = run / "policy_best.pt", run / "policy.pt"
+    return end if MODELS[name].keep == "end" or not best.is_file() else best
+
+
 def _save(path: Path, record: list) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(record, indent=2))
@@ -69,8 +76,7 @@ def train(names: list[str], models: ModelSet, out_dir: Path, *, dry_run: bool = 
                 return rc
         if dry_run:
             continue
-        run = Path(cmds[-1][cmds[-1].index("--out") + 1])
-        src = run / "policy_best.pt" if (run / "policy_best.pt").is_file() else run / "policy.pt"
+        src = shipped_export(name, Path(cmds[-1][cmds[-1].index("--out") + 1]))
         dst = models.path(name)
         dst.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(src, dst)
