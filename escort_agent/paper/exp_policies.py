@@ -15,6 +15,7 @@ from .experiment import Context, Experiment, Settings
 from .exp_density import missing_note, point
 from .loss_gain import CURVES, HOW, initial_positioning, repositioning
 from .maps import ValueMapTask
+from .models import NO_CORDON, TWIN
 from .points import EvalPoint
 from .rows import breach_mean, breach_reduction_ratio, missing_row, rate, rate_ratio, row, unsettled_row
 
@@ -36,7 +37,7 @@ class NoCordon(Experiment):
         return (50,) if s.quick else (10, 30, 50, 70, 90)
 
     def _pts(self, s: Settings):
-        return {n: (point("twin", 3, n, s), point("nocordon", 3, n, s), point("none", 0, n, s))
+        return {n: (point(TWIN, 3, n, s), point(NO_CORDON, 3, n, s), point("none", 0, n, s))
                 for n in self.densities(s)}
 
     def tasks(self, s: Settings) -> list:
@@ -192,7 +193,7 @@ class ValueMap(Experiment):
               "range, per scene; the paper's claim is preference(standard) > preference(no-cordon).")
 
     def _task(self, s: Settings) -> ValueMapTask:
-        return ValueMapTask(critics=("twin", "nocordon"), scene_policy="twin", seed=s.seed,
+        return ValueMapTask(critics=(TWIN, NO_CORDON), scene_policy=TWIN, seed=s.seed,
                             scenes=2 if s.quick else 10, grid=11 if s.quick else 21)
 
     def tasks(self, s: Settings) -> list:
@@ -211,14 +212,14 @@ class ValueMap(Experiment):
         pref = {k: np.asarray([np.nan if v is None else v for v in m.get("cordon_preference", [])], np.float64)
                 for k, m in maps.items()}
         rows = []
-        for name, claim, paper in (("twin", c_std, "> 0 (keeps the cordon)"), ("nocordon", c_nc, "≈ 0 (no preference)")):
+        for name, claim, paper in ((TWIN, c_std, "> 0 (keeps the cordon)"), (NO_CORDON, c_nc, "≈ 0 (no preference)")):
             m = maps.get(name, {})
             if "missing" in m or not len(pref.get(name, [])):
                 rows.append(missing_row(claim, paper, m.get("missing", "no scenes")))
             else:
                 rows.append(row(claim, paper, None, "", *mean_ci(pref[name][np.isfinite(pref[name])])))
-        if all(len(pref.get(k, [])) for k in ("twin", "nocordon")) and not any("missing" in maps[k] for k in maps):
-            d = pref["twin"] - pref["nocordon"]
+        if all(len(pref.get(k, [])) for k in (TWIN, NO_CORDON)) and not any("missing" in maps[k] for k in maps):
+            d = pref[TWIN] - pref[NO_CORDON]
             rows.append(row(c_d, "> 0", 0.0, "", *mean_ci(d[np.isfinite(d)]), kind="above"))
         else:
             rows.append(missing_row(c_d, "> 0", "needs both critics"))

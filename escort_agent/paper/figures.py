@@ -149,7 +149,9 @@ def value_map_figure(entry: dict, path: Path) -> list[Path]:
     scene = entry.get("scene")
     if not maps or scene is None:
         return []
-    titles = {"twin": "(a) standard reward", "nocordon": "(b) without the cordon term"}
+    from .models import NO_CORDON, TWIN
+
+    titles = {TWIN: "(a) standard reward", NO_CORDON: "(b) without the cordon term"}
     fig, axes = plt.subplots(1, len(maps), figsize=(5.2 * len(maps), 4.6), squeeze=False)
     for ax, (name, m) in zip(axes[0], maps.items()):
         off = np.asarray(m["offsets"])

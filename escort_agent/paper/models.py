@@ -13,7 +13,7 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from escort_sim.config import SimConfig
 
@@ -39,7 +39,7 @@ class ModelSpec:
     train_stages: tuple[tuple[str, ...], ...] = ()
     """escort-train arguments of each training stage (``escort-paper --train``), without
     ``--out``; a later stage starts from the previous one (``--init``, escort_agent/paper/training.py)."""
-    keep: str = "best"
+    keep: Literal["best", "end"] = "best"
     """Which export of the last stage ``escort-paper --train`` ships: ``"best"`` (``policy_best.pt``,
     the seed-1 rule) or ``"end"`` (``policy.pt``: the no-cordon pair is compared at equal samples)."""
     start: str = ""
@@ -87,6 +87,10 @@ _FT_3_TWIN = ("--escorts", "3", "--obstacles", "50", "--total-steps", "5000000")
 standard reward and for ``reward.cordon_coef=0`` alike (3.0-3.07 M, then resumed to 5 M)."""
 _DISTILL_3 = ("--escorts", "3", "--obstacles", "50", "--total-steps", "3000000") + _DISTILL
 
+TWIN, NO_CORDON = "twin", "nocordon"
+"""The no-cordon experiment's pair (and the value maps'): the standard-reward twin and the policy trained
+without the cordon term."""
+
 MODELS: dict[str, ModelSpec] = {m.name: m for m in (
     ModelSpec("drl1", "escorts1_obs30.pt", "1 escort, trained at 30 obstacles", (1,)),
     ModelSpec("drl2", "escorts2_obs50.pt", "2 escorts, trained at 50 obstacles", (2,)),
@@ -94,13 +98,13 @@ MODELS: dict[str, ModelSpec] = {m.name: m for m in (
               "3 escorts at 50 obstacles (the standard policy): the distilled start (DAgger of the interceptor), "
               "then the standard PPO fine-tune to 6 M samples", (3,), start=_DISTILLED_START,
               train_stages=(_DISTILL_3, _FT_3 + _FINETUNE + ("--seed", "1001"))),
-    ModelSpec("twin", "escorts3_obs50_twin.pt",
+    ModelSpec(TWIN, "escorts3_obs50_twin.pt",
               "3 escorts at 50 obstacles, the standard reward's twin of nocordon: the same distilled start, "
               "training seed 1000, recipe and samples (5 M), only the reward differs; the no-cordon and "
               "value-map experiments compare the two at their ends", (3,), start=_DISTILLED_START, keep="end",
               train_stages=(_DISTILL_3, _FT_3_TWIN + _FINETUNE + ("--seed", "1000"))),
     ModelSpec("variable", "escorts1-6_obs50.pt", "1-6 escorts, random team per episode, churn", (3, 4)),
-    ModelSpec("nocordon", "escorts3_obs50_nocordon.pt",
+    ModelSpec(NO_CORDON, "escorts3_obs50_nocordon.pt",
               "3 escorts at 50 obstacles: the same distilled start as drl3 and twin (DAgger of the interceptor), then the "
               "standard PPO fine-tune with reward.cordon_coef=0 (no cordon term); seed, recipe, samples and start "
               "as twin", (3,), start=_DISTILLED_START, keep="end",

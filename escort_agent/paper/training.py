@@ -5,8 +5,8 @@ Each trainable :class:`~escort_agent.paper.models.ModelSpec` has its escort-trai
 a spec's ``start`` checkpoint, when present, stands for stage 0 (the no-cordon policy fine-tunes
 the shipped distilled start models/escorts3_obs50_distilled.pt).
 The last stage's ``policy_best.pt`` (chosen on the in-training evaluation seed, never on the
-published seed 2; ``policy.pt``, its end, for a spec with ``keep="end"``) and the critic beside it are copied into the models directory under the
-spec's file name. Every command is written to
+published seed 2; ``policy.pt``, its end, for a spec with ``keep="end"``) and the critic beside
+it are copied into the models directory under the spec's file name. Every command is written to
 ``DIR/train/commands.json`` before it starts (the record of how the shipped files were made).
 """
 
