@@ -11,7 +11,8 @@ team reward, and rows end where an escort leaves (bootstrapped) or its episode e
 Outputs in ``--out``: ``config.json`` (resolved sim + train config), TensorBoard logs,
 ``checkpoint.pt`` (for ``--resume``), ``evals.jsonl`` (held-out evaluations), ``policy.pt``
 (TorchScript export, also written at every evaluation as ``policy_latest.pt``, and as
-``policy_best.pt`` whenever the held-out success rate is the best so far).
+``policy_best.pt`` whenever the held-out success rate is the best so far; with
+``train.keep_exports`` every evaluation's export is also kept as ``exports/policy_<samples>.pt``).
 """
 
 from __future__ import annotations
@@ -288,6 +289,9 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
             run.evals.append(_record_eval(evaluate(model, sim, tc, autocast), run.global_step,
                                           time.perf_counter() - t_start, out, writer))
             _export(model, out / "policy_latest.pt", sim, tc, run.global_step, ret_norm)
+            if tc.keep_exports:
+                _export(model, out / "exports" / f"policy_{run.global_step:09d}.pt", sim, tc, run.global_step,
+                        ret_norm, {"eval_success_rate": run.evals[-1]["success_rate"]})
             if run.evals[-1]["success_rate"] >= max(e["success_rate"] for e in run.evals):
                 # chosen on the held-out eval seed: report final numbers on yet another seed
                 _export(model, out / "policy_best.pt", sim, tc, run.global_step, ret_norm,

@@ -61,6 +61,9 @@ class TrainConfig:
     eval_episodes: int = 100
     eval_seed: int = 1
     """Held-out episodes use this base seed; training episodes use ``seed`` (disjoint streams)."""
+    keep_exports: bool = False
+    """Also keep every evaluation's export as ``exports/policy_<samples>.pt`` (with its critic), so a
+    checkpoint can be chosen afterwards on more episodes (``bench/select_checkpoint.py``)."""
     threads: int = 2
     teacher: str = "interceptor"
     """Privileged controller distilled into the policy before PPO ('' = PPO from scratch)."""

@@ -65,6 +65,30 @@ def test_short_run_writes_everything_and_resumes(tmp_path):
     assert not any(torch.equal(ck["model"][k], ck2["model"][k]) for k in ck["model"] if "weight" in k)
 
 
+def test_keep_exports_keeps_every_evaluation(tmp_path):
+    """train.keep_exports: one export (and critic) per evaluation, named by its sample count, whose
+    metadata carries that evaluation's success; without it no exports/ folder is made."""
+    from escort_agent.critic import critic_path, load_critic
+
+    common = ["--escorts", "1", "--obstacles", "3", "--total-steps", "600", "--no-progress",
+              "--set", "train.num_envs=4", "--set", "train.rollout_steps=16", "--set", "train.eval_episodes=1",
+              "--set", "train.eval_every=128", "--set", "train.distill_steps=200", "--set", "train.bf16=false",
+              "--set", "train.threads=1"]
+    out = tmp_path / "keep"
+    assert train.main(common + ["--out", str(out), "--set", "train.keep_exports=true"]) == 0
+    evals = [json.loads(line) for line in (out / "evals.jsonl").read_text().splitlines()]
+    kept = sorted((out / "exports").glob("policy_*[0-9].pt"))
+    in_loop = evals[:-1]  # the last line is the end-of-run evaluation (policy.pt)
+    assert len(in_loop) >= 3 and [p.name for p in kept] == [f"policy_{e['samples']:09d}.pt" for e in in_loop]
+    cfg = SimConfig().replace(**{"escorts.count": 1, "escorts.max_count": 1, "obstacles.count": 3})
+    for path, ev in zip(kept, in_loop):
+        meta = load_policy(path, cfg).meta
+        assert meta["train_steps"] == ev["samples"] and meta["extra"]["eval_success_rate"] == ev["success_rate"]
+        assert load_critic(critic_path(path)).meta["train_steps"] == ev["samples"]
+    assert train.main(common + ["--out", str(tmp_path / "plain")]) == 0
+    assert not (tmp_path / "plain" / "exports").exists()
+
+
 def test_variable_team_spec():
     assert train.team_overrides("1-6")["escorts.count_min"] == 1
     assert train.team_overrides("3")["escorts.max_count"] == 3
