@@ -21,7 +21,6 @@ import argparse
 import copy
 import dataclasses
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -31,7 +30,9 @@ import numpy as np
 
 from escort_sim.config import ConfigError, SimConfig, from_dict, parse_set_args, to_dict, with_overrides
 
+from . import run_files
 from .train_config import PHASES, TrainConfig
+from .warm_start import check_init, warm_start
 
 __all__ = ["TrainConfig", "train_ppo", "main"]
 
@@ -129,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             sim, train = resolve(args)
             if train.init:
-                check_init(sim, train)
+                check_init(build_for(sim, train), train.init)
     except (ConfigError, ValueError, OSError, KeyError) as exc:
         print(f"escort-train: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -207,7 +208,7 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
     buf = RolloutBuffer.allocate(tc.rollout_steps, rollouts.N, model.input_shape, extra_dim,
                                  labels=bool(tc.kickstart))
     teacher = tc.teacher or None
-    writer = _tensorboard(out)
+    writer = run_files.tensorboard(out)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -231,9 +232,9 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
             # reward learning starts here: export the clone, narrow the exploration, keep a
             # frozen copy of the actor as the reference of the KL penalty
             if teacher is not None and tc.distill_end > 0:
-                _export(model, out / "policy_distilled.pt", sim, tc, step, ret_norm, {"phase": "distilled"})
-                _checkpoint(out / "checkpoint_distilled.pt", model, opt, run, gen, ret_norm, None,
-                            time.perf_counter() - t_start)
+                run_files.export(model, out / "policy_distilled.pt", sim, tc, step, ret_norm, {"phase": "distilled"})
+                run_files.save_checkpoint(out / "checkpoint_distilled.pt", model, opt, run, gen, ret_norm, None,
+                                          time.perf_counter() - t_start)
             if teacher is not None or tc.init:
                 with torch.no_grad():
                     model.log_std.fill_(tc.finetune_log_std)
@@ -277,7 +278,7 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
         sps = samples / max(1e-9, t2 - t0)
         succ = float(np.mean([r.success for r in recent])) if recent else float("nan")
         if writer is not None:
-            _log_update(writer, run.global_step, last_stats, recent, model, opt,
+            run_files.log_update(writer, run.global_step, last_stats, recent, model, opt,
                         {"sps": sps, "collect_s": t1 - t0, "update_s": t2 - t1,
                          "env_s": rollouts.timing["env_s"], "policy_s": rollouts.timing["policy_s"]})
         if bar is not None:
@@ -286,28 +287,30 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
                             ev=f"{last_stats['explained_variance']:.2f}")
         if next_eval is not None and run.global_step >= next_eval:
             next_eval += tc.eval_every
-            run.evals.append(_record_eval(evaluate(model, sim, tc, autocast), run.global_step,
+            run.evals.append(run_files.record_eval(evaluate(model, sim, tc, autocast), run.global_step,
                                           time.perf_counter() - t_start, out, writer))
-            _export(model, out / "policy_latest.pt", sim, tc, run.global_step, ret_norm)
+            run_files.export(model, out / "policy_latest.pt", sim, tc, run.global_step, ret_norm)
             if tc.keep_exports:
-                _export(model, out / "exports" / f"policy_{run.global_step:09d}.pt", sim, tc, run.global_step,
-                        ret_norm, {"eval_success_rate": run.evals[-1]["success_rate"]})
+                run_files.export(model, out / "exports" / f"policy_{run.global_step:09d}.pt", sim, tc,
+                                 run.global_step, ret_norm, {"eval_success_rate": run.evals[-1]["success_rate"]})
             if run.evals[-1]["success_rate"] >= max(e["success_rate"] for e in run.evals):
                 # chosen on the held-out eval seed: report final numbers on yet another seed
-                _export(model, out / "policy_best.pt", sim, tc, run.global_step, ret_norm,
-                        {"selected_on_eval_seed": tc.eval_seed})
-            _checkpoint(out / "checkpoint.pt", model, opt, run, gen, ret_norm, ref, time.perf_counter() - t_start)
+                run_files.export(model, out / "policy_best.pt", sim, tc, run.global_step, ret_norm,
+                                 {"selected_on_eval_seed": tc.eval_seed})
+            run_files.save_checkpoint(out / "checkpoint.pt", model, opt, run, gen, ret_norm, ref,
+                                      time.perf_counter() - t_start)
 
     # ---------------------------------------------------------------- the end
     rollouts.close()
     if bar is not None:
         bar.close()
-    final = _record_eval(evaluate(model, sim, tc, autocast), run.global_step, time.perf_counter() - t_start,
-                         out, writer)
+    wall = time.perf_counter() - t_start
+    final = run_files.record_eval(evaluate(model, sim, tc, autocast), run.global_step, wall, out, writer)
     run.evals.append(final)
-    _checkpoint(out / "checkpoint.pt", model, opt, run, gen, ret_norm, ref, time.perf_counter() - t_start)
-    _export(model, out / "policy.pt", sim, tc, run.global_step, ret_norm,
-            {"final_eval": {k: final[k] for k in ("success_rate", "success_ci95", "breach_time_mean")}})
+    run_files.save_checkpoint(out / "checkpoint.pt", model, opt, run, gen, ret_norm, ref,
+                              time.perf_counter() - t_start)
+    run_files.export(model, out / "policy.pt", sim, tc, run.global_step, ret_norm,
+                     {"final_eval": {k: final[k] for k in ("success_rate", "success_ci95", "breach_time_mean")}})
     if writer is not None:
         writer.close()
     return {"out": str(out), "samples": run.global_step, "updates": run.update,
@@ -347,71 +350,6 @@ def build_for(sim: SimConfig, tc: TrainConfig):
     return build_model(tc.arch, cfg=sim, log_std_init=tc.log_std_init,
                        critic_extra_dim=feature_dim(sim) if tc.central_critic else 0,
                        **({"separate_critic": True} if tc.separate_critic else {}))
-
-
-def check_init(sim: SimConfig, tc: TrainConfig) -> None:
-    """Fail fast (ConfigError) if ``train.init`` is missing or does not fit the network."""
-    if not Path(tc.init).is_file():
-        raise ConfigError(f"train.init={tc.init!r} is invalid: expected an existing checkpoint file")
-    try:
-        warm_start(build_for(sim, tc), tc.init)
-    except ConfigError:
-        raise
-    except Exception as exc:  # not a torch checkpoint, truncated, ...
-        raise ConfigError(f"train.init={tc.init!r} is not a readable checkpoint ({exc})") from None
-
-
-def warm_start(model, path: str) -> dict:
-    """Copy weights into ``model`` (``train.init``) from a training checkpoint (``checkpoint.pt``:
-    actor and critic) or from an exported policy (a TorchScript ``*.pt`` from ``models/``: the
-    actor only; the critic then starts fresh or as a copy of the actor's trunk -- give it a
-    ``critic_warmup_steps``). Every actor tensor must fit."""
-    from .model import load_weights_from
-
-    state, source, samples = _init_state(path)
-    report = load_weights_from(model, state)
-    missing = [k for k in report["fresh"] if k.startswith("actor_") or (k == "log_std" and source == "checkpoint")]
-    if missing:
-        raise ConfigError(f"train.init={path!r} does not fit this network: actor tensors {missing[:4]} "
-                          f"differ (expected a checkpoint or policy of the same arch and observation size)")
-    report.update(path=str(path), source=source, source_samples=samples)
-    return report
-
-
-def _init_state(path: str) -> tuple[dict, str, int]:
-    """``(state dict in the model's names, 'checkpoint' | 'policy', samples it was trained on)``."""
-    import torch
-
-    try:
-        with _quiet_jit():
-            scripted = torch.jit.load(path, map_location="cpu")
-    except Exception:
-        scripted = None
-    if scripted is not None:  # an exported policy: ExportedPolicy.actor = ActorMean(encoder, head)
-        names = {"actor.encoder.": "actor_encoder.", "actor.head.": "actor_head."}
-        state = {}
-        for k, v in scripted.state_dict().items():
-            for a, b in names.items():
-                if k.startswith(a):
-                    state[b + k[len(a):]] = v
-        meta = {}
-        try:
-            from .policy import load_policy
-
-            meta = load_policy(path).meta
-        except Exception:
-            pass
-        return state, "policy", int(meta.get("train_steps", 0) or 0)
-    state = torch.load(path, weights_only=False, map_location="cpu")
-    if not isinstance(state, dict):
-        raise ConfigError(f"train.init={path!r} is not a checkpoint (expected a dict of tensors)")
-    return (state["model"] if "model" in state else state), "checkpoint", int(state.get("global_step", 0))
-
-
-def _quiet_jit():
-    from .export import quiet_jit
-
-    return quiet_jit()
 
 
 class Reference:
@@ -497,69 +435,6 @@ def evaluate(model, sim: SimConfig, tc: TrainConfig, autocast) -> dict:
     recs = run_episodes(eval_cfg, TorchPolicyController(_Eager()), tc.eval_episodes, tc.eval_seed,
                         num_envs=min(100, tc.eval_episodes), progress=False)
     return summarize(recs)
-
-
-def _export(model, path: Path, sim: SimConfig, tc: TrainConfig, step: int, ret_norm, extra=None) -> None:
-    """The TorchScript actor at ``path`` and the critic beside it (``*.critic.pt``, for value maps)."""
-    from .critic import critic_path, save_critic
-    from .export import export_policy
-
-    export_policy(model, path, cfg=sim, arch=tc.arch, trained=True, train_steps=step, extra=extra)
-    save_critic(model, critic_path(path), ret_norm=ret_norm,
-                meta={"train_steps": step, "sim": to_dict(sim), "train": dataclasses.asdict(tc), **(extra or {})})
-
-
-def _tensorboard(out: Path):
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-
-        return SummaryWriter(str(out / "tb"))
-    except Exception as exc:  # pragma: no cover - tensorboard missing
-        print(f"escort-train: TensorBoard logging disabled ({exc})", file=sys.stderr)
-        return None
-
-
-def _log_update(writer, step: int, stats: dict, recent: list, model, opt, perf: dict) -> None:
-    for k, v in stats.items():
-        writer.add_scalar(f"loss/{k}", v, step)
-    for k, v in perf.items():
-        writer.add_scalar(f"perf/{k}", v, step)
-    writer.add_scalar("policy/log_std", float(model.clamped_log_std().detach().mean()), step)
-    writer.add_scalar("policy/lr_actor", opt.param_groups[0]["lr"], step)
-    writer.add_scalar("policy/lr_critic", opt.param_groups[1]["lr"], step)
-    if recent:
-        writer.add_scalar("train/success", float(np.mean([r.success for r in recent])), step)
-        writer.add_scalar("train/return", float(np.mean([r.return_ for r in recent])), step)
-        writer.add_scalar("train/breach_time", float(np.mean([r.breach_time for r in recent])), step)
-        writer.add_scalar("train/length", float(np.mean([r.length for r in recent])), step)
-
-
-def _record_eval(stats: dict, step: int, wall: float, out: Path, writer) -> dict:
-    row = {"samples": step, "wall_s": round(wall, 1), **{k: stats[k] for k in (
-        "success_rate", "success_ci95", "breach_time_mean", "collision_rate", "timeout_rate", "episodes",
-        "return_mean")}}
-    with open(out / "evals.jsonl", "a", encoding="utf-8") as fh:
-        fh.write(json.dumps(row) + "\n")
-    if writer is not None:
-        writer.add_scalar("eval/success", stats["success_rate"], step)
-        writer.add_scalar("eval/breach_time", stats["breach_time_mean"], step)
-        writer.add_scalar("eval/wall_s", wall, step)
-    print(f"escort-train: eval @ {step} samples, {wall:.0f} s: success {stats['success_rate']:.3f} "
-          f"breach {stats['breach_time_mean']:.1f}%", file=sys.stderr)
-    return row
-
-
-def _checkpoint(path: Path, model, opt, run: RunState, gen, ret_norm, ref: Optional[Reference],
-                wall: float) -> None:
-    import torch
-
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "global_step": run.global_step,
-                "update": run.update, "gen": gen.get_state(), "wall": wall, "evals": run.evals,
-                "init_report": run.init_report,
-                "ret_norm": None if ret_norm is None else ret_norm.state_dict(),
-                "ref": None if ref is None else ref.state_dict()}, tmp)
-    os.replace(tmp, path)
 
 
 if __name__ == "__main__":  # pragma: no cover

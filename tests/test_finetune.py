@@ -14,6 +14,7 @@ from escort_agent.model import build_model, load_weights_from
 from escort_agent.ppo import gaussian_kl, ppo_loss
 from escort_agent.rollout import Collector, RolloutBuffer, advantages
 from escort_agent.train_config import TrainConfig
+from escort_agent.warm_start import warm_start
 from escort_agent.updates import Batch, PPOCoefs, ppo_update
 from escort_sim import privileged
 from escort_sim.config import ConfigError, SimConfig
@@ -406,7 +407,7 @@ def test_warm_start_from_an_exported_policy_copies_the_actor(tmp_path):
     src = build_model("compact", cfg=SMALL)
     export_policy(src, tmp_path / "p.pt", cfg=SMALL, arch="compact", trained=True, train_steps=1234)
     dst = build_model("compact", cfg=SMALL, separate_critic=True)
-    rep = train.warm_start(dst, str(tmp_path / "p.pt"))
+    rep = warm_start(dst, str(tmp_path / "p.pt"))
     assert rep["source"] == "policy" and rep["source_samples"] == 1234
     assert any(k.startswith("critic_head.") for k in rep["fresh"])  # no critic in a policy file
     obs = np.random.default_rng(0).random((4,) + src.obs_shape, dtype=np.float32)

@@ -133,8 +133,8 @@ class Density(Experiment):
         if ib:
             sr = rate(ib)
             above = (" The paper's 24% lies above that interval: in our world two escorts that see the true "
-                     f"positions and velocities do not reach it either, so the 90-obstacle crowd here is harder for "
-                     f"two escorts than the paper's, and the row's gap is not the learned policy's alone."
+                     "positions and velocities do not reach it either, so the 90-obstacle crowd here is harder for "
+                     "two escorts than the paper's, and the row's gap is not the learned policy's alone."
                      if sr[2] < 0.24 else "")
             notes.append(f"Measured reference for the 2-escort rows: the privileged 2-escort interceptor succeeds "
                          f"{100 * sr[0]:.0f}% ({100 * sr[1]:.0f}-{100 * sr[2]:.0f}%) at 90 obstacles"

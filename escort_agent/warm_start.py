@@ -1,0 +1,73 @@
+"""Fine-tuning's starting point (``train.init``): weights from a training checkpoint or from an
+exported policy, copied into a freshly built network where they fit; a bad file is bad input."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from escort_sim.config import ConfigError
+
+__all__ = ["check_init", "warm_start"]
+
+
+def check_init(model, path: str) -> None:
+    """Fail fast (ConfigError) if ``train.init`` = ``path`` is missing or does not fit ``model``
+    (a network built as the run would build it; it is only written to)."""
+    if not Path(path).is_file():
+        raise ConfigError(f"train.init={path!r} is invalid: expected an existing checkpoint file")
+    try:
+        warm_start(model, path)
+    except ConfigError:
+        raise
+    except Exception as exc:  # not a torch checkpoint, truncated, ...
+        raise ConfigError(f"train.init={path!r} is not a readable checkpoint ({exc})") from None
+
+
+def warm_start(model, path: str) -> dict:
+    """Copy weights into ``model`` (``train.init``) from a training checkpoint (``checkpoint.pt``:
+    actor and critic) or from an exported policy (a TorchScript ``*.pt`` from ``models/``: the
+    actor only; the critic then starts fresh or as a copy of the actor's trunk -- give it a
+    ``critic_warmup_steps``). Every actor tensor must fit. Returns the load report (which
+    tensors were copied, which start fresh, the source and its samples)."""
+    from .model import load_weights_from
+
+    state, source, samples = _init_state(path)
+    report = load_weights_from(model, state)
+    missing = [k for k in report["fresh"] if k.startswith("actor_") or (k == "log_std" and source == "checkpoint")]
+    if missing:
+        raise ConfigError(f"train.init={path!r} does not fit this network: actor tensors {missing[:4]} "
+                          f"differ (expected a checkpoint or policy of the same arch and observation size)")
+    report.update(path=str(path), source=source, source_samples=samples)
+    return report
+
+
+def _init_state(path: str) -> tuple[dict, str, int]:
+    """``(state dict in the model's names, 'checkpoint' | 'policy', samples it was trained on)``."""
+    import torch
+
+    from .export import quiet_jit
+
+    try:
+        with quiet_jit():
+            scripted = torch.jit.load(path, map_location="cpu")
+    except Exception:
+        scripted = None
+    if scripted is not None:  # an exported policy: ExportedPolicy.actor = ActorMean(encoder, head)
+        names = {"actor.encoder.": "actor_encoder.", "actor.head.": "actor_head."}
+        state = {}
+        for k, v in scripted.state_dict().items():
+            for a, b in names.items():
+                if k.startswith(a):
+                    state[b + k[len(a):]] = v
+        meta = {}
+        try:
+            from .policy import load_policy
+
+            meta = load_policy(path).meta
+        except Exception:
+            pass
+        return state, "policy", int(meta.get("train_steps", 0) or 0)
+    state = torch.load(path, weights_only=False, map_location="cpu")
+    if not isinstance(state, dict):
+        raise ConfigError(f"train.init={path!r} is not a checkpoint (expected a dict of tensors)")
+    return (state["model"] if "model" in state else state), "checkpoint", int(state.get("global_step", 0))
