@@ -298,7 +298,10 @@ def test_sigstop_past_the_remove_timeout_rejoins_without_flapping(ros_subprocess
         time.sleep(0.5)
         t_cont = time.monotonic()
         a1.kill(signal.SIGCONT)
-        t_join, _ = listener.wait("escort_joined", 5, after=t_cont, escort=1)
+        try:
+            t_join, _ = listener.wait("escort_joined", 5, after=t_cont, escort=1)
+        except AssertionError as exc:  # rare (1 in ~10 full-suite runs): keep what both processes said
+            raise AssertionError(f"{exc}\n--- escort 1:\n{a1.output()}\n--- simulator:\n{sim.output()}") from None
         time.sleep(3.0)
         assert t_join - t_cont <= 1.5, f"rejoined {t_join - t_cont:.2f} s after SIGCONT"
         assert not listener.find("escort_suspended", after=t_join, escort=1), "it flapped"
