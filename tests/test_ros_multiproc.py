@@ -300,7 +300,7 @@ def test_sigstop_past_the_remove_timeout_rejoins_without_flapping(ros_subprocess
         a1.kill(signal.SIGCONT)
         try:
             t_join, _ = listener.wait("escort_joined", 5, after=t_cont, escort=1)
-        except AssertionError as exc:  # rare (1 in ~10 full-suite runs): keep what both processes said
+        except AssertionError as exc:  # seen once in a full-suite run, not alone: keep what both processes said
             raise AssertionError(f"{exc}\n--- escort 1:\n{a1.output()}\n--- simulator:\n{sim.output()}") from None
         time.sleep(3.0)
         assert t_join - t_cont <= 1.5, f"rejoined {t_join - t_cont:.2f} s after SIGCONT"
