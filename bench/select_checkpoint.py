@@ -8,7 +8,7 @@ RUN is an escort-train run directory trained with ``--set train.keep_exports=tru
 candidate is evaluated by escort-eval's own path on ``--episodes`` episodes of the selection
 seed (default 1, the in-training ``train.eval_seed``: the held-out seed 2 stays unseen), each
 result is written as an ``escort-eval --json`` file in ``--out`` (default ``RUN/select``, so
-``escort-compare`` can pair any two), and the one with the highest success rate is chosen
+``escort-compare`` can pair any two; a rerun reuses them, ``--force`` redoes them), and the one with the highest success rate is chosen
 (ties: the lower breach time). ``DIR/selection.json`` holds the table; the in-training
 evaluation (``evals.jsonl``, ``train.eval_episodes`` episodes) stands beside each row.
 
@@ -100,6 +100,18 @@ def evaluate(path: Path, episodes: int, seed: int, out: Path, sim: dict) -> dict
     return result
 
 
+def cached(json_path: Path, policy: Path) -> Optional[dict]:
+    """A previous result for this export (same file name, samples, seed and episodes, written
+    after the export), else None."""
+    if not json_path.is_file() or json_path.stat().st_mtime < policy.stat().st_mtime:
+        return None
+    try:
+        res = json.loads(json_path.read_text())
+    except ValueError:
+        return None
+    return res if res.get("controller", {}).get("path") == str(policy) else None
+
+
 def choose(rows: list[Candidate]) -> Candidate:
     """Highest selection success; ties broken by the lower breach time, then fewer samples."""
     return max(rows, key=lambda r: (r.success, -r.breach_time, -r.samples))
@@ -112,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1, help="selection seed (default 1, train.eval_seed)")
     ap.add_argument("--glob", default="exports/policy_*.pt", help="candidates under RUN (default %(default)s)")
     ap.add_argument("--out", type=Path, default=None, help="folder for the eval JSONs (default RUN/select)")
+    ap.add_argument("--force", action="store_true", help="re-evaluate candidates evaluated before")
     args = ap.parse_args(argv)
     try:
         if args.episodes < 1:
@@ -134,11 +147,13 @@ def main(argv: list[str] | None = None) -> int:
     for path in tqdm(paths, desc="candidates", unit="policy", disable=not sys.stderr.isatty()):
         samples = _samples(path)  # every candidate was loaded once by candidates(): no error here
         json_path = out / f"{path.stem}_{samples}.s{args.seed}.n{args.episodes}.json"
-        try:
-            res = evaluate(path, args.episodes, args.seed, json_path, cfg.get("sim", {}))
-        except SelectError as exc:
-            print(f"select_checkpoint: error: {exc}", file=sys.stderr)
-            return 2
+        res = cached(json_path, path) if not args.force else None
+        if res is None:
+            try:
+                res = evaluate(path, args.episodes, args.seed, json_path, cfg.get("sim", {}))
+            except SelectError as exc:
+                print(f"select_checkpoint: error: {exc}", file=sys.stderr)
+                return 2
         rows.append(Candidate(str(path), samples, in_training.get(samples), float(res["success_rate"]),
                               tuple(res["success_ci95"]), float(res["breach_time_mean"]), str(json_path)))
     best = choose(rows)

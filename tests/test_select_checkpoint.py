@@ -51,6 +51,19 @@ def test_evaluates_every_export_and_the_end_and_chooses_the_best(run, capsys):
     assert "<- chosen" in capsys.readouterr().out
 
 
+def test_a_rerun_reuses_results_and_force_redoes_them(run, tmp_path):
+    tool = _tool()
+    out = tmp_path / "sel"
+    assert tool.main([str(run), "--episodes", "2", "--out", str(out)]) == 0
+    first = {p.name: p.stat().st_mtime_ns for p in out.glob("*.s1.n2.json")}
+    assert len(first) == len(list((run / "exports").glob("policy_*[0-9].pt"))) + 1
+    assert tool.main([str(run), "--episodes", "2", "--out", str(out)]) == 0
+    assert {p.name: p.stat().st_mtime_ns for p in out.glob("*.s1.n2.json")} == first
+    assert tool.main([str(run), "--episodes", "2", "--out", str(out), "--force"]) == 0
+    again = {p.name: p.stat().st_mtime_ns for p in out.glob("*.s1.n2.json")}
+    assert again.keys() == first.keys() and all(again[k] > first[k] for k in first)
+
+
 def test_choose_breaks_ties_by_breach_then_fewer_samples():
     tool = _tool()
     rows = [tool.Candidate("a", 100, None, 0.8, (0.7, 0.9), 40.0, ""),
