@@ -89,6 +89,8 @@ def main(argv: list[str] | None = None) -> int:
         ax.axhline(100 * res["success_rate"], ls="--", lw=1, color="gray")
         ax.text(0, 100 * res["success_rate"] + 0.3, f" {name} {100 * res['success_rate']:.1f}%",
                 fontsize=8, color="gray", va="bottom")
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(lo, max([hi] + [100 * res["success_rate"] + 1.5 for _, res in refs]))
     ax.set_xlabel("samples trained (M)")
     ax.set_ylabel(f"success, % (seed {seed}, {episodes} episodes, Wilson 95%)")
     ax.set_title(args.title or f"{escorts} escorts, {obstacles} obstacles")
