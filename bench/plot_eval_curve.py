@@ -19,10 +19,6 @@ import json
 import sys
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-
 class PlotError(ValueError):
     """Bad input (exit code 2)."""
 
@@ -55,8 +51,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--title", default=None)
     ap.add_argument("--out", required=True, type=Path)
     args = ap.parse_args(argv)
-    from escort_sim.metrics import wilson_interval
-
     try:
         groups = [load_group(g) for g in args.groups]
         refs = []
@@ -81,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, pts in groups:
         xs = [s / 1e6 for s, _ in pts]
         ys = [100 * r["success_rate"] for _, r in pts]
-        ci = [wilson_interval(round(r["success_rate"] * r["episodes"]), r["episodes"]) for _, r in pts]
+        ci = [r["success_ci95"] for _, r in pts]  # escort-eval's own Wilson interval
         line, = ax.plot(xs, ys, "o-", label=name)
         ax.fill_between(xs, [100 * lo for lo, _ in ci], [100 * hi for _, hi in ci], color=line.get_color(), alpha=0.2)
     ax.set_xlim(0, max(s for _, pts in groups for s, _ in pts) / 1e6 * 1.05)

@@ -47,8 +47,9 @@ class Candidate:
     eval_json: str
 
 
-def candidates(run: Path, pattern: str) -> list[Path]:
-    """Exports matching ``pattern`` under ``run`` plus the run's end, ordered by sample count."""
+def candidates(run: Path, pattern: str) -> list[tuple[int, Path]]:
+    """``(samples, path)`` of the exports matching ``pattern`` under ``run`` plus the run's end,
+    ordered by sample count (each is loaded and checked once, here)."""
     if not run.is_dir():
         raise SelectError(f"RUN {str(run)!r} is not a directory")
     paths = sorted(p for p in run.glob(pattern) if not p.name.endswith(".critic.pt"))
@@ -58,7 +59,7 @@ def candidates(run: Path, pattern: str) -> list[Path]:
     if not paths:
         raise SelectError(f"no exported policies in {str(run)!r} (looked for {pattern!r} and policy.pt): "
                           f"train with --set train.keep_exports=true to keep one per evaluation")
-    return sorted(paths, key=lambda p: (_samples(p), p.name))
+    return sorted(((_samples(p), p) for p in paths), key=lambda sp: (sp[0], sp[1].name))
 
 
 def _samples(path: Path) -> int:
@@ -144,8 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     rows: list[Candidate] = []
     from tqdm import tqdm
 
-    for path in tqdm(paths, desc="candidates", unit="policy", disable=not sys.stderr.isatty()):
-        samples = _samples(path)  # every candidate was loaded once by candidates(): no error here
+    for samples, path in tqdm(paths, desc="candidates", unit="policy", disable=not sys.stderr.isatty()):
         json_path = out / f"{path.stem}_{samples}.s{args.seed}.n{args.episodes}.json"
         res = cached(json_path, path) if not args.force else None
         if res is None:
