@@ -19,8 +19,6 @@ exits with code 2 before anything is evaluated.
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
 import json
 import sys
 from dataclasses import asdict, dataclass
@@ -91,12 +89,10 @@ def evaluate(path: Path, episodes: int, seed: int, out: Path, sim: dict) -> dict
     argv = ["--controller", str(path), "--episodes", str(episodes), "--seed", str(seed), "--json", "--no-progress"]
     if sim:
         argv += ["--escorts", str(sim["escorts"]["count"]), "--obstacles", str(sim["obstacles"]["count"])]
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        rc = eval_cli.main(argv)
-    if rc != 0:
-        raise SelectError(f"escort-eval failed on {path} (exit {rc})")
-    result = json.loads(buf.getvalue())
+    try:
+        result = eval_cli.evaluate(argv)
+    except ValueError as exc:  # ConfigError or ControllerError: the file does not fit its task
+        raise SelectError(f"escort-eval cannot evaluate {path}: {exc}") from None
     out.write_text(json.dumps(result) + "\n")
     return result
 

@@ -30,6 +30,12 @@ def load_policy_controller(path: str, cfg: SimConfig, args: argparse.Namespace):
     return TorchPolicyController(policy, chunk_size=chunk), desc
 
 
+def evaluate(argv: list[str] | None = None) -> dict:
+    """escort-eval's result for the command line ``argv`` as a dict (what ``--json`` prints;
+    :func:`escort_sim.eval_cli.evaluate`), policy files included."""
+    return core.evaluate(argv, load_policy=load_policy_controller)
+
+
 def main(argv: list[str] | None = None) -> int:
     return core.main(argv, load_policy=load_policy_controller)
 

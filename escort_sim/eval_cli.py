@@ -36,7 +36,7 @@ PAYLOAD_PREFIX = "payload:"
 (``payload.control = "policy"``, no escorts; docs/model.md)."""
 
 
-class ControllerError(Exception):
+class ControllerError(ValueError):
     """A ``--controller`` value cannot be used (exit code 2; the message says why)."""
 
 
@@ -114,38 +114,62 @@ def make_controller(name: str, cfg: SimConfig, args: argparse.Namespace,
     return load_policy(name, cfg, args)
 
 
-def main(argv: list[str] | None = None, *, load_policy: PolicyLoader | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        if args.episodes < 1:
-            raise ConfigError(f"--episodes={args.episodes} is invalid: expected an integer >= 1")
-        if args.num_envs < 1:
-            raise ConfigError(f"--num-envs={args.num_envs} is invalid: expected an integer >= 1")
-        if not 0 <= args.seed < 2**63:
-            raise ConfigError(f"--seed={args.seed} is invalid: expected an integer in [0, 2**63)")
-        cfg = resolve_config(args)
-        if args.controller not in BASELINES and not args.controller.startswith(PAYLOAD_PREFIX) \
-                and cfg.escorts.count == 0:
-            raise ConfigError("a policy needs at least one escort: --escorts must be >= 1")
-        controller, desc = make_controller(args.controller, cfg, args, load_policy)
-    except (ConfigError, ControllerError, ValueError) as exc:
-        print(f"escort-eval: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+def evaluate(argv: list[str] | None = None, *, load_policy: PolicyLoader | None = None) -> dict:
+    """Run escort-eval with the command line ``argv`` and return what ``--json`` prints (with or
+    without ``--json``): :func:`escort_sim.metrics.summarize`'s statistics plus ``controller``,
+    ``seed``, ``escorts``, ``obstacles``, ``wall_time_s``, ``config`` and ``per_episode`` (what
+    escort-compare pairs). Bad input raises :class:`ConfigError`, :class:`ControllerError` or
+    ``ValueError`` before any episode runs (the command's exit code 2); argparse errors raise
+    ``SystemExit`` as the command does."""
+    args = build_parser().parse_args(argv)
+    cfg, controller, desc = _prepare(args, load_policy)
+    result, _ = _run(args, cfg, controller, desc)
+    return result
+
+
+def _prepare(args: argparse.Namespace, load_policy: PolicyLoader | None):
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes={args.episodes} is invalid: expected an integer >= 1")
+    if args.num_envs < 1:
+        raise ConfigError(f"--num-envs={args.num_envs} is invalid: expected an integer >= 1")
+    if not 0 <= args.seed < 2**63:
+        raise ConfigError(f"--seed={args.seed} is invalid: expected an integer in [0, 2**63)")
+    cfg = resolve_config(args)
+    if args.controller not in BASELINES and not args.controller.startswith(PAYLOAD_PREFIX) \
+            and cfg.escorts.count == 0:
+        raise ConfigError("a policy needs at least one escort: --escorts must be >= 1")
+    controller, desc = make_controller(args.controller, cfg, args, load_policy)
+    return cfg, controller, desc
+
+
+def _run(args: argparse.Namespace, cfg: SimConfig, controller: Controller, desc: dict):
+    """``(result, stats)``: the episodes of ``args`` run with ``controller``; ``result`` is
+    :func:`evaluate`'s dict."""
     t0 = time.perf_counter()
     records = run_episodes(cfg, controller, args.episodes, args.seed, num_envs=args.num_envs,
                            progress=False if args.no_progress else None, desc=f"escort-eval {args.controller}")
     wall = time.perf_counter() - t0
     stats = summarize(records)
+    result = dict(stats)
+    result.update({"controller": desc, "seed": args.seed, "escorts": cfg.escorts.count,
+                   "obstacles": cfg.obstacles.count, "wall_time_s": round(wall, 3), "config": to_dict(cfg),
+                   "per_episode": per_episode(records)})
+    return result, stats
+
+
+def main(argv: list[str] | None = None, *, load_policy: PolicyLoader | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        cfg, controller, desc = _prepare(args, load_policy)
+    except (ConfigError, ControllerError, ValueError) as exc:
+        print(f"escort-eval: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    result, stats = _run(args, cfg, controller, desc)
     if args.json:
-        out = dict(stats)
-        out.update({"controller": desc, "seed": args.seed, "escorts": cfg.escorts.count,
-                    "obstacles": cfg.obstacles.count, "wall_time_s": round(wall, 3), "config": to_dict(cfg),
-                    "per_episode": per_episode(records)})
-        print(json.dumps(out, indent=None))
+        print(json.dumps(result, indent=None))
     else:
         print(f"controller {args.controller}: {cfg.escorts.count} escorts, {cfg.obstacles.count} obstacles, "
-              f"seed {args.seed}, {wall:.1f} s")
+              f"seed {args.seed}, {result['wall_time_s']:.1f} s")
         print(summary_table(stats))
     return 0
 

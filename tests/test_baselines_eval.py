@@ -115,3 +115,23 @@ def test_eval_cli_argparse_errors_exit_2():
     with pytest.raises(SystemExit) as exc:
         eval_cli.main(["--controller", "static", "--episodes", "many"])
     assert exc.value.code == 2
+
+
+def test_evaluate_returns_what_json_prints(capsys):
+    """``evaluate`` is the command without its printing: the same result dict as ``--json``."""
+    argv = ["--controller", "static", "--escorts", "2", "--obstacles", "10", "--episodes", "3", "--seed", "5",
+            "--no-progress"]
+    result = eval_cli.evaluate(argv)
+    assert capsys.readouterr().out == ""
+    assert eval_cli.main(argv + ["--json"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    result.pop("wall_time_s"), printed.pop("wall_time_s")
+    assert result == json.loads(json.dumps(result)) == printed
+    assert result["per_episode"]["episode_id"] == [0, 1, 2]
+
+
+def test_evaluate_raises_on_bad_input_before_running():
+    with pytest.raises(eval_cli.ConfigError, match="--episodes=0"):
+        eval_cli.evaluate(["--controller", "static", "--episodes", "0"])
+    with pytest.raises(eval_cli.ControllerError, match="not a baseline"):
+        eval_cli.evaluate(["--controller", "models/escorts3_obs50.pt", "--episodes", "1"])
