@@ -2,10 +2,10 @@
 """ROS 2 runtime benchmark: lockstep steps/s with 1, 3, 6 escort processes, and the
 scan -> command latency (p50/p99) in real-time mode.
 
-    .venv/bin/python bench/ros_lockstep.py                 # writes docs/performance.md
-    .venv/bin/python bench/ros_lockstep.py --no-write --escorts 3 --steps 500
-    .venv/bin/python bench/ros_lockstep.py --no-write --record-pairs 3 --no-realtime   # recording cost
-    .venv/bin/python bench/ros_lockstep.py --no-write --escorts 3 --with-load         # headroom
+    .venv/bin/python bench/ros_lockstep.py --json runs/lockstep.json --md runs/lockstep.md
+    .venv/bin/python bench/ros_lockstep.py --escorts 3 --steps 500
+    .venv/bin/python bench/ros_lockstep.py --record-pairs 3 --no-realtime   # recording cost
+    .venv/bin/python bench/ros_lockstep.py --escorts 3 --with-load         # headroom
 
 Every run goes through ``escort-launch`` (separate OS processes, untrained compact policy, so
 the policy inference is included), on its own ROS domain with LOCALHOST discovery. The
@@ -13,8 +13,9 @@ simulator measures: steps/s from the first step to the last (start-up excluded),
 answered scan triple the wall time from publishing the step to receiving the escort's
 TwistStamped for that stamp (same clock, the simulator's). ``--record-pairs N``: N interleaved
 pairs of 3-escort runs without and with ``record:=PATH``; ``--with-load``: everything beside a
-2-thread torch job. Results go into the "ROS 2 runtime" section of docs/performance.md (the rest
-of the file is kept) unless ``--no-write``.
+2-thread torch job. The report (a markdown table and the verdicts against issue 13's targets) is
+printed, and written to ``--md FILE`` if given; docs/performance.md is curated by hand from
+these reports and their ``--json`` files (it is never overwritten).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import platform
 import subprocess
 import sys
 import tempfile
+from pathlib import Path
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -132,22 +134,6 @@ def machine() -> str:
     return f"{os.cpu_count()} CPU cores ({cpu}), load average {load:.1f} at start, Python {platform.python_version()}"
 
 
-def write_section(path: str, text: str) -> None:
-    old = ""
-    if os.path.exists(path):
-        with open(path, encoding="utf-8") as fh:
-            old = fh.read()
-    if SECTION in old:
-        head, rest = old.split(SECTION, 1)
-        nxt = rest.find("\n## ")
-        tail = rest[nxt + 1:] if nxt >= 0 else ""
-        new = head + text.rstrip("\n") + "\n" + ("\n" + tail if tail else "")
-    else:
-        new = (old.rstrip("\n") + "\n\n" if old.strip() else "# Performance\n\n") + text
-    with open(path, "w", encoding="utf-8") as fh:
-        fh.write(new if new.endswith("\n") else new + "\n")
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--escorts", type=int, nargs="+", default=[1, 3, 6])
@@ -156,8 +142,9 @@ def main(argv=None) -> int:
     ap.add_argument("--realtime-escorts", type=int, default=3)
     ap.add_argument("--realtime-rate", type=float, default=4.0, help="real-time factor (4 = 20 Hz)")
     ap.add_argument("--realtime-steps", type=int, default=400)
-    ap.add_argument("--out", default=os.path.join(ROOT, "docs", "performance.md"))
-    ap.add_argument("--no-write", action="store_true")
+    ap.add_argument("--md", default=None, metavar="FILE", help="also write the markdown report here")
+    ap.add_argument("--no-write", action="store_true",
+                    help="accepted for older commands: nothing is written unless --md or --json is given")
     ap.add_argument("--json", default=None, help="also write the raw results here")
     ap.add_argument("--record-pairs", type=int, default=0, metavar="N",
                     help="also N interleaved pairs of 3-escort lockstep runs without / with record:=PATH")
@@ -169,6 +156,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.steps < 1 or args.record_pairs < 0 or any(k < 1 for k in args.escorts):
         ap.error("--steps and --escorts must be >= 1, --record-pairs >= 0")
+    for flag, path in (("--md", args.md), ("--json", args.json)):
+        if path and not Path(path).resolve().parent.is_dir():
+            ap.error(f"{flag}={path!r}: its directory does not exist")
 
     sys.path.insert(0, ROOT)
     info = machine()
@@ -291,9 +281,9 @@ load (compare runs made together).
 Command: `.venv/bin/python bench/ros_lockstep.py {' '.join(sys.argv[1:])}`.
 """
     print("\n" + text)
-    if not args.no_write:
-        write_section(args.out, text)
-        print(f"wrote the '{SECTION[3:]}' section of {args.out}")
+    if args.md:
+        Path(args.md).write_text(text, encoding="utf-8")
+        print(f"wrote {args.md}")
     return 0
 
 
