@@ -21,7 +21,7 @@ import argparse
 import json
 import sys
 import time
-from typing import Callable
+from typing import Callable, NamedTuple
 
 from .baselines import Interceptor, NoEscorts, StaticFormation, StaticFormationConfig
 from .config import ConfigError, SimConfig, check_task, load_yaml, parse_set_args, to_dict, with_overrides
@@ -122,12 +122,18 @@ def evaluate(argv: list[str] | None = None, *, load_policy: PolicyLoader | None 
     ``ValueError`` before any episode runs (the command's exit code 2); argparse errors raise
     ``SystemExit`` as the command does."""
     args = build_parser().parse_args(argv)
-    cfg, controller, desc = _prepare(args, load_policy)
-    result, _ = _run(args, cfg, controller, desc)
-    return result
+    return _run(args, _prepare(args, load_policy))
 
 
-def _prepare(args: argparse.Namespace, load_policy: PolicyLoader | None):
+class _Prepared(NamedTuple):
+    cfg: SimConfig
+    controller: Controller
+    desc: dict
+    """The controller's description (``controller`` in the result)."""
+
+
+def _prepare(args: argparse.Namespace, load_policy: PolicyLoader | None) -> _Prepared:
+    """Every check of the command line, and the controller; raises on bad input."""
     if args.episodes < 1:
         raise ConfigError(f"--episodes={args.episodes} is invalid: expected an integer >= 1")
     if args.num_envs < 1:
@@ -139,38 +145,37 @@ def _prepare(args: argparse.Namespace, load_policy: PolicyLoader | None):
             and cfg.escorts.count == 0:
         raise ConfigError("a policy needs at least one escort: --escorts must be >= 1")
     controller, desc = make_controller(args.controller, cfg, args, load_policy)
-    return cfg, controller, desc
+    return _Prepared(cfg, controller, desc)
 
 
-def _run(args: argparse.Namespace, cfg: SimConfig, controller: Controller, desc: dict):
-    """``(result, stats)``: the episodes of ``args`` run with ``controller``; ``result`` is
-    :func:`evaluate`'s dict."""
+def _run(args: argparse.Namespace, prep: _Prepared) -> dict:
+    """The episodes of ``args`` run with the prepared controller: :func:`evaluate`'s dict."""
+    cfg, controller, desc = prep
     t0 = time.perf_counter()
     records = run_episodes(cfg, controller, args.episodes, args.seed, num_envs=args.num_envs,
                            progress=False if args.no_progress else None, desc=f"escort-eval {args.controller}")
     wall = time.perf_counter() - t0
-    stats = summarize(records)
-    result = dict(stats)
+    result = summarize(records)
     result.update({"controller": desc, "seed": args.seed, "escorts": cfg.escorts.count,
                    "obstacles": cfg.obstacles.count, "wall_time_s": round(wall, 3), "config": to_dict(cfg),
                    "per_episode": per_episode(records)})
-    return result, stats
+    return result
 
 
 def main(argv: list[str] | None = None, *, load_policy: PolicyLoader | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        cfg, controller, desc = _prepare(args, load_policy)
-    except (ConfigError, ControllerError, ValueError) as exc:
+        prep = _prepare(args, load_policy)
+    except ValueError as exc:  # ConfigError and ControllerError included
         print(f"escort-eval: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    result, stats = _run(args, cfg, controller, desc)
+    result = _run(args, prep)
     if args.json:
         print(json.dumps(result, indent=None))
     else:
-        print(f"controller {args.controller}: {cfg.escorts.count} escorts, {cfg.obstacles.count} obstacles, "
+        print(f"controller {args.controller}: {result['escorts']} escorts, {result['obstacles']} obstacles, "
               f"seed {args.seed}, {result['wall_time_s']:.1f} s")
-        print(summary_table(stats))
+        print(summary_table(result))
     return 0
 
 
