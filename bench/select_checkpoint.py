@@ -83,10 +83,10 @@ def train_evals(run: Path) -> dict[int, float]:
 
 
 def evaluate(path: Path, episodes: int, seed: int, out: Path, sim: dict) -> dict:
-    """escort-eval --json on the policy's own task; the JSON is also written to ``out``."""
+    """escort-eval's result (its --json document) on the policy's own task, also written to ``out``."""
     from escort_agent import eval_cli
 
-    argv = ["--controller", str(path), "--episodes", str(episodes), "--seed", str(seed), "--json", "--no-progress"]
+    argv = ["--controller", str(path), "--episodes", str(episodes), "--seed", str(seed), "--no-progress"]
     if sim:
         argv += ["--escorts", str(sim["escorts"]["count"]), "--obstacles", str(sim["obstacles"]["count"])]
     try:
