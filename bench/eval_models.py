@@ -34,6 +34,11 @@ ROWS = [
     ("escorts3_obs50_scratch", "models/escorts3_obs50_scratch.pt", 3, 50, []),
     ("escorts3_obs50_nocordon", "models/escorts3_obs50_nocordon.pt", 3, 50, []),
     ("escorts3_obs50_twin", "models/escorts3_obs50_twin.pt", 3, 50, []),
+    ("escorts3_obs50_robust", "models/escorts3_obs50_robust.pt", 3, 50, []),
+    # social-force fluctuation at the paper's std 2.0 (our unit: 2 sqrt(0.2 s), docs/model.md)
+    ("escorts3_obs50_robust_fluct2", "models/escorts3_obs50_robust.pt", 3, 50, ["obstacles.fluctuation_std=0.894427"]),
+    ("escorts3_obs50_fluct2", "models/escorts3_obs50.pt", 3, 50, ["obstacles.fluctuation_std=0.894427"]),
+    ("interceptor3_obs50_fluct2", "interceptor", 3, 50, ["obstacles.fluctuation_std=0.894427"]),
     ("static3_obs50", "static", 3, 50, []),
     ("static5_obs50", "static", 5, 50, []),
     ("interceptor3_obs50", "interceptor", 3, 50, []),

@@ -15,10 +15,12 @@ from pathlib import Path
 from escort_sim.config import SimConfig
 
 from .experiment import Context, Experiment, Settings
+from .models import ROBUST
 from .exp_density import missing_note, point
 from .rows import rate, rate_ratio, row
 
 FLUCT_KEY = "obstacles.fluctuation_std"
+ROBUST_LABEL = "3 DRL escorts trained under std 2.0 (`robust`)"
 
 
 def paper_to_ours(std_paper: float, dt: float = SimConfig().world.dt) -> float:
@@ -37,7 +39,8 @@ class Fluctuation(Experiment):
               "unit, `obstacles.fluctuation_std = std * sqrt(0.2 s)` (docs/model.md). Diagnostics at the "
               "paper's 2.0: the same ratio for 5 static escorts and for the privileged interceptor (it sees "
               "the true obstacle velocities every step, so its loss is the physics', not a learned policy's), "
-              "and the policy with 2.0 read literally in our unit.")
+              "the policy with 2.0 read literally in our unit, and the policy trained under std 2.0 (`robust`: "
+              "the standard policy after a DAgger of the interceptor under fluctuation).")
 
     def levels(self, s: Settings) -> tuple[float, ...]:
         return (0.0, 2.0) if s.quick else (0.0, 0.5, 1.0, 1.5, 2.0)
@@ -50,6 +53,8 @@ class Fluctuation(Experiment):
             "3-escort interceptor (privileged)": (point("interceptor", 3, 50, s, **{FLUCT_KEY: 0.0}),
                                                   point("interceptor", 3, 50, s, **{FLUCT_KEY: paper_to_ours(2.0)})),
             "3 DRL escorts, std 2.0 in our unit": (main[0.0], point("drl3", 3, 50, s, **{FLUCT_KEY: 2.0})),
+            ROBUST_LABEL: (point(ROBUST, 3, 50, s, **{FLUCT_KEY: 0.0}),
+                           point(ROBUST, 3, 50, s, **{FLUCT_KEY: paper_to_ours(2.0)})),
         }
         return main, diag
 
@@ -88,7 +93,14 @@ class Fluctuation(Experiment):
                          + (" -- less than the paper's 0.93 for its learned escorts, so the loss comes with our "
                             "perturbed crowd itself (faster, less predictable obstacles) rather than from the "
                             "learned policy alone." if ri < 0.93 else "."))
+        rob = ctx.result(diag[ROBUST_LABEL][1])
         top_res = ctx.result(main[top])
+        if rob and top_res and base:
+            sr, sb, st = rate(rob), rate(base), rate(top_res)
+            notes.append(f"Measured (trained without fluctuation as the reason): the standard policy after a DAgger of "
+                         f"the interceptor under std 2.0 (`robust`, models/README.md) succeeds {100 * sr[0]:.0f}% at std 2.0, "
+                         f"against {100 * st[0]:.0f}% for the standard policy there and {100 * sb[0]:.0f}% for the "
+                         f"standard policy without fluctuation.")
         if top_res and base:
             o0, o1 = base["summary"]["outcomes"], top_res["summary"]["outcomes"]
             n0, n1 = base["summary"]["episodes"], top_res["summary"]["episodes"]

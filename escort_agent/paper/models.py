@@ -88,6 +88,8 @@ standard reward and for ``reward.cordon_coef=0`` alike (3.0-3.07 M, then resumed
 _DISTILL_3 = ("--escorts", "3", "--obstacles", "50", "--total-steps", "3000000") + _DISTILL
 
 TWIN, NO_CORDON = "twin", "nocordon"
+ROBUST = "robust"
+"""The policy trained under fluctuation (the fluctuation experiment's diagnostic; models/README.md)."""
 """The no-cordon experiment's pair (and the value maps'): the standard-reward twin and the policy trained
 without the cordon term."""
 
@@ -113,6 +115,10 @@ MODELS: dict[str, ModelSpec] = {m.name: m for m in (
               "standard PPO fine-tune with reward.cordon_coef=0 (no cordon term); seed, recipe, samples and start "
               "as twin", (3,), start=_DISTILLED_START, keep="end",
               train_stages=(_DISTILL_3, _FT_3_TWIN + _FINETUNE + ("--seed", "1000", "--set", "reward.cordon_coef=0"))),
+    ModelSpec(ROBUST, "escorts3_obs50_robust.pt",
+              "3 escorts at 50 obstacles trained under the paper's std-2.0 social-force fluctuation: the standard "
+              "policy, then a DAgger of the interceptor with obstacles.fluctuation_std=0.894427 (a diagnostic of "
+              "the fluctuation experiment; the paper's policy, drl3, was trained without)", (3,)),
     ModelSpec("payload", "payload_drl.pt",
               "the payload alone, driving itself from its own LiDAR (payload.control=policy)", (0,),
               agent="payload",
