@@ -3,21 +3,17 @@ into docs/ unless asked to."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import pytest
+
+from bench_scripts import load_bench
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("ros_lockstep", REPO / "bench" / "ros_lockstep.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_bench("ros_lockstep")
 
 
 @pytest.mark.parametrize("flag", ["--md", "--json"])

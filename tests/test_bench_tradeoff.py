@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -12,15 +10,12 @@ import pytest
 
 from escort_sim.metrics import wilson_interval
 
-REPO = Path(__file__).resolve().parents[1]
+from bench_scripts import load_bench
+
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("plot_tradeoff", REPO / "bench" / "plot_tradeoff.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_bench("plot_tradeoff")
 
 
 def _eval(outcomes, breach, returns, seed=2, config=None):

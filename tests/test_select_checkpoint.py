@@ -3,24 +3,19 @@ path, the best is chosen, and bad input exits 2 before any evaluation."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import pytest
 
 from escort_agent import train
 
-REPO = Path(__file__).resolve().parents[1]
+from bench_scripts import load_bench
+
 
 
 def _tool():
-    spec = importlib.util.spec_from_file_location("select_checkpoint", REPO / "bench" / "select_checkpoint.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses look their module up while the class is built
-    spec.loader.exec_module(mod)
-    return mod
+    return load_bench("select_checkpoint")
 
 
 @pytest.fixture(scope="module")
