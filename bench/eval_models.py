@@ -50,6 +50,10 @@ ROWS = [
     ("static2_obs50", "static", 2, 50, []),
     ("variable_3of6_obs50", "models/escorts1-6_obs50.pt", 3, 50, []),
     ("variable_6_obs50", "models/escorts1-6_obs50.pt", 6, 50, []),
+    ("escorts2_obs50_robust", "models/escorts2_obs50_robust.pt", 2, 50, []),
+    ("escorts2_obs90_robust", "models/escorts2_obs50_robust.pt", 2, 90, []),
+    ("variable_robust_3of6_obs50", "models/escorts1-6_obs50_robust.pt", 3, 50, []),
+    ("variable_robust_6_obs50", "models/escorts1-6_obs50_robust.pt", 6, 50, []),
 ]
 
 
