@@ -27,6 +27,12 @@ ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "models"
 EVAL = [sys.executable, "-m", "escort_agent.eval_cli"]
 
+sys.path.insert(0, str(ROOT))
+from escort_agent.paper.exp_robustness import FLUCT_KEY, paper_to_ours  # noqa: E402
+
+FLUCT_2 = f"{FLUCT_KEY}={paper_to_ours(2.0)}"
+"""Social-force fluctuation at the paper's std 2.0, in our unit (docs/model.md): ``=0.894427``."""
+
 # name, controller, escorts, obstacles, extra --set
 ROWS = [
     ("escorts3_obs50", "models/escorts3_obs50.pt", 3, 50, []),
@@ -35,10 +41,9 @@ ROWS = [
     ("escorts3_obs50_nocordon", "models/escorts3_obs50_nocordon.pt", 3, 50, []),
     ("escorts3_obs50_twin", "models/escorts3_obs50_twin.pt", 3, 50, []),
     ("escorts3_obs50_robust", "models/escorts3_obs50_robust.pt", 3, 50, []),
-    # social-force fluctuation at the paper's std 2.0 (our unit: 2 sqrt(0.2 s), docs/model.md)
-    ("escorts3_obs50_robust_fluct2", "models/escorts3_obs50_robust.pt", 3, 50, ["obstacles.fluctuation_std=0.894427"]),
-    ("escorts3_obs50_fluct2", "models/escorts3_obs50.pt", 3, 50, ["obstacles.fluctuation_std=0.894427"]),
-    ("interceptor3_obs50_fluct2", "interceptor", 3, 50, ["obstacles.fluctuation_std=0.894427"]),
+    ("escorts3_obs50_robust_fluct2", "models/escorts3_obs50_robust.pt", 3, 50, [FLUCT_2]),
+    ("escorts3_obs50_fluct2", "models/escorts3_obs50.pt", 3, 50, [FLUCT_2]),
+    ("interceptor3_obs50_fluct2", "interceptor", 3, 50, [FLUCT_2]),
     ("static3_obs50", "static", 3, 50, []),
     ("static5_obs50", "static", 5, 50, []),
     ("interceptor3_obs50", "interceptor", 3, 50, []),

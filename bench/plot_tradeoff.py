@@ -52,17 +52,15 @@ def parse_items(items: list[str]) -> list[tuple[str, str]]:
 
 
 def point(label: str, path: str, data: dict) -> Point:
-    from escort_sim.metrics import wilson_interval
+    from escort_sim.metrics import mean_ci, wilson_interval
 
     per = data["per_episode"]
     ok = np.array([o == "goal" for o in per["outcome"]], bool)
-    breach = np.asarray(per["breach_time"], np.float64)
     ret = np.asarray(per.get("return", [np.nan]), np.float64)  # files older than the return column: nan
     n = int(ok.size)
-    half = 1.96 * breach.std(ddof=1) / np.sqrt(n) if n > 1 else 0.0
+    breach, b_lo, b_hi = mean_ci(per["breach_time"])
     lo, hi = wilson_interval(int(ok.sum()), n)
-    return Point(label, path, float(ok.mean()), (float(lo), float(hi)), float(breach.mean()),
-                 (float(breach.mean() - half), float(breach.mean() + half)), float(ret.mean()), n)
+    return Point(label, path, float(ok.mean()), (float(lo), float(hi)), breach, (b_lo, b_hi), float(ret.mean()), n)
 
 
 def main(argv: list[str] | None = None) -> int:

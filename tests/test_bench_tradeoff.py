@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from escort_sim.metrics import wilson_interval
+from escort_sim.metrics import Z95, wilson_interval
 
 from bench_scripts import load_bench
 
@@ -37,7 +37,7 @@ def test_a_point_is_the_success_rate_breach_mean_and_return_with_their_intervals
     p = bench.point("a", "a.json", data)
     assert p.success == 0.75 and p.n == 4
     assert p.success_ci == pytest.approx(wilson_interval(3, 4))
-    half = 1.96 * np.std([10, 20, 30, 40], ddof=1) / 2.0  # = 12.652
+    half = Z95 * np.std([10, 20, 30, 40], ddof=1) / 2.0  # = 12.652
     assert p.breach == 25.0
     assert p.breach_ci == pytest.approx((25.0 - half, 25.0 + half))
     assert half == pytest.approx(12.652, abs=1e-3)

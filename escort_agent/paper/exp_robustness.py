@@ -14,9 +14,9 @@ from pathlib import Path
 
 from escort_sim.config import SimConfig
 
+from .exp_density import missing_note, point
 from .experiment import Context, Experiment, Settings
 from .models import ROBUST
-from .exp_density import missing_note, point
 from .rows import rate, rate_ratio, row
 
 FLUCT_KEY = "obstacles.fluctuation_std"

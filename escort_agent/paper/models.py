@@ -88,10 +88,10 @@ standard reward and for ``reward.cordon_coef=0`` alike (3.0-3.07 M, then resumed
 _DISTILL_3 = ("--escorts", "3", "--obstacles", "50", "--total-steps", "3000000") + _DISTILL
 
 TWIN, NO_CORDON = "twin", "nocordon"
-ROBUST = "robust"
-"""The policy trained under fluctuation (the fluctuation experiment's diagnostic; models/README.md)."""
 """The no-cordon experiment's pair (and the value maps'): the standard-reward twin and the policy trained
 without the cordon term."""
+ROBUST = "robust"
+"""The policy trained under fluctuation (the fluctuation experiment's diagnostic; models/README.md)."""
 
 MODELS: dict[str, ModelSpec] = {m.name: m for m in (
     ModelSpec("drl1", "escorts1_obs30.pt", "1 escort, trained at 30 obstacles", (1,)),
