@@ -28,10 +28,12 @@ MODELS = ROOT / "models"
 EVAL = [sys.executable, "-m", "escort_agent.eval_cli"]
 
 sys.path.insert(0, str(ROOT))
-from escort_agent.paper.exp_robustness import FLUCT_KEY, paper_to_ours  # noqa: E402
+from escort_agent.paper.exp_robustness import FLUCT_KEY, TF_KEYS, paper_to_ours  # noqa: E402
 
 FLUCT_2 = f"{FLUCT_KEY}={paper_to_ours(2.0)}"
 """Social-force fluctuation at the paper's std 2.0, in our unit (docs/model.md): ``=0.894427``."""
+TF_1HZ = [f"{k}={str(v).lower()}" for k, v in TF_KEYS.items()]
+"""The payload transform at 1 Hz, the transform experiment's claim point."""
 
 # name, controller, escorts, obstacles, extra --set
 ROWS = [
@@ -59,6 +61,10 @@ ROWS = [
     ("escorts2_obs90_robust", "models/escorts2_obs50_robust.pt", 2, 90, []),
     ("variable_robust_3of6_obs50", "models/escorts1-6_obs50_robust.pt", 3, 50, []),
     ("variable_robust_6_obs50", "models/escorts1-6_obs50_robust.pt", 6, 50, []),
+    ("escorts3_obs50_transformed", "models/escorts3_obs50_transformed.pt", 3, 50, []),
+    ("escorts3_obs50_transformed_tf1", "models/escorts3_obs50_transformed.pt", 3, 50, TF_1HZ),
+    ("escorts3_obs50_tf1", "models/escorts3_obs50.pt", 3, 50, TF_1HZ),
+    ("interceptor3_obs50_tf1", "interceptor", 3, 50, TF_1HZ),
 ]
 
 

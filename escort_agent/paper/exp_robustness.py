@@ -16,11 +16,14 @@ from escort_sim.config import SimConfig
 
 from .exp_density import missing_note, point
 from .experiment import Context, Experiment, Settings
-from .models import ROBUST
+from .models import ROBUST, TRANSFORMED
 from .rows import rate, rate_ratio, row
 
 FLUCT_KEY = "obstacles.fluctuation_std"
 ROBUST_LABEL = "3 DRL escorts trained under std 2.0 (`robust`)"
+TF_KEYS = {"payload.transform": True, "payload.transform_freq": 1.0}
+"""The transform experiment's claim point (1 Hz), where its diagnostics run."""
+TRANSFORMED_LABEL = "3 DRL escorts trained under the 1 Hz transform (`transformed`)"
 
 
 def paper_to_ours(std_paper: float, dt: float = SimConfig().world.dt) -> float:
@@ -122,7 +125,9 @@ class Transform(Experiment):
     title = "Payload transformation, no retraining (Fig. 4b)"
     paper = ("Payload radius 1.5 <-> 2.5 m (0.5 Hz: 1.5 -> 2.5 m in 2 s), 3 DRL escorts, 50 obstacles: a linear "
              "loss in success; at 1 Hz still more than 50% as successful as with a constant payload.")
-    method = "`payload.transform=true`, `payload.transform_freq=f`; success as a ratio to no transform (Katz)."
+    method = ("`payload.transform=true`, `payload.transform_freq=f`; success as a ratio to no transform (Katz). "
+              "Diagnostics at 1 Hz: the same ratio for the privileged interceptor, and for the policy trained under "
+              "the 1 Hz transform (`transformed`: the standard policy after a DAgger of the interceptor under it).")
 
     def freqs(self, s: Settings) -> tuple[float, ...]:
         return (1.0,) if s.quick else (0.25, 0.5, 0.75, 1.0)
@@ -132,14 +137,16 @@ class Transform(Experiment):
         return base, {f: point("drl3", 3, 50, s, **{"payload.transform": True, "payload.transform_freq": f})
                       for f in self.freqs(s)}
 
-    def _diag(self, s: Settings):
-        """The privileged interceptor (never trained on anything) without and with the 1 Hz transform."""
-        return (point("interceptor", 3, 50, s),
-                point("interceptor", 3, 50, s, **{"payload.transform": True, "payload.transform_freq": 1.0}))
+    def _diag(self, s: Settings) -> dict:
+        """Without and with the 1 Hz transform: the privileged interceptor (never trained on anything) and
+        the standard policy after a DAgger under the 1 Hz transform (`transformed`)."""
+        return {"3-escort interceptor (privileged)": (point("interceptor", 3, 50, s),
+                                                      point("interceptor", 3, 50, s, **TF_KEYS)),
+                TRANSFORMED_LABEL: (point(TRANSFORMED, 3, 50, s), point(TRANSFORMED, 3, 50, s, **TF_KEYS))}
 
     def tasks(self, s: Settings) -> list:
         base, pts = self._pts(s)
-        return [base] + list(pts.values()) + list(self._diag(s))
+        return [base] + list(pts.values()) + [p for pair in self._diag(s).values() for p in pair]
 
     def analyse(self, s: Settings, ctx: Context) -> dict:
         base_p, pts = self._pts(s)
@@ -154,10 +161,12 @@ class Transform(Experiment):
         claim = "3 DRL escorts, 1 Hz: success ratio to no transform"
         rows = [row(claim, "> 0.5", 0.5, "x", *rate_ratio(res, base), kind="above") if res and base
                 else row(claim, "> 0.5", 0.5, "x", None, None, None, note=missing_note(ctx, pts[1.0]))]
-        i0, i1 = (ctx.result(p) for p in self._diag(s))
-        rows.append(row("diagnostic: 3-escort interceptor (privileged), 1 Hz: success ratio", "–", None, "x",
-                        *rate_ratio(i1, i0)) if i0 and i1 else
-                    row("diagnostic: interceptor", "–", None, "x", None, None, None, note=missing_note(ctx, *self._diag(s))))
+        diag = self._diag(s)
+        for label, (p0, p1) in diag.items():
+            a, b = ctx.result(p1), ctx.result(p0)
+            rows.append(row(f"diagnostic: {label}, 1 Hz: success ratio", "–", None, "x", *rate_ratio(a, b))
+                        if a and b else row(f"diagnostic: {label}", "–", None, "x", None, None, None,
+                                            note=missing_note(ctx, p0, p1)))
         notes = []
         if res and base:
             o0, o1 = base["summary"]["outcomes"], res["summary"]["outcomes"]
@@ -166,12 +175,26 @@ class Transform(Experiment):
             notes.append("Outcomes without / with the 1 Hz transform: "
                          + ", ".join(f"{k.replace('_', '-')} {pc(o0, n0, k)} / {pc(o1, n1, k)}"
                                      for k in ("escort_obstacle", "payload_obstacle", "payload_escort")) + ".")
+        i0, i1 = (ctx.result(p) for p in diag["3-escort interceptor (privileged)"])
         if i0 and i1 and res and base:
             ri, rp = rate_ratio(i1, i0)[0], rate_ratio(res, base)[0]
             notes.append(f"Measured: the privileged interceptor, whose keep-out distances assume a 1.5 m payload and "
                          f"which was never trained, keeps {ri:.2f} of its success at 1 Hz against the policy's {rp:.2f}"
                          + (": the growing payload costs less with ground truth than through the learned LiDAR "
-                            "policy, which saw only a 1.5 m payload in training." if ri > rp else "."))
+                            "policy." if ri > rp else "."))
+        t1 = ctx.result(diag[TRANSFORMED_LABEL][1])
+        if t1 and res and base:
+            st, sr, sb = rate(t1), rate(res), rate(base)
+            text = (f"Measured (trained with a constant payload as the reason): the standard policy after a DAgger "
+                    f"of the interceptor under the 1 Hz transform (`transformed`, models/README.md) succeeds "
+                    f"{100 * st[0]:.0f}% at 1 Hz, against {100 * sr[0]:.0f}% for the standard policy there and "
+                    f"{100 * sb[0]:.0f}% for the standard policy without the transform")
+            if i1 and rate(i1)[1] > st[2]:
+                text += (f"; its teacher scores {100 * rate(i1)[0]:.0f}% there, so training with a constant payload "
+                         f"explains only a small part of the gap: trained under the transform, the LiDAR student "
+                         f"still fails where its privileged teacher does not (docs/training.md, \"Imitation under "
+                         f"the payload transform\")")
+            notes.append(text + ".")
         return {"rows": rows, "series": series, "notes": notes}
 
     def plot(self, entry: dict, out_dir: Path) -> list[Path]:

@@ -92,6 +92,8 @@ TWIN, NO_CORDON = "twin", "nocordon"
 without the cordon term."""
 ROBUST = "robust"
 """The policy trained under fluctuation (the fluctuation experiment's diagnostic; models/README.md)."""
+TRANSFORMED = "transformed"
+"""The policy trained under the 1 Hz payload transform (the transform experiment's diagnostic; models/README.md)."""
 
 MODELS: dict[str, ModelSpec] = {m.name: m for m in (
     ModelSpec("drl1", "escorts1_obs30.pt", "1 escort, trained at 30 obstacles", (1,)),
@@ -119,6 +121,10 @@ MODELS: dict[str, ModelSpec] = {m.name: m for m in (
               "3 escorts at 50 obstacles trained under the paper's std-2.0 social-force fluctuation: the standard "
               "policy, then a DAgger of the interceptor with obstacles.fluctuation_std=0.894427 (a diagnostic of "
               "the fluctuation experiment; the paper's policy, drl3, was trained without)", (3,)),
+    ModelSpec(TRANSFORMED, "escorts3_obs50_transformed.pt",
+              "3 escorts at 50 obstacles trained under the 1 Hz payload transform: the standard policy, then a "
+              "DAgger of the interceptor with payload.transform=true, payload.transform_freq=1.0 (a diagnostic of "
+              "the transform experiment; the paper's policy, drl3, was trained with a constant payload)", (3,)),
     ModelSpec("payload", "payload_drl.pt",
               "the payload alone, driving itself from its own LiDAR (payload.control=policy)", (0,),
               agent="payload",
