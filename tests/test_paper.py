@@ -94,52 +94,35 @@ def test_missing_policies_are_reported_not_fatal(tmp_path, capsys):
     assert list((tmp_path / "o" / "points").glob("interceptor3_obs50_transform_tf1.0-*.json"))
 
 
-def test_the_transform_experiment_runs_the_policy_trained_under_the_transform_as_a_diagnostic(tmp_path, capsys):
-    # without the transformed file: its row reads "not run", the paper's row and the interceptor's still run
+@pytest.mark.parametrize("experiment, policy, episodes, note, point_glob", [
+    ("fluctuation", "robust", 10, "Measured (trained without fluctuation as the reason)",
+     "robust_obs50_fluct0.894427-*.json"),
+    ("transform", "transformed", 6, "Measured (trained with a constant payload as the reason)",
+     "transformed_obs50_transform_tf1.0-*.json"),
+])
+def test_an_experiment_runs_the_policy_trained_under_its_perturbation_as_a_diagnostic(
+        tmp_path, capsys, experiment, policy, episodes, note, point_glob):
+    # without that policy's file: its row reads "not run" and the paper's row still runs
     only_std = tmp_path / "models"
     only_std.mkdir()
     (only_std / "escorts3_obs50.pt").symlink_to(MODELS / "escorts3_obs50.pt")
-    rc, err = _run(["--out", str(tmp_path / "a"), "--quick", "--episodes", "2", "--only", "transform",
+    rc, err = _run(["--out", str(tmp_path / "a"), "--quick", "--episodes", "2", "--only", experiment,
                     "--models", str(only_std), "--no-progress"], capsys)
     assert rc == 0, err
-    assert "skipped: policy 'transformed'" in err
-    rows = json.loads((tmp_path / "a" / "results.json").read_text())["transform"]["rows"]
-    tf = [r for r in rows if "`transformed`" in r["claim"]]
-    assert len(tf) == 1 and tf[0]["verdict"] == "not run" and "missing" in tf[0]["note"]
-    assert rows[0]["verdict"] != "not run" and any("interceptor" in r["claim"] and r["ours"] is not None for r in rows)
-    # with the shipped file: its ratio at 1 Hz and the note that compares it with the standard policy there
-    rc, err = _run(["--out", str(tmp_path / "b"), "--quick", "--episodes", "6", "--only", "transform",
-                    "--no-progress"], capsys)
-    assert rc == 0, err
-    res = json.loads((tmp_path / "b" / "results.json").read_text())["transform"]
-    tf = [r for r in res["rows"] if "`transformed`" in r["claim"]]
-    assert tf[0]["verdict"] == "no number" and tf[0]["ours"] is not None
-    assert any(n.startswith("Measured (trained with a constant payload as the reason)") for n in res["notes"])
-    assert list((tmp_path / "b" / "points").glob("transformed_obs50_transform_tf1.0-*.json"))
-
-
-def test_the_fluctuation_experiment_runs_the_policy_trained_under_fluctuation_as_a_diagnostic(tmp_path, capsys):
-    # without the robust file: its row reads "not run" and the paper's row still runs
-    only_std = tmp_path / "models"
-    only_std.mkdir()
-    (only_std / "escorts3_obs50.pt").symlink_to(MODELS / "escorts3_obs50.pt")
-    rc, err = _run(["--out", str(tmp_path / "a"), "--quick", "--episodes", "2", "--only", "fluctuation",
-                    "--models", str(only_std), "--no-progress"], capsys)
-    assert rc == 0, err
-    assert "skipped: policy 'robust'" in err
-    rows = json.loads((tmp_path / "a" / "results.json").read_text())["fluctuation"]["rows"]
-    robust = [r for r in rows if "`robust`" in r["claim"]]
-    assert len(robust) == 1 and robust[0]["verdict"] == "not run" and "missing" in robust[0]["note"]
+    assert f"skipped: policy '{policy}'" in err
+    rows = json.loads((tmp_path / "a" / "results.json").read_text())[experiment]["rows"]
+    diag = [r for r in rows if f"`{policy}`" in r["claim"]]
+    assert len(diag) == 1 and diag[0]["verdict"] == "not run" and "missing" in diag[0]["note"]
     assert rows[0]["verdict"] != "not run"
     # with the shipped file: a ratio and the note that compares it with the standard policy
-    rc, err = _run(["--out", str(tmp_path / "b"), "--quick", "--episodes", "10", "--only", "fluctuation",
+    rc, err = _run(["--out", str(tmp_path / "b"), "--quick", "--episodes", str(episodes), "--only", experiment,
                     "--no-progress"], capsys)
     assert rc == 0, err
-    res = json.loads((tmp_path / "b" / "results.json").read_text())["fluctuation"]
-    robust = [r for r in res["rows"] if "`robust`" in r["claim"]]
-    assert robust[0]["verdict"] == "no number" and robust[0]["ours"] is not None
-    assert any(n.startswith("Measured (trained without fluctuation as the reason)") for n in res["notes"])
-    assert list((tmp_path / "b" / "points").glob("robust_obs50_fluct0.894427-*.json"))
+    res = json.loads((tmp_path / "b" / "results.json").read_text())[experiment]
+    diag = [r for r in res["rows"] if f"`{policy}`" in r["claim"]]
+    assert diag[0]["verdict"] == "no number" and diag[0]["ours"] is not None
+    assert any(n.startswith(note) for n in res["notes"])
+    assert list((tmp_path / "b" / "points").glob(point_glob))
 
 
 def test_train_dry_run_prints_the_commands(tmp_path, capsys):
