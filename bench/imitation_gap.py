@@ -32,7 +32,8 @@ from escort_sim.evaluation import run_episodes  # noqa: E402
 class GapRecorder:
     """A controller that runs ``student`` and records its distance to ``teacher`` per escort-step.
 
-    ``radius`` and ``gap`` and ``teacher_speed`` are flat lists over active escort-steps."""
+    ``radius``, ``gap`` and ``teacher_speed`` hold one (K,) array per call, K = the call's active
+    escorts (idle envs excluded): the payload's radius (m), |a_student - a_teacher| and |a_teacher| (m/s)."""
 
     def __init__(self, student, teacher) -> None:
         self.student, self.teacher = student, teacher
