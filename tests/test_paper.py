@@ -153,6 +153,28 @@ def test_a_present_start_checkpoint_stands_for_stage_0(tmp_path, monkeypatch):
     assert f"skipped when {start} exists" in models.MODELS["nocordon"].train_text()
 
 
+def test_the_perturbation_diagnostics_train_from_the_standard_policy_or_its_whole_chain(tmp_path, monkeypatch):
+    """robust and transformed are drl3's two stages plus a DAgger under their perturbation: with the
+    standard policy's file present only the DAgger runs, from it; without it, the whole chain."""
+    from dataclasses import replace
+
+    from escort_agent.paper import models, training
+
+    for name, key in (("robust", "obstacles.fluctuation_std=0.894427"), ("transformed", "payload.transform=true")):
+        spec = models.MODELS[name]
+        assert spec.train_stages[:2] == models.MODELS["drl3"].train_stages and spec.start_stage == 1
+        start = tmp_path / f"{name}_std.pt"
+        monkeypatch.setitem(models.MODELS, name, replace(spec, start=str(start)))
+        cmds = training.commands(name, tmp_path / "o")
+        assert len(cmds) == 3 and "--init" not in cmds[0] and key in cmds[2] and key not in cmds[1]
+        start.write_bytes(b"x")
+        (cmd,) = training.commands(name, tmp_path / "o")
+        assert cmd[cmd.index("--init") + 1] == str(start) and key in cmd and "train.distill_steps=0" not in cmd
+        assert cmd[cmd.index("--out") + 1].endswith("s2")
+        assert f"stages 0-1 are skipped when {start} exists: stage 2 then starts from it" in \
+            models.MODELS[name].train_text()
+
+
 def test_the_no_cordon_policy_is_its_twins_fine_tune_with_only_the_reward_changed():
     """The no-cordon experiment compares two policies: their recipes differ in the cordon term alone,
     and both start where the standard policy starts."""

@@ -43,8 +43,11 @@ class ModelSpec:
     """Which export of the last stage ``escort-paper --train`` ships: ``"best"`` (``policy_best.pt``,
     the seed-1 rule) or ``"end"`` (``policy.pt``: the no-cordon pair is compared at equal samples)."""
     start: str = ""
-    """A checkpoint (path relative to the repository) that stands for stage 0's output: when the
-    file exists, stage 0 is not run and stage 1 starts from it (``--init``)."""
+    """A checkpoint (path relative to the repository) that stands for the output of stages
+    0 .. :attr:`start_stage`: when the file exists, those stages are not run and the next one
+    starts from it (``--init``)."""
+    start_stage: int = 0
+    """The last stage that :attr:`start` stands for (0: the distilled start; 1: drl3's two stages)."""
 
     def start_path(self) -> Path | None:
         """:attr:`start` when it names an existing file, else None (stage 0 runs)."""
@@ -58,7 +61,8 @@ class ModelSpec:
             "escort-train " + " ".join(args) + (f" --init {runs[i - 1]}/checkpoint.pt" if i else "") + f" --out {runs[i]}"
             for i, args in enumerate(self.train_stages))
         if self.start:
-            text += f" (stage 0 is skipped when {self.start} exists: stage 1 then starts from it)"
+            skipped = "stage 0 is" if self.start_stage == 0 else f"stages 0-{self.start_stage} are"
+            text += f" ({skipped} skipped when {self.start} exists: stage {self.start_stage + 1} then starts from it)"
         return text
 
 
@@ -87,6 +91,14 @@ _FT_3_TWIN = ("--escorts", "3", "--obstacles", "50", "--total-steps", "5000000")
 standard reward and for ``reward.cordon_coef=0`` alike (3.0-3.07 M, then resumed to 5 M)."""
 _DISTILL_3 = ("--escorts", "3", "--obstacles", "50", "--total-steps", "3000000") + _DISTILL
 
+_DRL3_STAGES = (_DISTILL_3, _FT_3 + _FINETUNE + ("--seed", "1001"))
+"""drl3's two stages (the distilled start, then the standard fine-tune)."""
+_DAGGER_UNDER = ("--escorts", "3", "--obstacles", "50", "--set", "train.distill_beta_frac=0.8",
+                 "--set", "train.eval_every=400000", "--set", "train.threads=1", "--set", "train.keep_exports=true",
+                 "--set", "train.bf16=false")
+"""A DAgger of the interceptor from drl3 under a perturbation (the robust and transformed files;
+models/README.md): the perturbation, samples and seed are added per spec."""
+
 TWIN, NO_CORDON = "twin", "nocordon"
 """The no-cordon experiment's pair (and the value maps'): the standard-reward twin and the policy trained
 without the cordon term."""
@@ -96,12 +108,18 @@ TRANSFORMED = "transformed"
 """The policy trained under the 1 Hz payload transform (the transform experiment's diagnostic; models/README.md)."""
 
 MODELS: dict[str, ModelSpec] = {m.name: m for m in (
-    ModelSpec("drl1", "escorts1_obs30.pt", "1 escort, trained at 30 obstacles", (1,)),
-    ModelSpec("drl2", "escorts2_obs50.pt", "2 escorts, trained at 50 obstacles", (2,)),
+    ModelSpec("drl1", "escorts1_obs30.pt", "1 escort, trained at 30 obstacles", (1,),
+              train_stages=(("--escorts", "1", "--obstacles", "30", "--total-steps", "3000000",
+                             "--set", "train.eval_every=500000", "--set", "train.distill_steps=2000000",
+                             "--set", "train.distill_beta_frac=0.8", "--set", "train.threads=1"),)),
+    ModelSpec("drl2", "escorts2_obs50.pt", "2 escorts, trained at 50 obstacles", (2,),
+              train_stages=(("--escorts", "2", "--obstacles", "50", "--total-steps", "2000000",
+                             "--set", "train.eval_every=500000", "--set", "train.distill_steps=1500000",
+                             "--set", "train.distill_beta_frac=0.8", "--set", "train.threads=1"),)),
     ModelSpec("drl3", "escorts3_obs50.pt",
               "3 escorts at 50 obstacles (the standard policy): the distilled start (DAgger of the interceptor), "
               "then the standard PPO fine-tune to 6 M samples", (3,), start=_DISTILLED_START,
-              train_stages=(_DISTILL_3, _FT_3 + _FINETUNE + ("--seed", "1001"))),
+              train_stages=_DRL3_STAGES),
     ModelSpec(TWIN, "escorts3_obs50_twin.pt",
               "3 escorts at 50 obstacles, the standard reward's twin of nocordon: the same distilled start, "
               "training seed 1000, recipe and samples (5 M), only the reward differs; the no-cordon and "
@@ -120,11 +138,17 @@ MODELS: dict[str, ModelSpec] = {m.name: m for m in (
     ModelSpec(ROBUST, "escorts3_obs50_robust.pt",
               "3 escorts at 50 obstacles trained under the paper's std-2.0 social-force fluctuation: the standard "
               "policy, then a DAgger of the interceptor with obstacles.fluctuation_std=0.894427 (a diagnostic of "
-              "the fluctuation experiment; the paper's policy, drl3, was trained without)", (3,)),
+              "the fluctuation experiment; the paper's policy, drl3, was trained without)", (3,),
+              start="models/escorts3_obs50.pt", start_stage=1, train_stages=_DRL3_STAGES + (
+                  ("--total-steps", "1200000", "--seed", "1009", "--set", "train.distill_steps=1200000",
+                   "--set", "obstacles.fluctuation_std=0.894427") + _DAGGER_UNDER,)),
     ModelSpec(TRANSFORMED, "escorts3_obs50_transformed.pt",
               "3 escorts at 50 obstacles trained under the 1 Hz payload transform: the standard policy, then a "
               "DAgger of the interceptor with payload.transform=true, payload.transform_freq=1.0 (a diagnostic of "
-              "the transform experiment; the paper's policy, drl3, was trained with a constant payload)", (3,)),
+              "the transform experiment; the paper's policy, drl3, was trained with a constant payload)", (3,),
+              start="models/escorts3_obs50.pt", start_stage=1, keep="end", train_stages=_DRL3_STAGES + (
+                  ("--total-steps", "800000", "--seed", "1014", "--set", "train.distill_steps=800000",
+                   "--set", "payload.transform=true", "--set", "payload.transform_freq=1.0") + _DAGGER_UNDER,)),
     ModelSpec("payload", "payload_drl.pt",
               "the payload alone, driving itself from its own LiDAR (payload.control=policy)", (0,),
               agent="payload",

@@ -2,7 +2,8 @@
 
 Each trainable :class:`~escort_agent.paper.models.ModelSpec` has its escort-train stages; stage
 ``i`` runs in ``DIR/train/<name>/s<i>`` and starts from stage ``i-1``'s checkpoint (``--init``);
-a spec's ``start`` checkpoint, when present, stands for stage 0 (the no-cordon policy fine-tunes
+a spec's ``start`` checkpoint, when present, stands for stages 0 .. ``start_stage`` (the
+robust and transformed files start from models/escorts3_obs50.pt; the no-cordon policy fine-tunes
 the shipped distilled start models/escorts3_obs50_distilled.pt).
 The last stage's ``policy_best.pt`` (chosen on the in-training evaluation seed, never on the
 published seed 2; ``policy.pt``, its end, for a spec with ``keep="end"``) and the critic beside
@@ -29,14 +30,16 @@ def trainable(names: list[str] | None = None) -> list[str]:
 
 def commands(name: str, out_dir: Path, extra: list[str] | None = None) -> list[list[str]]:
     """One escort-train argv per stage to run; stage i > 0 starts from stage i-1's checkpoint.
-    When the spec's ``start`` checkpoint exists, stage 0 is not run and stage 1 starts from it."""
+    When the spec's ``start`` checkpoint exists, stages 0 .. ``start_stage`` are not run and the
+    next one starts from it."""
     spec = MODELS[name]
     exe = Path(sys.executable).with_name("escort-train")
     runs = [out_dir / "train" / name / f"s{i}" for i in range(len(spec.train_stages))]
     inits = [None, *(run / "checkpoint.pt" for run in runs[:-1])]
     first = 0
-    if spec.start_path() is not None and len(runs) > 1:
-        first, inits[1] = 1, spec.start_path()
+    if spec.start_path() is not None and len(runs) > spec.start_stage + 1:
+        first = spec.start_stage + 1
+        inits[first] = spec.start_path()
     return [[str(exe) if exe.exists() else "escort-train", *spec.train_stages[i], *(extra or []),
              *(["--init", str(inits[i])] if inits[i] is not None else []), "--out", str(runs[i]), "--no-progress"]
             for i in range(first, len(runs))]
