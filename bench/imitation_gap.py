@@ -23,10 +23,12 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
 
 from escort_sim.baselines import Interceptor  # noqa: E402
-from escort_sim.config import SimConfig, parse_set_args, with_overrides  # noqa: E402
 from escort_sim.evaluation import run_episodes  # noqa: E402
+
+from _policy_args import config_and_policy  # noqa: E402
 
 
 class GapRecorder:
@@ -84,20 +86,14 @@ def main(argv: list[str] | None = None) -> int:
     if len(a.bins) < 2 or any(x >= y for x, y in zip(a.bins, a.bins[1:])):
         print(f"imitation_gap: --bins must be at least two increasing radii, got {a.bins}", file=sys.stderr)
         return 2
-    try:
-        cfg = with_overrides(SimConfig(), {"escorts.count": a.escorts, "obstacles.count": a.obstacles,
-                                           **parse_set_args(a.set)})
-    except (ValueError, KeyError) as exc:
-        print(f"imitation_gap: {exc}", file=sys.stderr)
+    if a.episodes < 1:
+        print(f"imitation_gap: --episodes must be >= 1, got {a.episodes}", file=sys.stderr)
         return 2
-    from escort_agent.policy import PolicyError, TorchPolicyController, load_policy
-
-    try:
-        policy = load_policy(a.policy, cfg)
-    except PolicyError as exc:
-        print(f"imitation_gap: {exc}", file=sys.stderr)
+    loaded = config_and_policy("imitation_gap", a.policy, a.escorts, a.obstacles, a.set)
+    if loaded is None:
         return 2
-    rec = GapRecorder(TorchPolicyController(policy), Interceptor())
+    cfg, policy = loaded
+    rec = GapRecorder(policy, Interceptor())
     records = run_episodes(cfg, rec, a.episodes, a.seed)
     radius, gap, speed = (np.concatenate(x) for x in (rec.radius, rec.gap, rec.teacher_speed))
     rows = summarise(radius, gap, speed, a.bins)

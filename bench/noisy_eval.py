@@ -25,10 +25,13 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
 
-from escort_sim.config import SimConfig, parse_set_args, to_dict, with_overrides  # noqa: E402
+from escort_sim.config import to_dict  # noqa: E402
 from escort_sim.evaluation import run_episodes  # noqa: E402
 from escort_sim.metrics import per_episode, summarize  # noqa: E402
+
+from _policy_args import config_and_policy  # noqa: E402
 
 
 class NoisyController:
@@ -63,21 +66,12 @@ def main(argv: list[str] | None = None) -> int:
     if a.episodes < 1:
         print(f"noisy_eval: --episodes must be >= 1, got {a.episodes}", file=sys.stderr)
         return 2
-    try:
-        cfg = with_overrides(SimConfig(), {"escorts.count": a.escorts, "obstacles.count": a.obstacles,
-                                           **parse_set_args(a.set)})
-    except (ValueError, KeyError) as exc:
-        print(f"noisy_eval: {exc}", file=sys.stderr)
+    loaded = config_and_policy("noisy_eval", a.policy, a.escorts, a.obstacles, a.set)
+    if loaded is None:
         return 2
-    from escort_agent.policy import PolicyError, TorchPolicyController, load_policy
-
-    try:
-        policy = load_policy(a.policy, cfg)
-    except PolicyError as exc:
-        print(f"noisy_eval: {exc}", file=sys.stderr)
-        return 2
+    cfg, policy = loaded
     std = math.exp(a.log_std)
-    ctrl = NoisyController(TorchPolicyController(policy), std, np.random.default_rng(a.noise_seed))
+    ctrl = NoisyController(policy, std, np.random.default_rng(a.noise_seed))
     records = run_episodes(cfg, ctrl, a.episodes, a.seed)
     res = summarize(records)
     res.update({"seed": a.seed, "escorts": a.escorts, "obstacles": a.obstacles, "policy": a.policy,

@@ -64,9 +64,10 @@ def test_a_short_run_writes_its_bins(tmp_path, capsys):
 @pytest.mark.parametrize("args, needle", [
     (["--bins", "2.0", "1.5"], "--bins must be at least two increasing radii"),
     (["--set", "payload.nope=1"], "unknown config key"),
+    (["--episodes", "0"], "--episodes must be >= 1"),
 ])
 def test_bad_input_exits_2(args, needle, capsys):
-    rc = _bench().main([str(MODELS / "escorts3_obs50.pt"), "--episodes", "1"] + args)
+    rc = _bench().main([str(MODELS / "escorts3_obs50.pt")] + args)
     assert rc == 2 and needle in capsys.readouterr().err
 
 
