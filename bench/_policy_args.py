@@ -9,9 +9,9 @@ from escort_sim.config import SimConfig, parse_set_args, with_overrides
 
 
 def config_and_policy(prog: str, path: str, escorts: int, obstacles: int, sets: list[str]):
-    """``(SimConfig, TorchPolicyController)`` (the policy batched, as escort-eval runs it) for ``--escorts``, ``--obstacles`` and ``--set KEY=VALUE``, or None
-    after printing ``prog: <why>`` (an unknown key, a bad value, a missing or mismatched policy):
-    the caller exits with code 2."""
+    """``(SimConfig, TorchPolicyController)`` (the policy batched, as escort-eval runs it) for
+    ``--escorts``, ``--obstacles`` and ``--set KEY=VALUE``, or None after printing ``prog: <why>``
+    (an unknown key, a bad value, a missing or mismatched policy): the caller exits with code 2."""
     try:
         cfg = with_overrides(SimConfig(), {"escorts.count": escorts, "obstacles.count": obstacles,
                                            **parse_set_args(sets)})

@@ -28,11 +28,12 @@ MODELS = ROOT / "models"
 EVAL = [sys.executable, "-m", "escort_agent.eval_cli"]
 
 sys.path.insert(0, str(ROOT))
-from escort_agent.paper.exp_robustness import FLUCT_KEY, TF_KEYS, paper_to_ours  # noqa: E402
+from escort_agent.paper.exp_robustness import FLUCT_KEY, paper_to_ours  # noqa: E402
+from escort_agent.paper.models import TRANSFORM_1HZ, set_args  # noqa: E402
 
 FLUCT_2 = f"{FLUCT_KEY}={paper_to_ours(2.0)}"
 """Social-force fluctuation at the paper's std 2.0, in our unit (docs/model.md): ``=0.894427``."""
-TF_1HZ = [f"{k}={str(v).lower()}" for k, v in TF_KEYS.items()]
+TF_1HZ = list(set_args(TRANSFORM_1HZ)[1::2])
 """The payload transform at 1 Hz, the transform experiment's claim point."""
 
 # name, controller, escorts, obstacles, extra --set

@@ -25,6 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
+from escort_agent.policy import acting_slots  # noqa: E402
 from escort_sim.baselines import Interceptor  # noqa: E402
 from escort_sim.evaluation import run_episodes  # noqa: E402
 
@@ -46,11 +47,7 @@ class GapRecorder:
     def __call__(self, obs: np.ndarray, env) -> np.ndarray:
         a = self.student(obs, env)                      # (B, E, 2)
         t = self.teacher(obs, env)                      # (B, E, 2)
-        active = np.asarray(env.active, bool)           # (B, E)
-        idle = getattr(env, "idle", None)
-        if idle is not None:
-            active = active & ~np.asarray(idle, bool)[:, None]
-        bi, ei = np.nonzero(active)
+        bi, ei = np.nonzero(acting_slots(env, *a.shape[:2]))
         r = np.asarray(env.state.payload_radius, np.float32)[bi]
         self.radius.append(r)
         self.gap.append(np.linalg.norm(a[bi, ei] - t[bi, ei], axis=-1))

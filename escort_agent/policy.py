@@ -199,6 +199,16 @@ def load_policy(path: Union[str, os.PathLike[str]], cfg: Union[SimConfig, LidarC
     return LoadedPolicy(path=path, meta=meta, module=module, warnings=warns)
 
 
+def acting_slots(env: Any, b: int, e: int) -> np.ndarray:
+    """(B, E) bool: the escort slots a controller acts for -- ``env.active`` minus the envs in
+    ``env.idle`` (when the env has it); every slot when ``env`` is None."""
+    active = np.ones((b, e), bool) if env is None else np.asarray(env.active, bool)
+    idle = getattr(env, "idle", None)
+    if idle is not None:
+        active = active & ~np.asarray(idle, bool)[:, None]
+    return active
+
+
 class TorchPolicyController:
     """The Controller protocol for a trained policy: ``(obs (B,E,H,C), env) -> (B,E,2)``.
 
@@ -222,10 +232,7 @@ class TorchPolicyController:
             raise ValueError(f"obs must have shape (B, E, {h}, {c}), got {obs.shape}")
         b, e = obs.shape[:2]
         actions = np.zeros((b, e, 2), np.float32)
-        active = np.ones((b, e), bool) if env is None else np.asarray(env.active, bool)
-        idle = getattr(env, "idle", None)
-        if idle is not None:
-            active = active & ~np.asarray(idle, bool)[:, None]
+        active = acting_slots(env, b, e)
         bi, ei = np.nonzero(active)
         if bi.size == 0:
             return actions

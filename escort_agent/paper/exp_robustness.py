@@ -16,13 +16,11 @@ from escort_sim.config import SimConfig
 
 from .exp_density import missing_note, point
 from .experiment import Context, Experiment, Settings
-from .models import ROBUST, TRANSFORMED
+from .models import ROBUST, TRANSFORM_1HZ, TRANSFORMED
 from .rows import rate, rate_ratio, row
 
 FLUCT_KEY = "obstacles.fluctuation_std"
 ROBUST_LABEL = "3 DRL escorts trained under std 2.0 (`robust`)"
-TF_KEYS = {"payload.transform": True, "payload.transform_freq": 1.0}
-"""The transform experiment's claim point (1 Hz), where its diagnostics run."""
 TRANSFORMED_LABEL = "3 DRL escorts trained under the 1 Hz transform (`transformed`)"
 
 
@@ -134,15 +132,15 @@ class Transform(Experiment):
 
     def _pts(self, s: Settings):
         base = point("drl3", 3, 50, s)
-        return base, {f: point("drl3", 3, 50, s, **{"payload.transform": True, "payload.transform_freq": f})
+        return base, {f: point("drl3", 3, 50, s, **{**TRANSFORM_1HZ, "payload.transform_freq": f})
                       for f in self.freqs(s)}
 
     def _diag(self, s: Settings) -> dict:
         """Without and with the 1 Hz transform: the privileged interceptor (never trained on anything) and
         the standard policy after a DAgger under the 1 Hz transform (`transformed`)."""
         return {"3-escort interceptor (privileged)": (point("interceptor", 3, 50, s),
-                                                      point("interceptor", 3, 50, s, **TF_KEYS)),
-                TRANSFORMED_LABEL: (point(TRANSFORMED, 3, 50, s), point(TRANSFORMED, 3, 50, s, **TF_KEYS))}
+                                                      point("interceptor", 3, 50, s, **TRANSFORM_1HZ)),
+                TRANSFORMED_LABEL: (point(TRANSFORMED, 3, 50, s), point(TRANSFORMED, 3, 50, s, **TRANSFORM_1HZ))}
 
     def tasks(self, s: Settings) -> list:
         base, pts = self._pts(s)

@@ -106,6 +106,16 @@ ROBUST = "robust"
 """The policy trained under fluctuation (the fluctuation experiment's diagnostic; models/README.md)."""
 TRANSFORMED = "transformed"
 """The policy trained under the 1 Hz payload transform (the transform experiment's diagnostic; models/README.md)."""
+TRANSFORM_1HZ = {"payload.transform": True, "payload.transform_freq": 1.0}
+"""The payload transform at 1 Hz: the transform experiment's claim point, where its diagnostics run and
+the transformed policy was trained."""
+
+
+def set_args(overrides: dict) -> tuple[str, ...]:
+    """``{"a.b": True, "c.d": 1.0}`` -> ``("--set", "a.b=true", "--set", "c.d=1.0")`` (escort-train / escort-eval)."""
+    return tuple(x for k, v in overrides.items()
+                 for x in ("--set", f"{k}={str(v).lower() if isinstance(v, bool) else v}"))
+
 
 MODELS: dict[str, ModelSpec] = {m.name: m for m in (
     ModelSpec("drl1", "escorts1_obs30.pt", "1 escort, trained at 30 obstacles", (1,),
@@ -148,7 +158,7 @@ MODELS: dict[str, ModelSpec] = {m.name: m for m in (
               "the transform experiment; the paper's policy, drl3, was trained with a constant payload)", (3,),
               start="models/escorts3_obs50.pt", start_stage=1, keep="end", train_stages=_DRL3_STAGES + (
                   ("--total-steps", "800000", "--seed", "1014", "--set", "train.distill_steps=800000",
-                   "--set", "payload.transform=true", "--set", "payload.transform_freq=1.0") + _DAGGER_UNDER,)),
+) + set_args(TRANSFORM_1HZ) + _DAGGER_UNDER,)),
     ModelSpec("payload", "payload_drl.pt",
               "the payload alone, driving itself from its own LiDAR (payload.control=policy)", (0,),
               agent="payload",
