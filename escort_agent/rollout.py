@@ -256,8 +256,17 @@ class LocalRollouts:
         self.model, self.gen, self.bf16, self.ret_norm = model, gen, bf16, ret_norm
         self.teacher = make_teacher(teacher)
         self.kickstart = make_teacher(kickstart)
-        self.collector = Collector(env, model.prepare, features=global_state if central_critic else None)
+        self._features = global_state if central_critic else None
+        self.collector = Collector(env, model.prepare, features=self._features)
         self.N = self.collector.N
+
+    def set_env(self, env) -> None:
+        """Roll out in ``env`` from the next collect on (a curriculum stage): episodes running in
+        the previous env are dropped unfinished; the slot count must stay the same."""
+        collector = Collector(env, self.model.prepare, features=self._features)
+        if collector.N != self.N:
+            raise ValueError(f"set_env: the new env has {collector.N} agent slots, the rollouts {self.N}")
+        self.collector = collector
 
     @property
     def timing(self) -> dict:

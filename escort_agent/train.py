@@ -100,6 +100,9 @@ def resolve(args: argparse.Namespace) -> tuple[SimConfig, TrainConfig]:
         raise ConfigError(f"payload.control=policy trains the payload: set train.teacher= (from scratch) or "
                           f"train.teacher=goal (DAgger of driving straight at the goal), not {train.teacher!r}, "
                           f"and leave train.central_critic false")
+    if train.obstacle_curriculum and args.ray is not None:
+        raise ConfigError(f"train.obstacle_curriculum={train.obstacle_curriculum!r} needs local rollouts: "
+                          f"not with --ray")
     if train.kickstart and (sim.payload.control == "policy" or args.ray is not None):
         raise ConfigError(f"train.kickstart={train.kickstart!r} kickstarts escorts in local rollouts: not with "
                           f"payload.control=policy or --ray")
@@ -162,6 +165,9 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
     # ---------------------------------------------------------------- setup
     if tc.kickstart and ray_address is not None:  # before anything is written or built
         raise ConfigError(f"train.kickstart={tc.kickstart!r} needs local rollouts (the Ray actors do not label states)")
+    if tc.obstacle_curriculum and ray_address is not None:
+        raise ConfigError(f"train.obstacle_curriculum={tc.obstacle_curriculum!r} needs local rollouts "
+                          f"(the Ray actors own their envs)")
     if tc.bf16 and not native_bf16():
         print("escort-train: warning: train.bf16=true on a CPU without native bf16 (AMX or AVX512-BF16): "
               "torch's fallback runs ~10x fewer samples/s than fp32 (train.bf16=false)", file=sys.stderr)
@@ -197,8 +203,16 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
 
     # a resumed run continues the episode stream where it stopped (seed offset by the update)
     env_seed = tc.seed + 7919 * run.update
+
+    def rollout_sim(n_obstacles: int) -> SimConfig:  # the curriculum's stage (held-out evals use ``sim``)
+        if n_obstacles == sim.obstacles.count:
+            return sim
+        return dataclasses.replace(sim, obstacles=dataclasses.replace(sim.obstacles, count=n_obstacles))
+
+    n_obstacles = tc.obstacles_at(run.global_step, sim.obstacles.count)
     if ray_address is None:
-        rollouts = LocalRollouts(EscortEnv(sim, tc.num_envs, seed=env_seed), model, teacher=tc.teacher,
+        rollouts = LocalRollouts(EscortEnv(rollout_sim(n_obstacles), tc.num_envs, seed=env_seed), model,
+                                 teacher=tc.teacher,
                                  central_critic=tc.central_critic, gen=gen, bf16=tc.bf16, ret_norm=ret_norm,
                                  kickstart=tc.kickstart)
     else:
@@ -228,6 +242,9 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
             break
         step = run.global_step
         phase = tc.phase(step)
+        if tc.obstacles_at(step, sim.obstacles.count) != n_obstacles:  # next curriculum stage
+            n_obstacles = tc.obstacles_at(step, sim.obstacles.count)
+            rollouts.set_env(EscortEnv(rollout_sim(n_obstacles), tc.num_envs, seed=tc.seed + 7919 * run.update))
         if phase != "distill" and ref is None:
             # reward learning starts here: export the clone, narrow the exploration, keep a
             # frozen copy of the actor as the reference of the KL penalty
@@ -280,7 +297,8 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
         if writer is not None:
             run_files.log_update(writer, run.global_step, last_stats, recent, model, opt,
                         {"sps": sps, "collect_s": t1 - t0, "update_s": t2 - t1,
-                         "env_s": rollouts.timing["env_s"], "policy_s": rollouts.timing["policy_s"]})
+                         "env_s": rollouts.timing["env_s"], "policy_s": rollouts.timing["policy_s"],
+                         "obstacles": float(n_obstacles)})
         if bar is not None:
             bar.update(min(run.global_step, tc.total_steps) - bar.n)
             bar.set_postfix(phase=phase, sps=f"{sps:.0f}", success=f"{succ:.2f}",

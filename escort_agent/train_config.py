@@ -18,6 +18,7 @@ Both learning rates also anneal linearly (``anneal_lr``; floor 5%) over ``lr_ann
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from escort_sim.config import ConfigError
 
@@ -25,6 +26,34 @@ from .precision import native_bf16
 
 PHASES = ("distill", "critic_warmup", "ppo")
 LR_FLOOR = 0.05
+
+
+class CurriculumStage(NamedTuple):
+    """Train with ``obstacles`` obstacles while the sample count is below ``until``."""
+
+    obstacles: int
+    until: int
+
+
+def parse_curriculum(text: str) -> tuple[CurriculumStage, ...]:
+    """``"10:1000000,30:2000000"`` -> stages; ``""`` -> ``()``. Raises ConfigError naming the
+    key, the value and what is expected (counts >= 0, sample bounds >= 1 and increasing)."""
+    if not text.strip():
+        return ()
+    expected = ("comma-separated COUNT:UNTIL stages, e.g. '10:1000000,30:2000000' (obstacle counts >= 0, "
+                "sample bounds >= 1 and increasing)")
+    stages = []
+    for part in text.split(","):
+        count, sep, until = part.strip().partition(":")
+        try:
+            stage = CurriculumStage(int(count), int(float(until)))
+        except ValueError:
+            stage = None
+        if (not sep or stage is None or stage.obstacles < 0 or stage.until < 1
+                or (stages and stage.until <= stages[-1].until)):
+            raise ConfigError(f"train.obstacle_curriculum={text!r} is invalid: expected {expected}")
+        stages.append(stage)
+    return tuple(stages)
 
 
 @dataclass(frozen=True)
@@ -101,6 +130,10 @@ class TrainConfig:
     init: str = ""
     """Checkpoint to start from (fine-tuning): weights are copied where they fit
     (escort_agent.model.load_weights_from); optimizer and counters start fresh."""
+    obstacle_curriculum: str = ""
+    """Obstacle-density curriculum, ``"COUNT:UNTIL,..."``: roll out with COUNT obstacles while the
+    sample count is below UNTIL, then the next stage; after the last, the sim's ``obstacles.count``.
+    Held-out evaluations always use the sim's count. '' = off (local rollouts only, not ``--ray``)."""
     max_wall_s: float = 0.0
     """Stop after this much wall time (0 = no limit): for equal-wall-time comparisons."""
     ray_workers: int = 2
@@ -139,6 +172,19 @@ class TrainConfig:
         for ok, key, expected in checks:
             if not ok:
                 raise ConfigError(f"train.{key}={getattr(self, key)!r} is invalid: expected {expected}")
+        parse_curriculum(self.obstacle_curriculum)
+
+    @property
+    def curriculum(self) -> tuple[CurriculumStage, ...]:
+        return parse_curriculum(self.obstacle_curriculum)
+
+    def obstacles_at(self, step: int, final: int) -> int:
+        """Obstacles of the rollouts starting at sample ``step``; ``final`` (the sim's count) after
+        the curriculum's last stage, or always without one."""
+        for stage in self.curriculum:
+            if step < stage.until:
+                return stage.obstacles
+        return final
 
     # ------------------------------------------------------------------ schedules
     @property

@@ -124,3 +124,52 @@ def test_value_normalisation_run_and_resume(tmp_path):
     assert train.main(["--out", str(out), "--resume", "--total-steps", "2400", "--no-progress"]) == 0
     ck2 = torch.load(out / "checkpoint.pt", weights_only=False)
     assert float(np.asarray(ck2["ret_norm"]["count"])) > float(np.asarray(rn["count"]))
+
+
+def test_obstacle_curriculum_schedule():
+    from escort_agent.train_config import CurriculumStage, parse_curriculum
+
+    assert parse_curriculum("") == ()
+    assert parse_curriculum("10:1e6, 30:2000000") == (CurriculumStage(10, 1_000_000), CurriculumStage(30, 2_000_000))
+    tc = train.TrainConfig(obstacle_curriculum="10:100,30:200")
+    assert [tc.obstacles_at(s, 50) for s in (0, 99, 100, 199, 200, 10**9)] == [10, 10, 30, 30, 50, 50]
+    assert train.TrainConfig().obstacles_at(0, 50) == 50
+    for bad in ("10", "a:100", "10:0", "-1:100", "10:200,30:200", "10:200,30:100", "10:100,"):
+        with pytest.raises(train.ConfigError, match="train.obstacle_curriculum=.* is invalid: expected"):
+            train.TrainConfig(obstacle_curriculum=bad)
+
+
+def test_obstacle_curriculum_switches_the_rollout_env(tmp_path, monkeypatch):
+    """The rollouts run each stage's obstacle count in turn, then the sim's; the held-out
+    evaluation is always at the sim's count."""
+    from escort_agent import rollout
+
+    seen: list[int] = []
+    real_set_env = rollout.LocalRollouts.set_env
+
+    def spy(self, env):
+        seen.append(env.cfg.obstacles.count)
+        real_set_env(self, env)
+
+    evaluated: list[int] = []
+    real_evaluate = train.evaluate
+
+    def eval_spy(model, sim, tc, autocast):
+        evaluated.append(sim.obstacles.count)
+        return real_evaluate(model, sim, tc, autocast)
+
+    monkeypatch.setattr(rollout.LocalRollouts, "set_env", spy)
+    monkeypatch.setattr(train, "evaluate", eval_spy)
+    # 4 envs x 16 steps x 2 escorts = 128 samples per update
+    argv = ["--escorts", "2", "--obstacles", "5", "--total-steps", "640", "--out", str(tmp_path / "run"),
+            "--no-progress", "--set", "train.num_envs=4", "--set", "train.rollout_steps=16",
+            "--set", "train.eval_episodes=1", "--set", "train.eval_every=0", "--set", "train.teacher=",
+            "--set", "train.obstacle_curriculum=0:128,2:384", "--set", "train.bf16=false", "--set", "train.threads=1"]
+    assert train.main(argv) == 0
+    assert seen == [2, 5]  # the run starts at 0 obstacles, then 2 from sample 128, the sim's 5 from 384
+    assert evaluated == [5]
+
+
+def test_obstacle_curriculum_refuses_ray(tmp_path, capsys):
+    assert train.main(["--out", str(tmp_path / "r"), "--ray", "--set", "train.obstacle_curriculum=0:100"]) == 2
+    assert "train.obstacle_curriculum='0:100' needs local rollouts" in capsys.readouterr().err
