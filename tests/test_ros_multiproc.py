@@ -261,7 +261,10 @@ def test_sigstop_sigcont_resumes_in_place(ros_subprocess_env, ros_domain_id, zer
         time.sleep(1.0)  # hung for ~2 s in all: well within escort_timeout + escort_remove_timeout
         t_cont = time.monotonic()
         a1.kill(signal.SIGCONT)
-        t_res, _ = listener.wait("escort_resumed", 5, after=t_cont, escort=1)
+        try:
+            t_res, _ = listener.wait("escort_resumed", 5, after=t_cont, escort=1)
+        except AssertionError as exc:  # seen once in a full-suite run (it left instead), never alone
+            raise AssertionError(f"{exc}\n--- escort 1:\n{a1.output()}\n--- simulator:\n{sim.output()}") from None
         time.sleep(3.0)
         # Scans sent while it was stopped are lost; the reliable reader delivers nothing past them
         # until the writer's heartbeat repairs the gap: 2.8-3.0 s at Fast DDS's 3 s heartbeat
