@@ -29,7 +29,7 @@ from escort_agent.policy import acting_slots  # noqa: E402
 from escort_sim.baselines import Interceptor  # noqa: E402
 from escort_sim.evaluation import run_episodes  # noqa: E402
 
-from _policy_args import config_and_policy  # noqa: E402
+from _policy_args import add_policy_args, config_and_policy  # noqa: E402
 
 
 class GapRecorder:
@@ -71,22 +71,13 @@ def summarise(radius: np.ndarray, gap: np.ndarray, speed: np.ndarray, edges: lis
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("policy")
-    p.add_argument("--escorts", type=int, default=3)
-    p.add_argument("--obstacles", type=int, default=50)
-    p.add_argument("--episodes", type=int, default=200)
-    p.add_argument("--seed", type=int, default=2)
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    add_policy_args(p, episodes=200)
     p.add_argument("--bins", type=float, nargs="+", default=[1.5, 1.75, 2.0, 2.25, 2.5])
-    p.add_argument("--json", type=Path, default=None)
     a = p.parse_args(argv)
     if len(a.bins) < 2 or any(x >= y for x, y in zip(a.bins, a.bins[1:])):
         print(f"imitation_gap: --bins must be at least two increasing radii, got {a.bins}", file=sys.stderr)
         return 2
-    if a.episodes < 1:
-        print(f"imitation_gap: --episodes must be >= 1, got {a.episodes}", file=sys.stderr)
-        return 2
-    loaded = config_and_policy("imitation_gap", a.policy, a.escorts, a.obstacles, a.set)
+    loaded = config_and_policy("imitation_gap", a)
     if loaded is None:
         return 2
     cfg, policy = loaded

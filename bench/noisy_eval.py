@@ -31,7 +31,7 @@ from escort_sim.config import to_dict  # noqa: E402
 from escort_sim.evaluation import run_episodes  # noqa: E402
 from escort_sim.metrics import per_episode, summarize  # noqa: E402
 
-from _policy_args import config_and_policy  # noqa: E402
+from _policy_args import add_policy_args, config_and_policy  # noqa: E402
 
 
 class NoisyController:
@@ -50,23 +50,14 @@ class NoisyController:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("policy")
+    add_policy_args(p, episodes=1000)
     p.add_argument("--log-std", type=float, default=-1.2, help="log of the noise std per axis (m/s); PPO's default")
-    p.add_argument("--escorts", type=int, default=3)
-    p.add_argument("--obstacles", type=int, default=50)
-    p.add_argument("--episodes", type=int, default=1000)
-    p.add_argument("--seed", type=int, default=2)
     p.add_argument("--noise-seed", type=int, default=0)
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--json", type=Path, default=None)
     a = p.parse_args(argv)
     if not math.isfinite(a.log_std) or a.log_std > 2.0:
         print(f"noisy_eval: --log-std must be finite and <= 2 (std <= 7.4 m/s), got {a.log_std}", file=sys.stderr)
         return 2
-    if a.episodes < 1:
-        print(f"noisy_eval: --episodes must be >= 1, got {a.episodes}", file=sys.stderr)
-        return 2
-    loaded = config_and_policy("noisy_eval", a.policy, a.escorts, a.obstacles, a.set)
+    loaded = config_and_policy("noisy_eval", a)
     if loaded is None:
         return 2
     cfg, policy = loaded
