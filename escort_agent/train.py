@@ -100,6 +100,7 @@ def resolve(args: argparse.Namespace) -> tuple[SimConfig, TrainConfig]:
         raise ConfigError(f"payload.control=policy trains the payload: set train.teacher= (from scratch) or "
                           f"train.teacher=goal (DAgger of driving straight at the goal), not {train.teacher!r}, "
                           f"and leave train.central_critic false")
+    curriculum_sims(sim, train)
     if train.obstacle_curriculum and args.ray is not None:
         raise ConfigError(f"train.obstacle_curriculum={train.obstacle_curriculum!r} needs local rollouts: "
                           f"not with --ray")
@@ -142,6 +143,19 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def curriculum_sims(sim: SimConfig, tc: TrainConfig) -> dict[int, SimConfig]:
+    """``{obstacle count: sim config}`` of every ``train.obstacle_curriculum`` stage, each checked
+    like any config (ConfigError names the stage) before training starts."""
+    out = {}
+    for stage in tc.curriculum:
+        try:
+            out[stage.obstacles] = sim.replace(**{"obstacles.count": stage.obstacles})
+        except ConfigError as exc:
+            raise ConfigError(f"train.obstacle_curriculum={tc.obstacle_curriculum!r}: the stage with "
+                              f"{stage.obstacles} obstacles: {exc}") from None
+    return out
+
+
 # --------------------------------------------------------------------------- training loop
 
 def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = False,
@@ -168,6 +182,7 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
     if tc.obstacle_curriculum and ray_address is not None:
         raise ConfigError(f"train.obstacle_curriculum={tc.obstacle_curriculum!r} needs local rollouts "
                           f"(the Ray actors own their envs)")
+    curriculum_sims(sim, tc)
     if tc.bf16 and not native_bf16():
         print("escort-train: warning: train.bf16=true on a CPU without native bf16 (AMX or AVX512-BF16): "
               "torch's fallback runs ~10x fewer samples/s than fp32 (train.bf16=false)", file=sys.stderr)
@@ -204,10 +219,10 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
     # a resumed run continues the episode stream where it stopped (seed offset by the update)
     env_seed = tc.seed + 7919 * run.update
 
+    stage_sims = curriculum_sims(sim, tc)
+
     def rollout_sim(n_obstacles: int) -> SimConfig:  # the curriculum's stage (held-out evals use ``sim``)
-        if n_obstacles == sim.obstacles.count:
-            return sim
-        return dataclasses.replace(sim, obstacles=dataclasses.replace(sim.obstacles, count=n_obstacles))
+        return stage_sims.get(n_obstacles, sim)
 
     n_obstacles = tc.obstacles_at(run.global_step, sim.obstacles.count)
     if ray_address is None:

@@ -170,6 +170,14 @@ def test_obstacle_curriculum_switches_the_rollout_env(tmp_path, monkeypatch):
     assert evaluated == [5]
 
 
+def test_obstacle_curriculum_checks_every_stage_before_training(tmp_path, capsys):
+    out = tmp_path / "r"
+    assert train.main(["--out", str(out), "--set", "train.obstacle_curriculum=10:100,500:200"]) == 2
+    err = capsys.readouterr().err
+    assert "the stage with 500 obstacles: obstacles.count=500 is invalid: expected an integer in [0, 200]" in err
+    assert not out.exists()
+
+
 def test_obstacle_curriculum_refuses_ray(tmp_path, capsys):
     assert train.main(["--out", str(tmp_path / "r"), "--ray", "--set", "train.obstacle_curriculum=0:100"]) == 2
     assert "train.obstacle_curriculum='0:100' needs local rollouts" in capsys.readouterr().err
