@@ -28,11 +28,11 @@ MODELS = ROOT / "models"
 EVAL = [sys.executable, "-m", "escort_agent.eval_cli"]
 
 sys.path.insert(0, str(ROOT))
-from escort_agent.paper.exp_robustness import FLUCT_KEY, paper_to_ours  # noqa: E402
-from escort_agent.paper.models import TRANSFORM_1HZ, set_args  # noqa: E402
+from escort_agent.paper.models import FLUCT_2, TRANSFORM_1HZ, set_args  # noqa: E402
 
-FLUCT_2 = f"{FLUCT_KEY}={paper_to_ours(2.0)}"
-"""Social-force fluctuation at the paper's std 2.0, in our unit (docs/model.md): ``=0.894427``."""
+FLUCT2 = list(set_args(FLUCT_2)[1::2])
+"""Social-force fluctuation at the paper's std 2.0 in our unit (docs/model.md): the fluctuation
+experiment's claim point."""
 TF_1HZ = list(set_args(TRANSFORM_1HZ)[1::2])
 """The payload transform at 1 Hz, the transform experiment's claim point."""
 
@@ -44,9 +44,9 @@ ROWS = [
     ("escorts3_obs50_nocordon", "models/escorts3_obs50_nocordon.pt", 3, 50, []),
     ("escorts3_obs50_twin", "models/escorts3_obs50_twin.pt", 3, 50, []),
     ("escorts3_obs50_robust", "models/escorts3_obs50_robust.pt", 3, 50, []),
-    ("escorts3_obs50_robust_fluct2", "models/escorts3_obs50_robust.pt", 3, 50, [FLUCT_2]),
-    ("escorts3_obs50_fluct2", "models/escorts3_obs50.pt", 3, 50, [FLUCT_2]),
-    ("interceptor3_obs50_fluct2", "interceptor", 3, 50, [FLUCT_2]),
+    ("escorts3_obs50_robust_fluct2", "models/escorts3_obs50_robust.pt", 3, 50, FLUCT2),
+    ("escorts3_obs50_fluct2", "models/escorts3_obs50.pt", 3, 50, FLUCT2),
+    ("interceptor3_obs50_fluct2", "interceptor", 3, 50, FLUCT2),
     ("static3_obs50", "static", 3, 50, []),
     ("static5_obs50", "static", 5, 50, []),
     ("interceptor3_obs50", "interceptor", 3, 50, []),

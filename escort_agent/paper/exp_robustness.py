@@ -9,26 +9,15 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
-
-from escort_sim.config import SimConfig
 
 from .exp_density import missing_note, point
 from .experiment import Context, Experiment, Settings
-from .models import ROBUST, TRANSFORM_1HZ, TRANSFORMED
+from .models import FLUCT_2, FLUCT_KEY, ROBUST, TRANSFORM_1HZ, TRANSFORMED, paper_to_ours
 from .rows import rate, rate_ratio, row
 
-FLUCT_KEY = "obstacles.fluctuation_std"
 ROBUST_LABEL = "3 DRL escorts trained under std 2.0 (`robust`)"
 TRANSFORMED_LABEL = "3 DRL escorts trained under the 1 Hz transform (`transformed`)"
-
-
-def paper_to_ours(std_paper: float, dt: float = SimConfig().world.dt) -> float:
-    """The paper's fluctuation std (an acceleration drawn once per 0.2 s control step, m/s^2)
-    in our unit (white noise in dw/dt, m/s^2 per sqrt(s)): equal velocity-kick variance per step,
-    ``(std_paper * dt)^2 = std_ours^2 * dt``."""
-    return round(std_paper * math.sqrt(dt), 6)
 
 
 class Fluctuation(Experiment):
@@ -50,12 +39,12 @@ class Fluctuation(Experiment):
         main = {lv: point("drl3", 3, 50, s, **{FLUCT_KEY: paper_to_ours(lv)}) for lv in self.levels(s)}
         diag = {
             "5 static escorts": (point("static", 5, 50, s, **{FLUCT_KEY: 0.0}),
-                                 point("static", 5, 50, s, **{FLUCT_KEY: paper_to_ours(2.0)})),
+                                 point("static", 5, 50, s, **FLUCT_2)),
             "3-escort interceptor (privileged)": (point("interceptor", 3, 50, s, **{FLUCT_KEY: 0.0}),
-                                                  point("interceptor", 3, 50, s, **{FLUCT_KEY: paper_to_ours(2.0)})),
+                                                  point("interceptor", 3, 50, s, **FLUCT_2)),
             "3 DRL escorts, std 2.0 in our unit": (main[0.0], point("drl3", 3, 50, s, **{FLUCT_KEY: 2.0})),
             ROBUST_LABEL: (point(ROBUST, 3, 50, s, **{FLUCT_KEY: 0.0}),
-                           point(ROBUST, 3, 50, s, **{FLUCT_KEY: paper_to_ours(2.0)})),
+                           point(ROBUST, 3, 50, s, **FLUCT_2)),
         }
         return main, diag
 

@@ -11,6 +11,7 @@ for another team size, or an escort policy where a payload policy is expected --
 from __future__ import annotations
 
 import hashlib
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -111,6 +112,21 @@ TRANSFORM_1HZ = {"payload.transform": True, "payload.transform_freq": 1.0}
 the transformed policy was trained."""
 
 
+FLUCT_KEY = "obstacles.fluctuation_std"
+
+
+def paper_to_ours(std_paper: float, dt: float = SimConfig().world.dt) -> float:
+    """The paper's fluctuation std (an acceleration drawn once per 0.2 s control step, m/s^2)
+    in our unit (white noise in dw/dt, m/s^2 per sqrt(s)): equal velocity-kick variance per step,
+    ``(std_paper * dt)^2 = std_ours^2 * dt`` (docs/model.md, "Fluctuation unit")."""
+    return round(std_paper * math.sqrt(dt), 6)
+
+
+FLUCT_2 = {FLUCT_KEY: paper_to_ours(2.0)}
+"""The paper's fluctuation std 2.0 in our unit: the fluctuation experiment's claim point, where its
+diagnostics run and the robust policy was trained."""
+
+
 def set_args(overrides: dict) -> tuple[str, ...]:
     """``{"a.b": True, "c.d": 1.0}`` -> ``("--set", "a.b=true", "--set", "c.d=1.0")`` (escort-train / escort-eval)."""
     return tuple(x for k, v in overrides.items()
@@ -147,11 +163,11 @@ MODELS: dict[str, ModelSpec] = {m.name: m for m in (
               train_stages=(_DISTILL_3, _FT_3_TWIN + _FINETUNE + ("--seed", "1000", "--set", "reward.cordon_coef=0"))),
     ModelSpec(ROBUST, "escorts3_obs50_robust.pt",
               "3 escorts at 50 obstacles trained under the paper's std-2.0 social-force fluctuation: the standard "
-              "policy, then a DAgger of the interceptor with obstacles.fluctuation_std=0.894427 (a diagnostic of "
+              f"policy, then a DAgger of the interceptor with {FLUCT_KEY}={FLUCT_2[FLUCT_KEY]} (a diagnostic of "
               "the fluctuation experiment; the paper's policy, drl3, was trained without)", (3,),
               start="models/escorts3_obs50.pt", start_stage=1, train_stages=_DRL3_STAGES + (
                   ("--total-steps", "1200000", "--seed", "1009", "--set", "train.distill_steps=1200000",
-                   "--set", "obstacles.fluctuation_std=0.894427") + _DAGGER_UNDER,)),
+) + set_args(FLUCT_2) + _DAGGER_UNDER,)),
     ModelSpec(TRANSFORMED, "escorts3_obs50_transformed.pt",
               "3 escorts at 50 obstacles trained under the 1 Hz payload transform: the standard policy, then a "
               "DAgger of the interceptor with payload.transform=true, payload.transform_freq=1.0 (a diagnostic of "
