@@ -182,7 +182,7 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
     if tc.obstacle_curriculum and ray_address is not None:
         raise ConfigError(f"train.obstacle_curriculum={tc.obstacle_curriculum!r} needs local rollouts "
                           f"(the Ray actors own their envs)")
-    curriculum_sims(sim, tc)
+    stage_sims = curriculum_sims(sim, tc)  # checked before anything is written
     if tc.bf16 and not native_bf16():
         print("escort-train: warning: train.bf16=true on a CPU without native bf16 (AMX or AVX512-BF16): "
               "torch's fallback runs ~10x fewer samples/s than fp32 (train.bf16=false)", file=sys.stderr)
@@ -218,8 +218,6 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
 
     # a resumed run continues the episode stream where it stopped (seed offset by the update)
     env_seed = tc.seed + 7919 * run.update
-
-    stage_sims = curriculum_sims(sim, tc)
 
     def rollout_sim(n_obstacles: int) -> SimConfig:  # the curriculum's stage (held-out evals use ``sim``)
         return stage_sims.get(n_obstacles, sim)
