@@ -201,3 +201,47 @@ def test_bf16_autocast_runs():
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
         mean, log_std, v = m(_obs(8))
     assert torch.isfinite(mean.float()).all() and torch.isfinite(v.float()).all()
+
+
+def test_conv_rows_path_equals_the_conv_stack():
+    """CircularConvRows (the fp32 training path of CompactEncoder.encode) computes the same
+    function and the same gradients as the Conv1d stack, including the input gradient."""
+    from escort_agent.model import CompactEncoder
+
+    torch.manual_seed(0)
+    enc = CompactEncoder(history=3, n_beams=512)
+    x = torch.rand(37, *enc.input_shape, requires_grad=True)
+    g = torch.randn(37, 64, 16)
+    results = []
+    for path in (enc.convs, enc.convs_as_rows):
+        enc.zero_grad(set_to_none=True)
+        x.grad = None
+        y = path(x)
+        y.backward(g)
+        results.append((y.detach(), x.grad.clone(), [p.grad.clone() for p in enc.convs.parameters()]))
+    (y0, dx0, dp0), (y1, dx1, dp1) = results
+    assert y1.shape == y0.shape == (37, 64, 16)
+    torch.testing.assert_close(y1, y0, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(dx1, dx0, rtol=1e-4, atol=1e-4)
+    for a, b in zip(dp1, dp0):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-3)
+
+
+def test_encode_takes_the_rows_path_only_for_fp32_training(monkeypatch):
+    from escort_agent import model as M
+
+    calls = []
+    real = M.CircularConvRows.apply
+    monkeypatch.setattr(M.CircularConvRows, "apply", lambda *a: calls.append(1) or real(*a))
+    net = M.CompactActorCritic()
+    x = torch.rand(4, *net.input_shape)
+    with torch.no_grad():
+        net.forward_prepared(x)
+    assert calls == []  # rollouts and evaluation: the conv stack
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        net.forward_prepared(x)
+    assert calls == []  # bf16 autocast: the conv stack
+    mean, _, value = net.forward_prepared(x)
+    (mean.sum() + value.sum()).backward()
+    assert len(calls) == 3  # an fp32 update: each conv as one GEMM
+    assert all(p.grad is not None for p in net.parameters() if p.requires_grad and p is not net.log_std)
