@@ -273,49 +273,6 @@ def padding(threads: int, rounds: int = 8, minibatch: int = 4096) -> list[dict]:
     return rows
 
 
-def convrows(threads: int, rounds: int = 8, minibatch: int = 4096) -> list[dict]:
-    """One fp32 update step with the conv stack as GEMMs (``CompactEncoder.convs_as_rows``, the
-    build) against oneDNN's convolutions (the same weights, ``convs_as_rows`` pointed at
-    ``convs``), interleaved, medians of ``rounds``."""
-    import statistics
-    import time
-
-    import torch
-
-    from escort_agent.model import CompactActorCritic
-
-    torch.set_num_threads(threads)
-    rows = []
-    for sep in (False, True):
-        nets = {}
-        for k in ("rows", "conv"):
-            torch.manual_seed(0)
-            nets[k] = CompactActorCritic(separate_critic=sep)
-        for enc in (nets["conv"].actor_encoder, nets["conv"].critic_encoder):
-            if enc is not None:
-                enc.convs_as_rows = enc.convs  # the same (B, C, L) -> (B, C_out, L_out) function
-        opts = {k: torch.optim.Adam(m.parameters(), lr=1e-4) for k, m in nets.items()}
-        x = torch.rand((minibatch, *nets["rows"].input_shape), generator=torch.Generator().manual_seed(0))
-
-        def once(k: str) -> float:
-            t0 = time.perf_counter()
-            _update_step(nets[k], opts[k], x)
-            return time.perf_counter() - t0
-
-        for k in nets:
-            once(k), once(k)
-        t: dict[str, list[float]] = {k: [] for k in nets}
-        for _ in range(rounds):
-            for k in nets:
-                t[k].append(once(k))
-        med = {k: statistics.median(v) for k, v in t.items()}
-        rows.append({"separate_critic": sep, "conv_s": med["conv"], "rows_s": med["rows"], "threads": threads,
-                     "change": med["rows"] / med["conv"] - 1})
-        print(f"separate_critic={sep}: oneDNN convolutions {med['conv']:.3f} s, convs as GEMMs {med['rows']:.3f} s "
-              f"per update step of {minibatch} ({rows[-1]['change']:+.1%}, medians of {rounds})", flush=True)
-    return rows
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -334,8 +291,6 @@ def main() -> None:
     f.add_argument("--json", type=Path, help="also write the figures here")
     d = sub.add_parser("padding")
     d.add_argument("--threads", type=int, default=1)
-    c = sub.add_parser("convrows")
-    c.add_argument("--threads", type=int, default=2)
     t = sub.add_parser("ttq")
     t.add_argument("run", type=Path)
     t.add_argument("--static-episodes", type=int, default=200)
@@ -351,8 +306,6 @@ def main() -> None:
             a.json.write_text(json.dumps(res, indent=1))
     elif a.cmd == "padding":
         padding(a.threads)
-    elif a.cmd == "convrows":
-        convrows(a.threads)
     elif a.cmd == "pair":
         if a.seconds < 8:
             p.error("--seconds must be >= 8")

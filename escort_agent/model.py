@@ -323,50 +323,6 @@ class CircularConv1d(nn.Conv1d):
         return F.conv1d(x, self.weight, self.bias, self.stride)
 
 
-class CircularConvRows(torch.autograd.Function):
-    """The circular conv of :class:`CircularConv1d` channels last, as one GEMM:
-    ``(B, L, C) -> (B, L_out, C_out)``. The wrapped input is unfolded into ``(B * L_out, K * C)``
-    rows (order k, c) and multiplied by the ``(C_out, K * C)`` weight in one ``addmm``; the
-    backward is two GEMMs and K strided adds (the input gradient only when it is needed). The
-    same arithmetic as ``F.conv1d`` up to float32 summation order (tests/test_model.py), 27% less
-    time forward + backward than oneDNN's 1-D convolutions at an update's batch on the AVX2 EPYC
-    (``bench/conv_gemm.py``; docs/performance.md). fp32 only: :meth:`CompactEncoder.encode`
-    takes this path when gradients are recorded and bf16 autocast is off."""
-
-    @staticmethod
-    def forward(ctx, x: Tensor, weight: Tensor, bias: Optional[Tensor], stride: int) -> Tensor:
-        n, length, c = x.shape
-        c_out, _, k = weight.shape
-        p = k // 2
-        xp = torch.cat([x[:, length - p:], x, x[:, :p]], 1) if p else x
-        l_out = (length + 2 * p - k) // stride + 1
-        rows = xp.unfold(1, k, stride).transpose(2, 3).reshape(n * l_out, k * c)
-        wm = weight.permute(0, 2, 1).reshape(c_out, k * c)
-        ctx.save_for_backward(rows, wm)
-        ctx.meta = (n, length, c, k, p, stride, l_out, c_out, bias is not None)
-        y = torch.addmm(bias, rows, wm.t()) if bias is not None else rows @ wm.t()
-        return y.view(n, l_out, c_out)
-
-    @staticmethod
-    def backward(ctx, grad: Tensor):
-        rows, wm = ctx.saved_tensors
-        n, length, c, k, p, stride, l_out, c_out, has_bias = ctx.meta
-        g = grad.reshape(n * l_out, c_out)
-        d_weight = (g.t() @ rows).view(c_out, k, c).permute(0, 2, 1)
-        d_bias = g.sum(0) if has_bias else None
-        d_x = None
-        if ctx.needs_input_grad[0]:
-            d_rows = (g @ wm).view(n, l_out, k, c)
-            d_xp = torch.zeros(n, length + 2 * p, c, dtype=grad.dtype)
-            for j in range(k):
-                d_xp[:, j:j + stride * (l_out - 1) + 1:stride] += d_rows[:, :, j]
-            d_x = d_xp[:, p:p + length].clone()
-            if p:
-                d_x[:, :p] += d_xp[:, length + p:]
-                d_x[:, length - p:] += d_xp[:, :p]
-        return d_x, d_weight, d_bias, None
-
-
 class CompactEncoder(nn.Module):
     """Min-pooled proximity scans -> circular Conv1d stack -> MLP: ``(B, H, C) -> (B, hidden)``."""
 
@@ -402,24 +358,9 @@ class CompactEncoder(nn.Module):
         return self.sectors(obs)
 
     def encode(self, x: Tensor) -> Tensor:
-        """``(B, 3H, R/pool)`` proximity sectors -> ``(B, hidden)``. While gradients are recorded in
-        fp32 (a training update) the conv stack runs as :meth:`convs_as_rows`; otherwise (rollouts,
-        evaluation, bf16 autocast, the exported TorchScript file) as ``self.convs``."""
-        if not torch.jit.is_scripting():  # TorchScript compiles only the else branch
-            rows = torch.is_grad_enabled() and not torch.is_autocast_enabled("cpu")
-            x = self.convs_as_rows(x) if rows else self.convs(x)
-        else:
-            x = self.convs(x)
+        """``(B, 3H, R/pool)`` proximity sectors -> ``(B, hidden)``."""
+        x = self.convs(x)
         return F.relu(self.fc(torch.flatten(x, 1)))
-
-    @torch.jit.unused
-    def convs_as_rows(self, x: Tensor) -> Tensor:
-        """``self.convs`` channels last with each conv as :class:`CircularConvRows`:
-        ``(B, C, L) -> (B, C_out, L_out)``, the same function (the same parameters)."""
-        h = x.transpose(1, 2)
-        for m in self.convs:
-            h = CircularConvRows.apply(h, m.weight, m.bias, m.stride[0]) if isinstance(m, CircularConv1d) else m(h)
-        return h.transpose(1, 2)
 
     def forward(self, obs: Tensor) -> Tensor:
         return self.encode(self.sectors(obs))
