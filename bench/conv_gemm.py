@@ -15,7 +15,8 @@ timing, the GEMM path's output and gradients are checked against the conv path's
 
     .venv/bin/python bench/conv_gemm.py --threads 2
 
-docs/performance.md ("Tried and not kept") has the result.
+docs/performance.md ("The update against this CPU's peak") has the result: -27% for the three layers
+alone, no gain end to end when built into the network (commit 746d6c8, reverted).
 """
 
 from __future__ import annotations
