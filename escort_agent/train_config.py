@@ -47,7 +47,7 @@ def parse_curriculum(text: str) -> tuple[CurriculumStage, ...]:
         count, sep, until = part.strip().partition(":")
         try:
             stage = CurriculumStage(int(count), int(float(until)))
-        except ValueError:
+        except (ValueError, OverflowError):  # not numbers; inf
             stage = None
         if (not sep or stage is None or stage.obstacles < 0 or stage.until < 1
                 or (stages and stage.until <= stages[-1].until)):

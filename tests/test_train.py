@@ -134,7 +134,7 @@ def test_obstacle_curriculum_schedule():
     tc = train.TrainConfig(obstacle_curriculum="10:100,30:200")
     assert [tc.obstacles_at(s, 50) for s in (0, 99, 100, 199, 200, 10**9)] == [10, 10, 30, 30, 50, 50]
     assert train.TrainConfig().obstacles_at(0, 50) == 50
-    for bad in ("10", "a:100", "10:0", "-1:100", "10:200,30:200", "10:200,30:100", "10:100,"):
+    for bad in ("10", "a:100", "10:0", "-1:100", "10:200,30:200", "10:200,30:100", "10:100,", "10:inf", "10:nan"):
         with pytest.raises(train.ConfigError, match="train.obstacle_curriculum=.* is invalid: expected"):
             train.TrainConfig(obstacle_curriculum=bad)
 
