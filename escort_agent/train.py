@@ -216,22 +216,21 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
     def autocast():
         return torch.autocast("cpu", dtype=torch.bfloat16, enabled=tc.bf16)
 
-    # a resumed run continues the episode stream where it stopped (seed offset by the update)
-    env_seed = tc.seed + 7919 * run.update
+    def env_seed(update: int) -> int:  # a resumed run or a curriculum stage continues the episode stream
+        return tc.seed + 7919 * update
 
     def rollout_sim(n_obstacles: int) -> SimConfig:  # the curriculum's stage (held-out evals use ``sim``)
         return stage_sims.get(n_obstacles, sim)
 
     n_obstacles = tc.obstacles_at(run.global_step, sim.obstacles.count)
     if ray_address is None:
-        rollouts = LocalRollouts(EscortEnv(rollout_sim(n_obstacles), tc.num_envs, seed=env_seed), model,
-                                 teacher=tc.teacher,
-                                 central_critic=tc.central_critic, gen=gen, bf16=tc.bf16, ret_norm=ret_norm,
-                                 kickstart=tc.kickstart)
+        env = EscortEnv(rollout_sim(n_obstacles), tc.num_envs, seed=env_seed(run.update))
+        rollouts = LocalRollouts(env, model, teacher=tc.teacher, central_critic=tc.central_critic, gen=gen,
+                                 bf16=tc.bf16, ret_norm=ret_norm, kickstart=tc.kickstart)
     else:
         from .ray_rollouts import RayRollouts
 
-        rollouts = RayRollouts(sim, tc, model, env_seed, ret_norm, address=ray_address)
+        rollouts = RayRollouts(sim, tc, model, env_seed(run.update), ret_norm, address=ray_address)
     buf = RolloutBuffer.allocate(tc.rollout_steps, rollouts.N, model.input_shape, extra_dim,
                                  labels=bool(tc.kickstart))
     teacher = tc.teacher or None
@@ -255,9 +254,10 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
             break
         step = run.global_step
         phase = tc.phase(step)
-        if tc.obstacles_at(step, sim.obstacles.count) != n_obstacles:  # next curriculum stage
-            n_obstacles = tc.obstacles_at(step, sim.obstacles.count)
-            rollouts.set_env(EscortEnv(rollout_sim(n_obstacles), tc.num_envs, seed=tc.seed + 7919 * run.update))
+        stage_obstacles = tc.obstacles_at(step, sim.obstacles.count)
+        if stage_obstacles != n_obstacles:  # next curriculum stage
+            n_obstacles = stage_obstacles
+            rollouts.set_env(EscortEnv(rollout_sim(n_obstacles), tc.num_envs, seed=env_seed(run.update)))
         if phase != "distill" and ref is None:
             # reward learning starts here: export the clone, narrow the exploration, keep a
             # frozen copy of the actor as the reference of the KL penalty
