@@ -166,15 +166,15 @@ MODELS: dict[str, ModelSpec] = {m.name: m for m in (
               f"policy, then a DAgger of the interceptor with {FLUCT_KEY}={FLUCT_2[FLUCT_KEY]} (a diagnostic of "
               "the fluctuation experiment; the paper's policy, drl3, was trained without)", (3,),
               start="models/escorts3_obs50.pt", start_stage=1, train_stages=_DRL3_STAGES + (
-                  ("--total-steps", "1200000", "--seed", "1009", "--set", "train.distill_steps=1200000",
-) + set_args(FLUCT_2) + _DAGGER_UNDER,)),
+                  ("--total-steps", "1200000", "--seed", "1009", "--set", "train.distill_steps=1200000")
+                  + set_args(FLUCT_2) + _DAGGER_UNDER,)),
     ModelSpec(TRANSFORMED, "escorts3_obs50_transformed.pt",
               "3 escorts at 50 obstacles trained under the 1 Hz payload transform: the standard policy, then a "
               "DAgger of the interceptor with payload.transform=true, payload.transform_freq=1.0 (a diagnostic of "
               "the transform experiment; the paper's policy, drl3, was trained with a constant payload)", (3,),
               start="models/escorts3_obs50.pt", start_stage=1, keep="end", train_stages=_DRL3_STAGES + (
-                  ("--total-steps", "800000", "--seed", "1014", "--set", "train.distill_steps=800000",
-) + set_args(TRANSFORM_1HZ) + _DAGGER_UNDER,)),
+                  ("--total-steps", "800000", "--seed", "1014", "--set", "train.distill_steps=800000")
+                  + set_args(TRANSFORM_1HZ) + _DAGGER_UNDER,)),
     ModelSpec("payload", "payload_drl.pt",
               "the payload alone, driving itself from its own LiDAR (payload.control=policy)", (0,),
               agent="payload",
