@@ -63,7 +63,8 @@ class RolloutWorker:
         env = EscortEnv(self.sim, count, seed=env_seed, first_episode=first_env, episode_stride=total_envs)
         self.gen = torch.Generator().manual_seed(self.tc.seed * 1_000_003 + first_env)
         self.rollouts = LocalRollouts(env, self.model, teacher=self.tc.teacher, central_critic=self.tc.central_critic,
-                                      gen=self.gen, bf16=self.tc.bf16, ret_norm=self.ret_norm)
+                                      gen=self.gen, bf16=self.tc.bf16, ret_norm=self.ret_norm,
+                                      noise_beta=self.tc.noise_beta)
         extra_dim = self.model.critic_extra_dim
         self.buf = RolloutBuffer.allocate(self.tc.rollout_steps, self.rollouts.N, self.model.input_shape, extra_dim)
 

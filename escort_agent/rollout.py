@@ -19,6 +19,7 @@ from torch import Tensor
 from escort_sim.metrics import EpisodeRecord
 
 from .model import clip_norm, gaussian_log_prob
+from .noise import NoiseStreams
 from .ppo import RunningNorm, compute_gae, episode_flags, next_values_from
 
 
@@ -179,23 +180,31 @@ def flat(buf: RolloutBuffer) -> dict[str, Optional[Tensor]]:
 # --------------------------------------------------------------------------- behaviours
 
 class SampleBehaviour:
-    """PPO's behaviour: ``a ~ N(mean, std)`` (unclipped; the env clips the norm), fp32 log-prob;
-    with a ``teacher`` (kickstarting) also its action at the state as ``label``."""
+    """PPO's behaviour: ``a = mean + std * eps`` (unclipped; the env clips the norm), fp32 log-prob
+    of ``N(mean, std)``. ``eps`` is white, ``N(0, 1)`` drawn from ``gen`` for the active rows, or
+    the next step of ``noise`` (colored streams for all ``N`` rows, :mod:`escort_agent.noise`).
+    With a ``teacher`` (kickstarting) also its action at the state as ``label``."""
 
     def __init__(self, model, gen: torch.Generator, bf16: bool, to_real: Callable[[Tensor], Tensor],
-                 teacher=None, collector: Optional["Collector"] = None) -> None:
+                 teacher=None, collector: Optional["Collector"] = None,
+                 noise: Optional[NoiseStreams] = None) -> None:
         self.model, self.gen, self.bf16, self.to_real = model, gen, bf16, to_real
-        self.teacher, self.collector = teacher, collector
+        self.teacher, self.collector, self.noise = teacher, collector, noise
 
     def __call__(self, x: Tensor, idx: Tensor, extra: Optional[Tensor]) -> Decision:
         N = x.shape[0]
         act, logp, val = torch.zeros((N, 2)), torch.zeros(N), torch.zeros(N)
+        eps = None if self.noise is None else self.noise.next()  # every row's stream advances every step
         if idx.numel():
             with torch.no_grad():
                 with _autocast(self.bf16):
                     mean, log_std, v = self.model.forward_prepared(x[idx], None if extra is None else extra[idx])
                 mean = mean.float()
-                a = mean + torch.exp(log_std) * torch.randn(mean.shape, generator=self.gen)
+                if eps is None:
+                    eps_idx = torch.randn(mean.shape, generator=self.gen)
+                else:
+                    eps_idx = eps[idx]
+                a = mean + torch.exp(log_std) * eps_idx
                 act[idx], logp[idx] = a, gaussian_log_prob(a, mean, log_std)
                 val[idx] = self.to_real(v.float())
         label = None
@@ -250,7 +259,7 @@ class LocalRollouts:
     """
 
     def __init__(self, env, model, *, teacher: str, central_critic: bool, gen: torch.Generator, bf16: bool,
-                 ret_norm: Optional[RunningNorm], kickstart: str = "") -> None:
+                 ret_norm: Optional[RunningNorm], kickstart: str = "", noise_beta: float = 0.0) -> None:
         from escort_sim.privileged import global_state
 
         self.model, self.gen, self.bf16, self.ret_norm = model, gen, bf16, ret_norm
@@ -259,6 +268,10 @@ class LocalRollouts:
         self._features = global_state if central_critic else None
         self.collector = Collector(env, model.prepare, features=self._features)
         self.N = self.collector.N
+        # colored exploration noise: one stream per row and action component, chunks of one
+        # episode's length, kept across collects (and curriculum stages)
+        self.noise = (NoiseStreams(self.N, 2, noise_beta, max(2, env.cfg.episode.max_steps), gen)
+                      if noise_beta > 0 else None)
 
     def set_env(self, env) -> None:
         """Roll out in ``env`` from the next collect on (a curriculum stage): episodes running in
@@ -289,7 +302,7 @@ class LocalRollouts:
         else:
             behaviour = SampleBehaviour(self.model, self.gen, self.bf16, self.to_real,
                                         teacher=self.kickstart if buf.labels is not None else None,
-                                        collector=self.collector)
+                                        collector=self.collector, noise=self.noise)
         return self.collector.collect(buf, behaviour, self.value)
 
     def close(self) -> None:

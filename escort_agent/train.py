@@ -226,7 +226,7 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
     if ray_address is None:
         env = EscortEnv(rollout_sim(n_obstacles), tc.num_envs, seed=env_seed(run.update))
         rollouts = LocalRollouts(env, model, teacher=tc.teacher, central_critic=tc.central_critic, gen=gen,
-                                 bf16=tc.bf16, ret_norm=ret_norm, kickstart=tc.kickstart)
+                                 bf16=tc.bf16, ret_norm=ret_norm, kickstart=tc.kickstart, noise_beta=tc.noise_beta)
     else:
         from .ray_rollouts import RayRollouts
 

@@ -24,6 +24,9 @@ from escort_sim.config import ConfigError
 
 from .precision import native_bf16
 
+MAX_NOISE_BETA = 2.0
+"""Largest exponent of ``train.noise_beta`` (red noise; 0 = white)."""
+
 PHASES = ("distill", "critic_warmup", "ppo")
 LR_FLOOR = 0.05
 
@@ -80,6 +83,10 @@ class TrainConfig:
     target_kl: float = 0.05
     """Stop an update's epochs early once approx KL exceeds this (0 = never)."""
     log_std_init: float = 0.0
+    noise_beta: float = 0.0
+    """Exploration noise of PPO's rollouts: 0 = white (independent every step, the paper's PPO),
+    up to 2: power-law noise correlated in time, spectrum 1 / f^beta (1 = pink), each sample still
+    N(0, 1) so the stored log-probs stay the Gaussian's (:mod:`escort_agent.noise`)."""
     bf16: bool = field(default_factory=native_bf16)
     """bf16 autocast for the network trunk; heads and optimizer state stay fp32. Default: on where
     the CPU computes bf16 natively (AMX or AVX512-BF16, :mod:`escort_agent.precision`), off
@@ -167,6 +174,7 @@ class TrainConfig:
             (not (self.separate_critic and self.arch == "paper"), "separate_critic",
              "false with arch='paper' (its critic is always separate)"),
             (self.max_wall_s >= 0, "max_wall_s", ">= 0"),
+            (0 <= self.noise_beta <= MAX_NOISE_BETA, "noise_beta", f"in [0, {MAX_NOISE_BETA}] (0 = white noise)"),
             (1 <= self.ray_workers <= self.num_envs, "ray_workers", "1 .. num_envs"),
         ]
         for ok, key, expected in checks:
