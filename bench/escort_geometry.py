@@ -1,0 +1,157 @@
+"""Where the escorts are while the payload drives: a behavioural diagnostic of a team.
+
+    .venv/bin/python bench/escort_geometry.py --controller interceptor --controller runs/x/policy.pt \
+        [--escorts 3] [--obstacles 10] [--episodes 100] [--seed 2] [--set KEY=VALUE ...] [--json OUT]
+
+Runs escort-eval's episodes (``run_episodes``, episode j seeded from (seed, j); the controllers
+are escort-eval's ``--controller`` values) and measures, at every step of every episode:
+
+* ``escort_payload_m``: the mean distance of the active escorts to the payload's centre;
+* ``payload_visible``: the fraction of escorts that see the payload in their payload scan (its
+  surface within ``lidar.max_range``);
+* ``escort_obstacle_m``: the distance from an escort to its nearest obstacle (mean over escorts);
+* ``screened``: of the *threats* -- obstacles within ``--threat-radius`` (default: the cordon
+  radius) of the payload and closing in on it -- the fraction with an escort within
+  ``--screen-radius`` (2 m) of them. The privileged interceptor parks an escort 1.6 m in front
+  of the most urgent threat, so this is the behaviour that separates protecting from escorting;
+  steps without a threat do not count.
+
+Each figure is the mean over all (episode, step) pairs that have it; also success (Wilson 95%)
+and the outcome counts. Used in docs/training.md to say what PPO from scratch learned.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from escort_sim.config import ConfigError, SimConfig, parse_set_args, with_overrides  # noqa: E402
+from escort_sim.eval_cli import ControllerError, make_controller  # noqa: E402
+from escort_sim.eval_hooks import StateTrace  # noqa: E402
+from escort_sim.evaluation import run_episodes  # noqa: E402
+from escort_sim.geometry import min_image_delta  # noqa: E402
+from escort_sim.metrics import summarize  # noqa: E402
+
+
+def _rel(env, points: np.ndarray) -> np.ndarray:
+    """``points (B, K, 2)`` minus the payload, nearest image on the torus."""
+    return min_image_delta(points - env.state.payload_pos[:, None, :], env.cfg.world.size)
+
+
+def escort_payload_m(env) -> np.ndarray:
+    d = np.linalg.norm(_rel(env, env.state.escort_pos), axis=-1)  # (B, E)
+    act = env.state.active
+    return np.where(act.any(1), (d * act).sum(1) / np.maximum(act.sum(1), 1), np.nan)
+
+
+def payload_visible(env) -> np.ndarray:
+    """Fraction of the active escorts whose payload scan sees the payload (its surface within
+    ``lidar.max_range``)."""
+    d = np.linalg.norm(_rel(env, env.state.escort_pos), axis=-1) - env.state.payload_radius[:, None]
+    act = env.state.active
+    return np.where(act.any(1), ((d < env.cfg.lidar.max_range) & act).sum(1) / np.maximum(act.sum(1), 1), np.nan)
+
+
+def escort_obstacle_m(env) -> np.ndarray:
+    s = env.state
+    if s.obstacle_pos.shape[1] == 0:
+        return np.full(s.escort_pos.shape[0], np.nan)
+    d = np.linalg.norm(min_image_delta(s.escort_pos[:, :, None, :] - s.obstacle_pos[:, None, :, :],
+                                       env.cfg.world.size), axis=-1).min(-1)  # (B, E)
+    act = s.active
+    return np.where(act.any(1), (d * act).sum(1) / np.maximum(act.sum(1), 1), np.nan)
+
+
+def screened(threat_radius: float, screen_radius: float):
+    def fn(env) -> np.ndarray:
+        s = env.state
+        if s.obstacle_pos.shape[1] == 0:
+            return np.full(s.escort_pos.shape[0], np.nan)
+        r = _rel(env, s.obstacle_pos)  # (B, N, 2) obstacle - payload
+        dist = np.linalg.norm(r, axis=-1)
+        closing = (r * (s.obstacle_vel - env.payload_vel[:, None, :])).sum(-1) < 0
+        threat = (dist < threat_radius) & closing  # (B, N)
+        d_eo = np.linalg.norm(min_image_delta(s.escort_pos[:, :, None, :] - s.obstacle_pos[:, None, :, :],
+                                              env.cfg.world.size), axis=-1)  # (B, E, N)
+        near = ((d_eo < screen_radius) & s.active[:, :, None]).any(1)  # (B, N)
+        n = threat.sum(1)
+        return np.where(n > 0, (threat & near).sum(1) / np.maximum(n, 1), np.nan)
+    return fn
+
+
+def measure(cfg: SimConfig, name: str, args: argparse.Namespace) -> dict:
+    from escort_agent.eval_cli import load_policy_controller
+
+    ctrl, desc = make_controller(name, cfg, _EvalArgs(), load_policy_controller)
+    T = cfg.episode.max_steps
+    traces = {"escort_payload_m": StateTrace(args.episodes, T, escort_payload_m),
+              "payload_visible": StateTrace(args.episodes, T, payload_visible),
+              "escort_obstacle_m": StateTrace(args.episodes, T, escort_obstacle_m),
+              "screened": StateTrace(args.episodes, T, screened(args.threat_radius or cfg.reward.cordon_radius,
+                                                                args.screen_radius))}
+    records = run_episodes(cfg, ctrl, args.episodes, args.seed, progress=False, hooks=list(traces.values()))
+    s = summarize(records)
+    out = {"controller": name, "success_rate": s["success_rate"], "success_ci95": s["success_ci95"],
+           "outcomes": s["outcomes"], "breach_time_mean": s["breach_time_mean"]}
+    for key, tr in traces.items():
+        v = tr.trace[np.isfinite(tr.trace)]
+        out[key] = float(v.mean()) if v.size else None
+        out[key + "_steps"] = int(v.size)
+    return out
+
+
+class _EvalArgs(argparse.Namespace):
+    """escort-eval's defaults for what make_controller reads (batched inference, default formation)."""
+
+    def __init__(self) -> None:
+        from escort_sim.baselines import StaticFormationConfig
+
+        super().__init__(formation_radius=StaticFormationConfig().radius, per_escort_inference=False)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="escort_geometry", description=__doc__.split("\n")[0])
+    p.add_argument("--controller", action="append", required=True, help="escort-eval --controller value (repeat)")
+    p.add_argument("--escorts", type=int, default=3)
+    p.add_argument("--obstacles", type=int, default=10)
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--seed", type=int, default=2)
+    p.add_argument("--threat-radius", type=float, default=0.0, help="m (0 = reward.cordon_radius)")
+    p.add_argument("--screen-radius", type=float, default=2.0, help="m")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--json", type=Path, default=None)
+    a = p.parse_args(argv)
+    if a.episodes < 1 or a.screen_radius <= 0 or a.threat_radius < 0:
+        print("escort_geometry: --episodes must be >= 1, --screen-radius > 0, --threat-radius >= 0", file=sys.stderr)
+        return 2
+    try:
+        cfg = with_overrides(SimConfig(), {"escorts.count": a.escorts, "obstacles.count": a.obstacles,
+                                           **parse_set_args(a.set)})
+        rows = [measure(cfg, name, a) for name in a.controller]
+    except (ConfigError, ControllerError, ValueError, KeyError) as exc:
+        print(f"escort_geometry: {exc}", file=sys.stderr)
+        return 2
+    print(f"{a.escorts} escorts, {a.obstacles} obstacles, seed {a.seed}, {a.episodes} episodes")
+    print(f"{'controller':<44} {'success':>8} {'escort-payload m':>17} {'payload seen':>13} "
+          f"{'escort-nearest obstacle m':>26} {'threats screened':>17}")
+    for r in rows:
+        def f(k):
+            return "-" if r[k] is None else f"{r[k]:.2f}"
+        print(f"{r['controller'][-44:]:<44} {r['success_rate']:>8.3f} {f('escort_payload_m'):>17} "
+              f"{f('payload_visible'):>13} {f('escort_obstacle_m'):>26} {f('screened'):>17}")
+    if a.json:
+        a.json.write_text(json.dumps({"escorts": a.escorts, "obstacles": a.obstacles, "seed": a.seed,
+                                      "episodes": a.episodes, "screen_radius": a.screen_radius, "rows": rows},
+                                     indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
