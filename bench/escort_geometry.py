@@ -104,7 +104,33 @@ def measure(cfg: SimConfig, name: str, args: argparse.Namespace) -> dict:
         v = tr.trace[np.isfinite(tr.trace)]
         out[key] = float(v.mean()) if v.size else None
         out[key + "_steps"] = int(v.size)
+    # the distance to the payload against time: mean over the episodes still running at step t
+    # (steps with fewer than 10 running are left out)
+    tr = traces["escort_payload_m"].trace
+    running = np.isfinite(tr).sum(0)
+    with np.errstate(invalid="ignore"):
+        curve = np.nanmean(np.where(running[None, :] >= 10, tr, np.nan), axis=0)
+    out["escort_payload_curve"] = [None if not np.isfinite(x) else round(float(x), 3) for x in curve]
     return out
+
+
+def plot(rows: list[dict], dt: float, title: str, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for r in rows:
+        y = np.array([np.nan if v is None else v for v in r["escort_payload_curve"]], float)
+        ax.plot(np.arange(y.size) * dt, y, label=f"{r['label']} ({100 * r['success_rate']:.0f}%)")
+    ax.set_xlabel("time in the episode (s)")
+    ax.set_ylabel("mean escort-payload distance (m)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
 
 
 class _EvalArgs(argparse.Namespace):
@@ -118,7 +144,8 @@ class _EvalArgs(argparse.Namespace):
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="escort_geometry", description=__doc__.split("\n")[0])
-    p.add_argument("--controller", action="append", required=True, help="escort-eval --controller value (repeat)")
+    p.add_argument("--controller", action="append", required=True,
+                   help="escort-eval --controller value, optionally LABEL=VALUE (repeat)")
     p.add_argument("--escorts", type=int, default=3)
     p.add_argument("--obstacles", type=int, default=10)
     p.add_argument("--episodes", type=int, default=100)
@@ -127,6 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--screen-radius", type=float, default=2.0, help="m")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--plot", type=Path, default=None, help="PNG: the escort-payload distance against time")
     a = p.parse_args(argv)
     if a.episodes < 1 or a.screen_radius <= 0 or a.threat_radius < 0:
         print("escort_geometry: --episodes must be >= 1, --screen-radius > 0, --threat-radius >= 0", file=sys.stderr)
@@ -134,7 +162,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = with_overrides(SimConfig(), {"escorts.count": a.escorts, "obstacles.count": a.obstacles,
                                            **parse_set_args(a.set)})
-        rows = [measure(cfg, name, a) for name in a.controller]
+        rows = []
+        for spec in a.controller:
+            label, _, name = spec.rpartition("=")
+            rows.append({"label": label or name, **measure(cfg, name, a)})
     except (ConfigError, ControllerError, ValueError, KeyError) as exc:
         print(f"escort_geometry: {exc}", file=sys.stderr)
         return 2
@@ -144,12 +175,15 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         def f(k):
             return "-" if r[k] is None else f"{r[k]:.2f}"
-        print(f"{r['controller'][-44:]:<44} {r['success_rate']:>8.3f} {f('escort_payload_m'):>17} "
+        print(f"{r['label'][-44:]:<44} {r['success_rate']:>8.3f} {f('escort_payload_m'):>17} "
               f"{f('payload_visible'):>13} {f('escort_obstacle_m'):>26} {f('screened'):>17}")
     if a.json:
         a.json.write_text(json.dumps({"escorts": a.escorts, "obstacles": a.obstacles, "seed": a.seed,
                                       "episodes": a.episodes, "screen_radius": a.screen_radius, "rows": rows},
                                      indent=1))
+    if a.plot:
+        plot(rows, cfg.world.dt, f"{a.escorts} escorts, {a.obstacles} obstacles, seed {a.seed}, "
+                                 f"{a.episodes} episodes", a.plot)
     return 0
 
 
