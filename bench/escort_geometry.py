@@ -170,12 +170,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"escort_geometry: {exc}", file=sys.stderr)
         return 2
     print(f"{a.escorts} escorts, {a.obstacles} obstacles, seed {a.seed}, {a.episodes} episodes")
-    print(f"{'controller':<44} {'success':>8} {'escort-payload m':>17} {'payload seen':>13} "
+    w = max(len("controller"), *(len(r["label"]) for r in rows))
+    print(f"{'controller':<{w}} {'success':>8} {'escort-payload m':>17} {'payload seen':>13} "
           f"{'escort-nearest obstacle m':>26} {'threats screened':>17}")
     for r in rows:
         def f(k):
             return "-" if r[k] is None else f"{r[k]:.2f}"
-        print(f"{r['label'][-44:]:<44} {r['success_rate']:>8.3f} {f('escort_payload_m'):>17} "
+        print(f"{r['label']:<{w}} {r['success_rate']:>8.3f} {f('escort_payload_m'):>17} "
               f"{f('payload_visible'):>13} {f('escort_obstacle_m'):>26} {f('screened'):>17}")
     if a.json:
         a.json.write_text(json.dumps({"escorts": a.escorts, "obstacles": a.obstacles, "seed": a.seed,
