@@ -108,8 +108,7 @@ def measure(cfg: SimConfig, name: str, args: argparse.Namespace) -> dict:
     # (steps with fewer than 10 running are left out)
     tr = traces["escort_payload_m"].trace
     running = np.isfinite(tr).sum(0)
-    with np.errstate(invalid="ignore"):
-        curve = np.nanmean(np.where(running[None, :] >= 10, tr, np.nan), axis=0)
+    curve = np.where(running >= 10, np.nansum(tr, axis=0) / np.maximum(running, 1), np.nan)
     out["escort_payload_curve"] = [None if not np.isfinite(x) else round(float(x), 3) for x in curve]
     return out
 
