@@ -9,6 +9,8 @@ are escort-eval's ``--controller`` values) and measures, at every step of every 
 * ``escort_payload_m``: the mean distance of the active escorts to the payload's centre;
 * ``payload_visible``: the fraction of escorts that see the payload in their payload scan (its
   surface within ``lidar.max_range``);
+* ``escort_along_mps``: the escorts' mean velocity along the payload's heading (the payload
+  drives at ``payload.speed``, 0.25 m/s: an escort slower than that falls behind);
 * ``escort_obstacle_m``: the distance from an escort to its nearest obstacle (mean over escorts);
 * ``screened``: of the *threats* -- obstacles within ``--threat-radius`` (default: the cordon
   radius) of the payload and closing in on it -- the fraction with an escort within
@@ -59,6 +61,15 @@ def payload_visible(env) -> np.ndarray:
     return np.where(act.any(1), ((d < env.cfg.lidar.max_range) & act).sum(1) / np.maximum(act.sum(1), 1), np.nan)
 
 
+def escort_along_mps(env) -> np.ndarray:
+    """Mean velocity of the active escorts along the payload's heading (the payload drives at
+    ``payload.speed``): how well the team keeps pace."""
+    s = env.state
+    v = (s.escort_vel * s.payload_dir[:, None, :]).sum(-1)  # (B, E)
+    act = s.active
+    return np.where(act.any(1), (v * act).sum(1) / np.maximum(act.sum(1), 1), np.nan)
+
+
 def escort_obstacle_m(env) -> np.ndarray:
     s = env.state
     if s.obstacle_pos.shape[1] == 0:
@@ -93,6 +104,7 @@ def measure(cfg: SimConfig, name: str, args: argparse.Namespace) -> dict:
     T = cfg.episode.max_steps
     traces = {"escort_payload_m": StateTrace(args.episodes, T, escort_payload_m),
               "payload_visible": StateTrace(args.episodes, T, payload_visible),
+              "escort_along_mps": StateTrace(args.episodes, T, escort_along_mps),
               "escort_obstacle_m": StateTrace(args.episodes, T, escort_obstacle_m),
               "screened": StateTrace(args.episodes, T, screened(args.threat_radius or cfg.reward.cordon_radius,
                                                                 args.screen_radius))}
@@ -170,13 +182,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(f"{a.escorts} escorts, {a.obstacles} obstacles, seed {a.seed}, {a.episodes} episodes")
     w = max(len("controller"), *(len(r["label"]) for r in rows))
-    print(f"{'controller':<{w}} {'success':>8} {'escort-payload m':>17} {'payload seen':>13} "
+    print(f"{'controller':<{w}} {'success':>8} {'escort-payload m':>17} {'payload seen':>13} {'along m/s':>10} "
           f"{'escort-nearest obstacle m':>26} {'threats screened':>17}")
     for r in rows:
         def f(k):
             return "-" if r[k] is None else f"{r[k]:.2f}"
         print(f"{r['label']:<{w}} {r['success_rate']:>8.3f} {f('escort_payload_m'):>17} "
-              f"{f('payload_visible'):>13} {f('escort_obstacle_m'):>26} {f('screened'):>17}")
+              f"{f('payload_visible'):>13} {f('escort_along_mps'):>10} {f('escort_obstacle_m'):>26} {f('screened'):>17}")
     if a.json:
         a.json.write_text(json.dumps({"escorts": a.escorts, "obstacles": a.obstacles, "seed": a.seed,
                                       "episodes": a.episodes, "screen_radius": a.screen_radius, "rows": rows},

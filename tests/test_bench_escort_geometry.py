@@ -43,6 +43,15 @@ def test_distances_count_active_escorts_only_and_wrap_the_torus():
     assert np.isnan(bench.escort_payload_m(none_active)[0])
 
 
+def test_pace_is_the_escort_velocity_along_the_payload_heading():
+    bench = _bench()
+    env = _env((20.0, 20.0), [(23.0, 20.0), (17.0, 20.0), (0.0, 0.0)], [True, True, False], [(40.0, 40.0)],
+               [(0.0, 0.0)])
+    env.state.payload_dir = np.array([[0.0, 1.0]], np.float32)
+    env.state.escort_vel = np.array([[(1.0, 0.25), (-2.0, 0.15), (9.0, 9.0)]], np.float32)
+    assert bench.escort_along_mps(env)[0] == pytest.approx(0.2)  # (0.25 + 0.15) / 2, the inactive slot ignored
+
+
 def test_screened_counts_closing_threats_within_the_radius():
     bench = _bench()
     fn = bench.screened(threat_radius=5.0, screen_radius=2.0)
