@@ -110,3 +110,25 @@ def test_noise_beta_is_checked_and_a_colored_run_trains(tmp_path, capsys):
             "--set", "train.bf16=false", "--set", "train.threads=1"]
     assert train.main(argv) == 0
     assert (out / "policy.pt").is_file()
+
+
+def test_ray_workers_explore_with_the_configured_noise():
+    """A Ray actor's state (built here without Ray) rolls out with colored streams when
+    train.noise_beta > 0, one per row of its env block, and with white noise by default."""
+    import dataclasses
+
+    from escort_agent.model import build_model
+    from escort_agent.ray_rollouts import RolloutWorker
+    from escort_sim.config import SimConfig, to_dict
+
+    sim = SimConfig().replace(**{"escorts.count": 2, "escorts.max_count": 2, "obstacles.count": 3,
+                                 "episode.max_steps": 20})
+    model = build_model("compact", sim)
+    for beta in (0.0, 1.0):
+        tc = train.TrainConfig(num_envs=4, rollout_steps=8, bf16=False, teacher="", noise_beta=beta)
+        w = RolloutWorker(to_dict(sim), dataclasses.asdict(tc), model.arch, dict(model.kwargs), 7, 0, 3, 4)
+        noise = w.rollouts.noise
+        if beta == 0.0:
+            assert noise is None
+        else:
+            assert (noise.n, noise.dims, noise.beta, noise.length) == (3 * 2, 2, 1.0, 20)
