@@ -9,7 +9,9 @@ time with a power spectrum ``S(f) ~ 1 / f^beta``: ``beta = 1`` is pink noise, ``
 (Brownian-like). Hollenstein et al., "Colored Noise in PPO: Improved Exploration and Performance
 through Correlated Action Sampling" (AAAI 2024) measured it for PPO; Eberhard et al. (ICLR 2023)
 for off-policy methods. Only the rollout's exploration changes: the loss, the exported policy (its
-deterministic mean) and the evaluation are the same.
+deterministic mean) and the evaluation are the same. Measured on this task (docs/training.md, "Why
+PPO from scratch stalls"): at ``beta = 1`` PPO from scratch did worse than with white noise (0.0%
+against 3.0% held-out after an hour), so the default stays 0.
 
 Generation: Timmer & Koenig (1995), as in the ``colorednoise`` package's ``powerlaw_psd_gaussian``:
 random Fourier coefficients scaled by ``f^(-beta/2)`` (the lowest frequency ``1 / L`` also
