@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from escort_sim.config import ConfigError, SimConfig, parse_set_args, with_overrides  # noqa: E402
-from escort_sim.eval_cli import ControllerError, make_controller  # noqa: E402
+from escort_sim.eval_cli import ControllerError, build_parser, make_controller  # noqa: E402
 from escort_sim.eval_hooks import StateTrace  # noqa: E402
 from escort_sim.evaluation import run_episodes  # noqa: E402
 from escort_sim.geometry import min_image_delta  # noqa: E402
@@ -47,37 +47,41 @@ def _rel(env, points: np.ndarray) -> np.ndarray:
     return min_image_delta(points - env.state.payload_pos[:, None, :], env.cfg.world.size)
 
 
+def _mean_over_active(x: np.ndarray, active: np.ndarray) -> np.ndarray:
+    """``x (B, E)`` averaged over each env's active slots; NaN for an env without one."""
+    return np.where(active.any(1), (x * active).sum(1) / np.maximum(active.sum(1), 1), np.nan)
+
+
+def _escort_obstacle_dist(env) -> np.ndarray:
+    """``(B, E, N)`` escort-obstacle distances, nearest image."""
+    s = env.state
+    return np.linalg.norm(min_image_delta(s.escort_pos[:, :, None, :] - s.obstacle_pos[:, None, :, :],
+                                          env.cfg.world.size), axis=-1)
+
+
 def escort_payload_m(env) -> np.ndarray:
-    d = np.linalg.norm(_rel(env, env.state.escort_pos), axis=-1)  # (B, E)
-    act = env.state.active
-    return np.where(act.any(1), (d * act).sum(1) / np.maximum(act.sum(1), 1), np.nan)
+    return _mean_over_active(np.linalg.norm(_rel(env, env.state.escort_pos), axis=-1), env.state.active)
 
 
 def payload_visible(env) -> np.ndarray:
     """Fraction of the active escorts whose payload scan sees the payload (its surface within
     ``lidar.max_range``)."""
     d = np.linalg.norm(_rel(env, env.state.escort_pos), axis=-1) - env.state.payload_radius[:, None]
-    act = env.state.active
-    return np.where(act.any(1), ((d < env.cfg.lidar.max_range) & act).sum(1) / np.maximum(act.sum(1), 1), np.nan)
+    return _mean_over_active(d < env.cfg.lidar.max_range, env.state.active)
 
 
 def escort_along_mps(env) -> np.ndarray:
     """Mean velocity of the active escorts along the payload's heading (the payload drives at
     ``payload.speed``): how well the team keeps pace."""
     s = env.state
-    v = (s.escort_vel * s.payload_dir[:, None, :]).sum(-1)  # (B, E)
-    act = s.active
-    return np.where(act.any(1), (v * act).sum(1) / np.maximum(act.sum(1), 1), np.nan)
+    return _mean_over_active((s.escort_vel * s.payload_dir[:, None, :]).sum(-1), s.active)
 
 
 def escort_obstacle_m(env) -> np.ndarray:
     s = env.state
     if s.obstacle_pos.shape[1] == 0:
         return np.full(s.escort_pos.shape[0], np.nan)
-    d = np.linalg.norm(min_image_delta(s.escort_pos[:, :, None, :] - s.obstacle_pos[:, None, :, :],
-                                       env.cfg.world.size), axis=-1).min(-1)  # (B, E)
-    act = s.active
-    return np.where(act.any(1), (d * act).sum(1) / np.maximum(act.sum(1), 1), np.nan)
+    return _mean_over_active(_escort_obstacle_dist(env).min(-1), s.active)
 
 
 def screened(threat_radius: float, screen_radius: float):
@@ -89,9 +93,7 @@ def screened(threat_radius: float, screen_radius: float):
         dist = np.linalg.norm(r, axis=-1)
         closing = (r * (s.obstacle_vel - env.payload_vel[:, None, :])).sum(-1) < 0
         threat = (dist < threat_radius) & closing  # (B, N)
-        d_eo = np.linalg.norm(min_image_delta(s.escort_pos[:, :, None, :] - s.obstacle_pos[:, None, :, :],
-                                              env.cfg.world.size), axis=-1)  # (B, E, N)
-        near = ((d_eo < screen_radius) & s.active[:, :, None]).any(1)  # (B, N)
+        near = ((_escort_obstacle_dist(env) < screen_radius) & s.active[:, :, None]).any(1)  # (B, N)
         n = threat.sum(1)
         return np.where(n > 0, (threat & near).sum(1) / np.maximum(n, 1), np.nan)
     return fn
@@ -100,7 +102,7 @@ def screened(threat_radius: float, screen_radius: float):
 def measure(cfg: SimConfig, name: str, args: argparse.Namespace) -> dict:
     from escort_agent.eval_cli import load_policy_controller
 
-    ctrl, desc = make_controller(name, cfg, _EvalArgs(), load_policy_controller)
+    ctrl, _ = make_controller(name, cfg, build_parser().parse_args(["--controller", name]), load_policy_controller)
     T = cfg.episode.max_steps
     traces = {"escort_payload_m": StateTrace(args.episodes, T, escort_payload_m),
               "payload_visible": StateTrace(args.episodes, T, payload_visible),
@@ -142,15 +144,6 @@ def plot(rows: list[dict], dt: float, title: str, path: Path) -> None:
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-
-
-class _EvalArgs(argparse.Namespace):
-    """escort-eval's defaults for what make_controller reads (batched inference, default formation)."""
-
-    def __init__(self) -> None:
-        from escort_sim.baselines import StaticFormationConfig
-
-        super().__init__(formation_radius=StaticFormationConfig().radius, per_escort_inference=False)
 
 
 def main(argv: list[str] | None = None) -> int:
