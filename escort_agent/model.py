@@ -28,6 +28,14 @@ Two architectures share one interface (:class:`ActorCriticBase`):
     their own MLP (``extra_dim -> extra_hidden -> extra_hidden``, ReLU) and then concatenated
     with the LiDAR features; the actor stays LiDAR-only.
 
+    ``canonical=True`` (``train.canonical``) reads the scans in the payload's frame: the pooled
+    sectors are rotated so that the sector nearest the newest payload scan's circular mean
+    bearing comes first (:meth:`CompactEncoder.canonicalize`), the network runs on that, and its
+    mean action is rotated back to the world frame; the value sees the canonical features only.
+    Rotating the world by whole sectors (4 beams, 2.8 degrees) then rotates the action by the
+    same angle and leaves the value unchanged, exactly: the policy need not learn the same
+    behaviour once per heading. Same observation, action and exported interface.
+
 Action parameterisation (the CleanRL continuous-action recipe, with a bounded mean):
     ``mean = max_speed * tanh(raw_mean)`` per component (m/s), ``std = exp(log_std)`` with a
     state-independent ``log_std`` parameter (2,) in m/s units, initialised to ``log(1.0)``
@@ -81,13 +89,29 @@ class ActorMean(nn.Module):
         self.encoder = encoder
         self.head = head
         self.max_speed = float(max_speed)
+        self.frame_cols = int(getattr(encoder, "frame_cols", 0))
+
+    def _readout(self, feat: Tensor) -> Tensor:
+        n = feat.shape[1] - self.frame_cols
+        frame: Optional[Tensor] = feat[:, n:] if self.frame_cols > 0 else None
+        return bounded_mean(self.head(feat[:, :n]), frame, self.max_speed)
 
     def forward(self, obs: Tensor) -> Tensor:
-        return self.max_speed * torch.tanh(self.head(self.encoder(obs)))
+        return self._readout(self.encoder(obs))
 
     def prepared(self, x: Tensor) -> Tensor:
         """The same from the encoder's prepared input (``encoder.prepare(obs)``)."""
-        return self.max_speed * torch.tanh(self.head(self.encoder.encode(x)))
+        return self._readout(self.encoder.encode(x))
+
+
+def bounded_mean(raw: Tensor, frame: Optional[Tensor], max_speed: float) -> Tensor:
+    """``max_speed * tanh(raw)`` per component ``(B, 2)``; with ``frame (B, 2) = (cos a, sin a)``
+    the result is then rotated by ``a`` (a canonical-frame mean back to the world frame)."""
+    u = max_speed * torch.tanh(raw)
+    if frame is None:
+        return u
+    c, s = frame[:, 0], frame[:, 1]
+    return torch.stack((c * u[:, 0] - s * u[:, 1], s * u[:, 0] + c * u[:, 1]), dim=-1)
 
 
 class ActorCriticBase(nn.Module):
@@ -117,6 +141,8 @@ class ActorCriticBase(nn.Module):
         self.history = int(history)
         self.n_beams = int(n_beams)
         self.obs_shape = (self.history, 3 * self.n_beams)
+        self.frame_cols = int(getattr(actor_encoder, "frame_cols", 0))
+        """Trailing ``(cos, sin)`` columns of the encoder's features (the canonical frame), or 0."""
         self.kwargs = dict(kwargs)
         """Constructor arguments: ``build_model(model.arch, **model.kwargs)`` rebuilds it."""
 
@@ -131,6 +157,8 @@ class ActorCriticBase(nn.Module):
                              f"got {tuple(obs.shape)}")
 
     def _critic_in(self, feat: Tensor, extra: Optional[Tensor]) -> Tensor:
+        if self.frame_cols:  # the value is rotation invariant: it does not see the frame
+            feat = feat[:, : feat.shape[1] - self.frame_cols]
         if self.critic_extra_dim > 0:
             if extra is None:
                 raise ValueError(f"this critic needs extra features (B, {self.critic_extra_dim})")
@@ -149,7 +177,10 @@ class ActorCriticBase(nn.Module):
         # the small heads run in fp32 even under bf16 autocast: PPO's probability ratios need
         # log-probs that do not depend on bf16 rounding of the action mean
         with torch.autocast("cpu", enabled=False):
-            return self.max_speed * torch.tanh(self.actor_head(feat.float()))
+            feat = feat.float()
+            n = feat.shape[1] - self.frame_cols
+            frame = feat[:, n:] if self.frame_cols else None
+            return bounded_mean(self.actor_head(feat[:, :n]), frame, self.max_speed)
 
     def _value(self, critic_in: Tensor) -> Tensor:
         with torch.autocast("cpu", enabled=False):
@@ -328,7 +359,7 @@ class CompactEncoder(nn.Module):
 
     def __init__(self, history: int, n_beams: int, pool: int = 4,
                  channels: tuple[int, ...] = (32, 32, 64), kernels: tuple[int, ...] = (5, 5, 3),
-                 strides: tuple[int, ...] = (2, 2, 2), hidden: int = 256) -> None:
+                 strides: tuple[int, ...] = (2, 2, 2), hidden: int = 256, canonical: bool = False) -> None:
         super().__init__()
         if n_beams % pool:
             raise ValueError(f"n_beams={n_beams} must be a multiple of pool={pool}")
@@ -347,6 +378,18 @@ class CompactEncoder(nn.Module):
         self.fc = layer_init(nn.Linear(self.flat_dim, hidden))
         self.out_dim = hidden
         self.input_shape = (self.in_channels, n_beams // pool)
+        self.canonical = bool(canonical)
+        self.frame_cols = 2 if canonical else 0
+        n_sec = n_beams // pool
+        # sector centres: beam i looks at -pi + i 2 pi / n_beams; sector s holds beams pool s .. pool s + pool - 1
+        step = 2.0 * math.pi / n_sec
+        centre = -math.pi + (torch.arange(n_sec, dtype=torch.float64) * pool + 0.5 * (pool - 1)) * (2.0 * math.pi / n_beams)
+        self.sector_step = step
+        self.centre_offset = 0.5 * (pool - 1) / pool  # sector s's centre is at -pi + (s + offset) * step
+        self.payload_row = 3 * (history - 1) + 1  # the newest scan's payload channel
+        self.register_buffer("sector_cos", torch.cos(centre).float(), persistent=False)
+        self.register_buffer("sector_sin", torch.sin(centre).float(), persistent=False)
+        self.register_buffer("sector_index", torch.arange(n_sec), persistent=False)
 
     def sectors(self, obs: Tensor) -> Tensor:
         """``(B, H, 3R) -> (B, 3H, R/pool)`` proximity ``1 - min(range in sector)``."""
@@ -357,8 +400,30 @@ class CompactEncoder(nn.Module):
     def prepare(self, obs: Tensor) -> Tensor:
         return self.sectors(obs)
 
+    def canonicalize(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """Rotate ``(B, 3H, S)`` sectors so that sector 0 looks at the payload; also ``(B, 2)``
+        ``(cos a, sin a)`` of the rotation ``a = k * 2 pi / S`` that takes the canonical frame
+        back to the world frame.
+
+        k is the sector nearest to the circular mean bearing of the newest payload scan
+        (proximity-weighted), so rotating the world by whole sectors shifts k by as many and
+        leaves the canonical input unchanged. No payload in range: k = the sector of bearing 0."""
+        p = x[:, self.payload_row, :].float()
+        bearing = torch.atan2((p * self.sector_sin).sum(-1), (p * self.sector_cos).sum(-1))
+        n = x.shape[-1]
+        k = torch.remainder(torch.round((bearing + math.pi) / self.sector_step - self.centre_offset), n).long()
+        idx = torch.remainder(self.sector_index.unsqueeze(0) + k.unsqueeze(1), n)
+        xc = torch.gather(x, 2, idx.unsqueeze(1).expand(-1, x.shape[1], -1))
+        a = k.to(p.dtype) * self.sector_step
+        return xc, torch.stack((torch.cos(a), torch.sin(a)), dim=-1)
+
     def encode(self, x: Tensor) -> Tensor:
-        """``(B, 3H, R/pool)`` proximity sectors -> ``(B, hidden)``."""
+        """``(B, 3H, R/pool)`` proximity sectors -> ``(B, hidden)`` (``(B, hidden + 2)`` with the
+        canonical frame's ``(cos, sin)`` appended when ``canonical``)."""
+        if self.canonical:
+            xc, frame = self.canonicalize(x)
+            h = F.relu(self.fc(torch.flatten(self.convs(xc), 1)))
+            return torch.cat([h, frame.to(h.dtype)], dim=-1)
         x = self.convs(x)
         return F.relu(self.fc(torch.flatten(x, 1)))
 
@@ -380,11 +445,14 @@ class CompactActorCritic(ActorCriticBase):
                  log_std_init: float = 0.0, critic_extra_dim: int = 0, separate_critic: bool = False,
                  pool: int = 4, channels: tuple[int, ...] = (32, 32, 64),
                  kernels: tuple[int, ...] = (5, 5, 3), strides: tuple[int, ...] = (2, 2, 2),
-                 hidden: int = 256, head_hidden: int = 64, extra_hidden: int = 128) -> None:
+                 hidden: int = 256, head_hidden: int = 64, extra_hidden: int = 128,
+                 canonical: bool = False) -> None:
         kwargs = dict(n_beams=n_beams, history=history, max_speed=max_speed, log_std_init=log_std_init,
                       critic_extra_dim=critic_extra_dim, separate_critic=separate_critic, pool=pool,
                       channels=list(channels), kernels=list(kernels), strides=list(strides),
                       hidden=hidden, head_hidden=head_hidden, extra_hidden=extra_hidden)
+        if canonical:  # only when set, so the kwargs (and metadata) of every earlier file stay as they were
+            kwargs["canonical"] = True
         extra_enc: Optional[nn.Module] = None
         extra_out = critic_extra_dim
         if critic_extra_dim > 0 and extra_hidden > 0:
@@ -394,7 +462,7 @@ class CompactActorCritic(ActorCriticBase):
 
         def enc() -> CompactEncoder:
             return CompactEncoder(history, n_beams, pool, tuple(channels), tuple(kernels),
-                                  tuple(strides), hidden)
+                                  tuple(strides), hidden, canonical)
 
         super().__init__(
             actor_encoder=enc(),

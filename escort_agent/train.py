@@ -380,7 +380,8 @@ def build_for(sim: SimConfig, tc: TrainConfig):
 
     return build_model(tc.arch, cfg=sim, log_std_init=tc.log_std_init,
                        critic_extra_dim=feature_dim(sim) if tc.central_critic else 0,
-                       **({"separate_critic": True} if tc.separate_critic else {}))
+                       **({"separate_critic": True} if tc.separate_critic else {}),
+                       **({"canonical": True} if tc.canonical else {}))
 
 
 class Reference:

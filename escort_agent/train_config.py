@@ -132,6 +132,11 @@ class TrainConfig:
     separate_critic: bool = False
     """Compact net: the critic gets its own LiDAR trunk (started as a copy of the actor's when
     fine-tuning a shared-trunk checkpoint)."""
+    canonical: bool = False
+    """Compact net: read every observation in the payload's frame (the scans rotated so that the
+    payload's bearing is sector 0; the mean action rotated back), so the policy is equivariant
+    to rotations of the world by whole sectors (escort_agent.model.CompactEncoder.canonicalize).
+    Same observation, action and exported interface."""
     central_critic: bool = False
     """MAPPO-style critic: also sees privileged global state (escort_sim.privileged), training only."""
     init: str = ""
@@ -173,6 +178,7 @@ class TrainConfig:
             (self.kickstart_anneal_steps >= 0, "kickstart_anneal_steps", ">= 0"),
             (not (self.separate_critic and self.arch == "paper"), "separate_critic",
              "false with arch='paper' (its critic is always separate)"),
+            (not (self.canonical and self.arch == "paper"), "canonical", "false with arch='paper'"),
             (self.max_wall_s >= 0, "max_wall_s", ">= 0"),
             (0 <= self.noise_beta <= MAX_NOISE_BETA, "noise_beta", f"in [0, {MAX_NOISE_BETA}] (0 = white noise)"),
             (1 <= self.ray_workers <= self.num_envs, "ray_workers", "1 .. num_envs"),

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
 from escort_agent.model import (ARCHS, LOG_STD_MAX, LOG_STD_MIN, CompactActorCritic, PaperActorCritic,
-                                build_model, clip_norm, count_macs, gaussian_entropy, gaussian_log_prob)
+                                bounded_mean, build_model, clip_norm, count_macs, gaussian_entropy, gaussian_log_prob)
 from escort_sim.config import SimConfig
 
 torch.set_num_threads(1)
@@ -201,3 +203,85 @@ def test_bf16_autocast_runs():
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
         mean, log_std, v = m(_obs(8))
     assert torch.isfinite(mean.float()).all() and torch.isfinite(v.float()).all()
+
+
+def _payload_world(b: int, seed: int) -> torch.Tensor:
+    """Scans with a payload blob (a 40-beam arc at a random bearing, moving across the three
+    steps), a few obstacle returns and another escort: what an escort sees near the payload."""
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.ones(b, H, C)
+    for i in range(b):
+        centre = int(torch.randint(0, R, (1,), generator=g))
+        for h in range(H):
+            for d in range(-20, 20):
+                obs[i, h, R + (centre + 2 * h + d) % R] = 0.3 + 0.005 * abs(d)
+            hits = torch.rand(R, generator=g) < 0.05
+            obs[i, h, 2 * R:] = torch.where(hits, torch.rand(R, generator=g), obs[i, h, 2 * R:])
+            obs[i, h, (centre + 150) % R] = 0.5
+    return obs
+
+
+def _rotate(v: torch.Tensor, a: float) -> torch.Tensor:
+    c, s = math.cos(a), math.sin(a)
+    return torch.stack((c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1]), dim=-1)
+
+
+def test_canonical_frame_is_rotation_equivariant():
+    """canonical=True: rotating the world by whole sectors (4 beams) rotates the mean action by
+    the same angle and leaves the value unchanged; the plain net has no such property."""
+    torch.manual_seed(0)
+    canon, plain = CompactActorCritic(canonical=True), CompactActorCritic()
+    with torch.no_grad():
+        for m in (canon, plain):  # a head that is not ~0 at init
+            m.actor_head[-1].weight.mul_(30.0)
+    obs = _payload_world(3, seed=1)
+    with torch.no_grad():
+        mean, _, value = canon(obs)
+        pmean, _, _ = plain(obs)
+        assert mean.norm(dim=-1).min() > 0.1
+        for sectors in (1, 7, 64, 127):
+            a = sectors * 2.0 * math.pi / (R // 4)
+            m2, _, v2 = canon(_roll_beams(obs, 4 * sectors))
+            assert torch.allclose(m2, _rotate(mean, a), atol=1e-5), sectors
+            assert torch.allclose(v2, value, atol=1e-5)
+            p2, _, _ = plain(_roll_beams(obs, 4 * sectors))
+            assert not torch.allclose(p2, _rotate(pmean, a), atol=1e-2)
+        # the canonical input looks at the payload from sector 0 (the nearest payload sector is there)
+        xc, frame = canon.actor_encoder.canonicalize(canon.prepare(obs))
+        assert torch.allclose(frame.norm(dim=-1), torch.ones(3))
+        near = xc[:, canon.actor_encoder.payload_row].argmax(-1)
+        assert all(min(int(k), R // 4 - int(k)) <= 1 for k in near), near
+
+
+def test_canonical_bearing_of_a_known_payload():
+    """The payload straight along +y (beams 384-387, bearing pi/2) is sector k = 96: the frame
+    rotates by 96 sectors = 3 pi / 2. Canonical sector 0 looks along -x (beam 0 looks at -pi),
+    so the canonical "towards the payload" (-1, 0) becomes the world's (0, 1)."""
+    enc = CompactActorCritic(canonical=True).actor_encoder
+    obs = torch.ones(1, H, C)
+    obs[0, :, R + 384:R + 388] = 0.4
+    xc, frame = enc.canonicalize(enc.sectors(obs))
+    assert torch.allclose(frame, torch.tensor([[0.0, -1.0]]), atol=1e-6)
+    towards = bounded_mean(torch.tensor([[-10.0, 0.0]]), frame, 3.0)
+    assert torch.allclose(towards, torch.tensor([[0.0, 3.0]]), atol=1e-5)
+    assert xc[0, enc.payload_row, 0] == pytest.approx(0.6) and xc[0, enc.payload_row, 1:].sum() == 0.0
+    # no payload in range: a fixed frame, no NaN
+    xc, frame = enc.canonicalize(enc.sectors(torch.ones(1, H, C)))
+    assert torch.isfinite(frame).all() and torch.isfinite(xc).all()
+
+
+def test_canonical_scripts_rebuilds_and_keeps_state_dict_keys():
+    torch.manual_seed(2)
+    canon = CompactActorCritic(canonical=True)
+    assert canon.kwargs["canonical"] is True and "canonical" not in CompactActorCritic().kwargs
+    assert set(canon.state_dict()) == set(CompactActorCritic().state_dict())  # buffers are not saved
+    again = build_model("compact", **canon.kwargs)
+    again.load_state_dict(canon.state_dict())
+    obs = _payload_world(4, seed=5)
+    with torch.no_grad():
+        want = canon.act_deterministic(obs)
+        assert torch.equal(again.act_deterministic(obs), want)
+        scripted = torch.jit.script(canon.actor_module())
+        assert torch.allclose(scripted(obs), canon.forward_actor(obs)[0], atol=1e-6)
+        x = canon.prepare(obs)
+        assert torch.equal(canon.actor_module().prepared(x), canon.actor_module()(obs))

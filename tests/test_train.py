@@ -181,3 +181,33 @@ def test_obstacle_curriculum_checks_every_stage_before_training(tmp_path, capsys
 def test_obstacle_curriculum_refuses_ray(tmp_path, capsys):
     assert train.main(["--out", str(tmp_path / "r"), "--ray", "--set", "train.obstacle_curriculum=0:100"]) == 2
     assert "train.obstacle_curriculum='0:100' needs local rollouts" in capsys.readouterr().err
+
+
+def test_canonical_frame_run_exports_an_equivariant_policy(tmp_path):
+    """train.canonical: a short from-scratch run trains the payload-frame network; its exported
+    policy and saved critic rebuild it (the metadata names the option) and the exported actor
+    rotates its action with the world; arch=paper refuses the option (exit 2)."""
+    from escort_agent.critic import critic_path, load_critic
+
+    out = tmp_path / "run"
+    argv = ["--escorts", "2", "--obstacles", "5", "--total-steps", "600", "--out", str(out), "--no-progress",
+            "--set", "train.num_envs=4", "--set", "train.rollout_steps=16", "--set", "train.eval_episodes=2",
+            "--set", "train.eval_every=0", "--set", "train.teacher=", "--set", "train.canonical=true",
+            "--set", "train.bf16=false", "--set", "train.threads=1"]
+    assert train.main(argv) == 0
+    cfg = SimConfig().replace(**{"escorts.count": 2, "escorts.max_count": 2, "obstacles.count": 5})
+    pol = load_policy(out / "policy.pt", cfg)
+    assert pol.meta["model_kwargs"]["canonical"] is True
+    critic = load_critic(critic_path(out / "policy.pt"))
+    assert critic.model.actor_encoder.canonical
+    g = torch.Generator().manual_seed(0)
+    obs = torch.ones(2, 3, 1536)
+    obs[:, :, 512 + 100:512 + 140] = 0.3  # the payload at beams 100-139
+    obs[:, :, 1024:] = torch.where(torch.rand(2, 3, 512, generator=g) < 0.1, 0.5, 1.0)
+    rolled = torch.roll(obs.reshape(2, 3, 3, 512), 40, dims=-1).reshape(2, 3, 1536)  # 10 sectors
+    with torch.no_grad():
+        a, b = critic.model.act_deterministic(obs), critic.model.act_deterministic(rolled)
+    ang = 10 * 2 * np.pi / 128
+    rot = torch.stack((np.cos(ang) * a[:, 0] - np.sin(ang) * a[:, 1], np.sin(ang) * a[:, 0] + np.cos(ang) * a[:, 1]), -1)
+    assert torch.allclose(b, rot.float(), atol=1e-5)
+    assert train.main(["--out", str(tmp_path / "p"), "--set", "train.arch=paper", "--set", "train.canonical=true"]) == 2
