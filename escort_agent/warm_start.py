@@ -3,7 +3,9 @@ exported policy, copied into a freshly built network where they fit; a bad file 
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+from typing import Optional
 
 from escort_sim.config import ConfigError
 
@@ -31,7 +33,12 @@ def warm_start(model, path: str) -> dict:
     tensors were copied, which start fresh, the source and its samples)."""
     from .model import load_weights_from
 
-    state, source, samples = _init_state(path)
+    state, source, samples, src_canonical = _init_state(path)
+    canonical = bool(getattr(model.actor_encoder, "canonical", False))
+    if src_canonical is not None and src_canonical != canonical:
+        raise ConfigError(f"train.init={path!r} was trained with train.canonical={str(src_canonical).lower()}; "
+                          f"this run has train.canonical={str(canonical).lower()} (the weights read the scans in "
+                          f"a different frame): set it to match")
     report = load_weights_from(model, state)
     missing = [k for k in report["fresh"] if k.startswith("actor_") or (k == "log_std" and source == "checkpoint")]
     if missing:
@@ -41,8 +48,10 @@ def warm_start(model, path: str) -> dict:
     return report
 
 
-def _init_state(path: str) -> tuple[dict, str, int]:
-    """``(state dict in the model's names, 'checkpoint' | 'policy', samples it was trained on)``."""
+def _init_state(path: str) -> tuple[dict, str, int, Optional[bool]]:
+    """``(state dict in the model's names, 'checkpoint' | 'policy', samples it was trained on,
+    whether it reads the scans in the payload's frame: None when unknown)``. A checkpoint's
+    frame comes from the ``config.json`` of its run folder, when there is one."""
     import torch
 
     from .export import quiet_jit
@@ -66,8 +75,16 @@ def _init_state(path: str) -> tuple[dict, str, int]:
             meta = load_policy(path).meta
         except Exception:
             pass
-        return state, "policy", int(meta.get("train_steps", 0) or 0)
+        canonical = bool(meta.get("model_kwargs", {}).get("canonical", False)) if meta else None
+        return state, "policy", int(meta.get("train_steps", 0) or 0), canonical
     state = torch.load(path, weights_only=False, map_location="cpu")
     if not isinstance(state, dict):
         raise ConfigError(f"train.init={path!r} is not a checkpoint (expected a dict of tensors)")
-    return (state["model"] if "model" in state else state), "checkpoint", int(state.get("global_step", 0))
+    canonical = None
+    config = Path(path).with_name("config.json")
+    if config.is_file():
+        try:
+            canonical = bool(json.loads(config.read_text()).get("train", {}).get("canonical", False))
+        except (ValueError, AttributeError):
+            canonical = None
+    return (state["model"] if "model" in state else state), "checkpoint", int(state.get("global_step", 0)), canonical

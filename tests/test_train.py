@@ -183,10 +183,11 @@ def test_obstacle_curriculum_refuses_ray(tmp_path, capsys):
     assert "train.obstacle_curriculum='0:100' needs local rollouts" in capsys.readouterr().err
 
 
-def test_canonical_frame_run_exports_an_equivariant_policy(tmp_path):
+def test_canonical_frame_run_exports_an_equivariant_policy(tmp_path, capsys):
     """train.canonical: a short from-scratch run trains the payload-frame network; its exported
     policy and saved critic rebuild it (the metadata names the option) and the exported actor
-    rotates its action with the world; arch=paper refuses the option (exit 2)."""
+    rotates its action with the world; arch=paper refuses the option, and a plain fine-tune
+    refuses its weights (exit 2)."""
     from escort_agent.critic import critic_path, load_critic
 
     out = tmp_path / "run"
@@ -211,3 +212,8 @@ def test_canonical_frame_run_exports_an_equivariant_policy(tmp_path):
     rot = torch.stack((np.cos(ang) * a[:, 0] - np.sin(ang) * a[:, 1], np.sin(ang) * a[:, 0] + np.cos(ang) * a[:, 1]), -1)
     assert torch.allclose(b, rot.float(), atol=1e-5)
     assert train.main(["--out", str(tmp_path / "p"), "--set", "train.arch=paper", "--set", "train.canonical=true"]) == 2
+    # its weights read the payload's frame: a plain run may not start from them (nor from its checkpoint)
+    for init in (out / "policy.pt", out / "checkpoint.pt"):
+        assert train.main(["--escorts", "2", "--obstacles", "5", "--out", str(tmp_path / "ft"), "--init", str(init),
+                           "--set", "train.teacher="]) == 2
+        assert "was trained with train.canonical=true" in capsys.readouterr().err
