@@ -92,9 +92,8 @@ class ActorMean(nn.Module):
         self.frame_cols = int(getattr(encoder, "frame_cols", 0))
 
     def _readout(self, feat: Tensor) -> Tensor:
-        n = feat.shape[1] - self.frame_cols
-        frame: Optional[Tensor] = feat[:, n:] if self.frame_cols > 0 else None
-        return bounded_mean(self.head(feat[:, :n]), frame, self.max_speed)
+        feat, frame = split_frame(feat, self.frame_cols)
+        return bounded_mean(self.head(feat), frame, self.max_speed)
 
     def forward(self, obs: Tensor) -> Tensor:
         return self._readout(self.encoder(obs))
@@ -102,6 +101,14 @@ class ActorMean(nn.Module):
     def prepared(self, x: Tensor) -> Tensor:
         """The same from the encoder's prepared input (``encoder.prepare(obs)``)."""
         return self._readout(self.encoder.encode(x))
+
+
+def split_frame(feat: Tensor, frame_cols: int) -> tuple[Tensor, Optional[Tensor]]:
+    """``(B, F + frame_cols)`` encoder output -> ``(features (B, F), frame (B, 2) or None)``."""
+    if frame_cols == 0:
+        return feat, None
+    n = feat.shape[1] - frame_cols
+    return feat[:, :n], feat[:, n:]
 
 
 def bounded_mean(raw: Tensor, frame: Optional[Tensor], max_speed: float) -> Tensor:
@@ -157,8 +164,7 @@ class ActorCriticBase(nn.Module):
                              f"got {tuple(obs.shape)}")
 
     def _critic_in(self, feat: Tensor, extra: Optional[Tensor]) -> Tensor:
-        if self.frame_cols:  # the value is rotation invariant: it does not see the frame
-            feat = feat[:, : feat.shape[1] - self.frame_cols]
+        feat = split_frame(feat, self.frame_cols)[0]  # the value is rotation invariant: it does not see the frame
         if self.critic_extra_dim > 0:
             if extra is None:
                 raise ValueError(f"this critic needs extra features (B, {self.critic_extra_dim})")
@@ -177,10 +183,8 @@ class ActorCriticBase(nn.Module):
         # the small heads run in fp32 even under bf16 autocast: PPO's probability ratios need
         # log-probs that do not depend on bf16 rounding of the action mean
         with torch.autocast("cpu", enabled=False):
-            feat = feat.float()
-            n = feat.shape[1] - self.frame_cols
-            frame = feat[:, n:] if self.frame_cols else None
-            return bounded_mean(self.actor_head(feat[:, :n]), frame, self.max_speed)
+            feat, frame = split_frame(feat.float(), self.frame_cols)
+            return bounded_mean(self.actor_head(feat), frame, self.max_speed)
 
     def _value(self, critic_in: Tensor) -> Tensor:
         with torch.autocast("cpu", enabled=False):
@@ -381,11 +385,11 @@ class CompactEncoder(nn.Module):
         self.canonical = bool(canonical)
         self.frame_cols = 2 if canonical else 0
         n_sec = n_beams // pool
-        # sector centres: beam i looks at -pi + i 2 pi / n_beams; sector s holds beams pool s .. pool s + pool - 1
-        step = 2.0 * math.pi / n_sec
-        centre = -math.pi + (torch.arange(n_sec, dtype=torch.float64) * pool + 0.5 * (pool - 1)) * (2.0 * math.pi / n_beams)
-        self.sector_step = step
-        self.centre_offset = 0.5 * (pool - 1) / pool  # sector s's centre is at -pi + (s + offset) * step
+        # beam i looks at -pi + i 2 pi / n_beams and sector s holds beams pool s .. pool s + pool - 1,
+        # so sector s's centre is at -pi + (s + centre_offset) * sector_step
+        self.sector_step = 2.0 * math.pi / n_sec
+        self.centre_offset = 0.5 * (pool - 1) / pool
+        centre = -math.pi + (torch.arange(n_sec, dtype=torch.float64) + self.centre_offset) * self.sector_step
         self.payload_row = 3 * (history - 1) + 1  # the newest scan's payload channel
         self.register_buffer("sector_cos", torch.cos(centre).float(), persistent=False)
         self.register_buffer("sector_sin", torch.sin(centre).float(), persistent=False)
