@@ -324,10 +324,8 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
             if tc.keep_exports:
                 run_files.export(model, out / "exports" / f"policy_{run.global_step:09d}.pt", sim, tc,
                                  run.global_step, ret_norm, {"eval_success_rate": run.evals[-1]["success_rate"]})
-            if run.evals[-1]["success_rate"] >= max(e["success_rate"] for e in run.evals):
-                # chosen on the held-out eval seed: report final numbers on yet another seed
-                run_files.export(model, out / "policy_best.pt", sim, tc, run.global_step, ret_norm,
-                                 {"selected_on_eval_seed": tc.eval_seed})
+            if _is_best(run.evals):
+                _export_best(model, out, sim, tc, run.global_step, ret_norm)
             run_files.save_checkpoint(out / "checkpoint.pt", model, opt, run, gen, ret_norm, ref,
                                       time.perf_counter() - t_start)
 
@@ -338,6 +336,8 @@ def train_ppo(sim: SimConfig, tc: TrainConfig, out: Path, *, resume: bool = Fals
     wall = time.perf_counter() - t_start
     final = run_files.record_eval(evaluate(model, sim, tc, autocast), run.global_step, wall, out, writer)
     run.evals.append(final)
+    if _is_best(run.evals):  # the last evaluation competes like every other one
+        _export_best(model, out, sim, tc, run.global_step, ret_norm)
     run_files.save_checkpoint(out / "checkpoint.pt", model, opt, run, gen, ret_norm, ref,
                               time.perf_counter() - t_start)
     run_files.export(model, out / "policy.pt", sim, tc, run.global_step, ret_norm,
@@ -370,6 +370,16 @@ def split_params(model) -> tuple[list, list]:
     for name, p in model.named_parameters():
         (critic if name.startswith(critic_prefixes) else actor).append(p)
     return actor, critic
+
+
+def _is_best(evals: list) -> bool:
+    """Whether the latest held-out evaluation is the best so far (ties go to the later one)."""
+    return evals[-1]["success_rate"] >= max(e["success_rate"] for e in evals)
+
+
+def _export_best(model, out: Path, sim: SimConfig, tc: TrainConfig, step: int, ret_norm) -> None:
+    """``policy_best.pt``, chosen on the held-out eval seed: report final numbers on yet another seed."""
+    run_files.export(model, out / "policy_best.pt", sim, tc, step, ret_norm, {"selected_on_eval_seed": tc.eval_seed})
 
 
 def build_for(sim: SimConfig, tc: TrainConfig):

@@ -89,6 +89,32 @@ def test_keep_exports_keeps_every_evaluation(tmp_path):
     assert not (tmp_path / "plain" / "exports").exists()
 
 
+def test_policy_best_follows_every_evaluation_including_the_last(tmp_path, monkeypatch):
+    """policy_best.pt is the export of the highest held-out success, ties to the later one; the
+    end-of-run evaluation competes too (it was once left out, so a best final policy was not
+    policy_best.pt)."""
+    rates = iter([0.2, 0.5, 0.5, 0.9, 0.0, 0.0])
+    real = train.evaluate
+
+    def scripted(*a, **kw):
+        stats = real(*a, **kw)
+        return {**stats, "success_rate": next(rates)}
+
+    monkeypatch.setattr(train, "evaluate", scripted)
+    out = tmp_path / "run"
+    argv = ["--escorts", "1", "--obstacles", "3", "--total-steps", "600", "--no-progress", "--out", str(out),
+            "--set", "train.num_envs=4", "--set", "train.rollout_steps=16", "--set", "train.eval_episodes=1",
+            "--set", "train.eval_every=192", "--set", "train.teacher=", "--set", "train.bf16=false",
+            "--set", "train.threads=1"]
+    assert train.main(argv) == 0
+    evals = [json.loads(line) for line in (out / "evals.jsonl").read_text().splitlines()]
+    assert [e["success_rate"] for e in evals] == [0.2, 0.5, 0.5, 0.9]  # 3 in the loop (192, 384, 576), then the end
+    assert evals[-1]["samples"] > evals[-2]["samples"]
+    cfg = SimConfig().replace(**{"escorts.count": 1, "escorts.max_count": 1, "obstacles.count": 3})
+    assert load_policy(out / "policy_best.pt", cfg).meta["train_steps"] == evals[-1]["samples"]
+    assert load_policy(out / "policy.pt", cfg).meta["train_steps"] == evals[-1]["samples"]
+
+
 def test_variable_team_spec():
     assert train.team_overrides("1-6")["escorts.count_min"] == 1
     assert train.team_overrides("3")["escorts.max_count"] == 3
