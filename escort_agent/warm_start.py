@@ -5,11 +5,23 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Optional
+from typing import NamedTuple, Optional
 
 from escort_sim.config import ConfigError
 
 __all__ = ["check_init", "warm_start"]
+
+
+class InitSource(NamedTuple):
+    """What ``train.init`` holds."""
+    state: dict
+    """The state dict in the model's names."""
+    source: str
+    """``'checkpoint'`` or ``'policy'``."""
+    samples: int
+    """Samples it was trained on."""
+    canonical: Optional[bool]
+    """Whether it reads the scans in the payload's frame (``train.canonical``); None when unknown."""
 
 
 def check_init(model, path: str) -> None:
@@ -33,25 +45,24 @@ def warm_start(model, path: str) -> dict:
     tensors were copied, which start fresh, the source and its samples)."""
     from .model import load_weights_from
 
-    state, source, samples, src_canonical = _init_state(path)
+    src = _init_state(path)
     canonical = bool(getattr(model.actor_encoder, "canonical", False))
-    if src_canonical is not None and src_canonical != canonical:
-        raise ConfigError(f"train.init={path!r} was trained with train.canonical={str(src_canonical).lower()}; "
+    if src.canonical is not None and src.canonical != canonical:
+        raise ConfigError(f"train.init={path!r} was trained with train.canonical={str(src.canonical).lower()}; "
                           f"this run has train.canonical={str(canonical).lower()} (the weights read the scans in "
                           f"a different frame): set it to match")
-    report = load_weights_from(model, state)
-    missing = [k for k in report["fresh"] if k.startswith("actor_") or (k == "log_std" and source == "checkpoint")]
+    report = load_weights_from(model, src.state)
+    missing = [k for k in report["fresh"] if k.startswith("actor_") or (k == "log_std" and src.source == "checkpoint")]
     if missing:
         raise ConfigError(f"train.init={path!r} does not fit this network: actor tensors {missing[:4]} "
                           f"differ (expected a checkpoint or policy of the same arch and observation size)")
-    report.update(path=str(path), source=source, source_samples=samples)
+    report.update(path=str(path), source=src.source, source_samples=src.samples)
     return report
 
 
-def _init_state(path: str) -> tuple[dict, str, int, Optional[bool]]:
-    """``(state dict in the model's names, 'checkpoint' | 'policy', samples it was trained on,
-    whether it reads the scans in the payload's frame: None when unknown)``. A checkpoint's
-    frame comes from the ``config.json`` of its run folder, when there is one."""
+def _init_state(path: str) -> InitSource:
+    """Read ``train.init``. A checkpoint's frame comes from the ``config.json`` of its run
+    folder, when there is one."""
     import torch
 
     from .export import quiet_jit
@@ -76,7 +87,7 @@ def _init_state(path: str) -> tuple[dict, str, int, Optional[bool]]:
         except Exception:
             pass
         canonical = bool(meta.get("model_kwargs", {}).get("canonical", False)) if meta else None
-        return state, "policy", int(meta.get("train_steps", 0) or 0), canonical
+        return InitSource(state, "policy", int(meta.get("train_steps", 0) or 0), canonical)
     state = torch.load(path, weights_only=False, map_location="cpu")
     if not isinstance(state, dict):
         raise ConfigError(f"train.init={path!r} is not a checkpoint (expected a dict of tensors)")
@@ -87,4 +98,5 @@ def _init_state(path: str) -> tuple[dict, str, int, Optional[bool]]:
             canonical = bool(json.loads(config.read_text()).get("train", {}).get("canonical", False))
         except (ValueError, AttributeError):
             canonical = None
-    return (state["model"] if "model" in state else state), "checkpoint", int(state.get("global_step", 0)), canonical
+    return InitSource(state["model"] if "model" in state else state, "checkpoint", int(state.get("global_step", 0)),
+                      canonical)
