@@ -424,12 +424,11 @@ class CompactEncoder(nn.Module):
     def encode(self, x: Tensor) -> Tensor:
         """``(B, 3H, R/pool)`` proximity sectors -> ``(B, hidden)`` (``(B, hidden + 2)`` with the
         canonical frame's ``(cos, sin)`` appended when ``canonical``)."""
+        frame: Optional[Tensor] = None
         if self.canonical:
-            xc, frame = self.canonicalize(x)
-            h = F.relu(self.fc(torch.flatten(self.convs(xc), 1)))
-            return torch.cat([h, frame.to(h.dtype)], dim=-1)
-        x = self.convs(x)
-        return F.relu(self.fc(torch.flatten(x, 1)))
+            x, frame = self.canonicalize(x)
+        h = F.relu(self.fc(torch.flatten(self.convs(x), 1)))
+        return h if frame is None else torch.cat([h, frame.to(h.dtype)], dim=-1)
 
     def forward(self, obs: Tensor) -> Tensor:
         return self.encode(self.sectors(obs))
