@@ -23,7 +23,7 @@ Two architectures share one interface (:class:`ActorCriticBase`):
     32->64 k3 s2, flatten (64 x 16), Linear 256 ReLU, and small heads (actor 256->64->2,
     critic 256(+extra)->64->1). The trunk is shared by actor and critic unless
     ``separate_critic=True``. ~0.65 M MACs per sample for actor and critic together, ~29x fewer
-    than the paper pair (``count_macs``). ``critic_extra_dim > 0`` makes a centralised critic
+    than the paper pair (:func:`escort_agent.cost.count_macs`). ``critic_extra_dim > 0`` makes a centralised critic
     that also receives privileged state features (:mod:`escort_sim.privileged`), first through
     their own MLP (``extra_dim -> extra_hidden -> extra_hidden``, ReLU) and then concatenated
     with the LiDAR features; the actor stays LiDAR-only.
@@ -52,8 +52,7 @@ layer (so the initial mean is ~0 m/s), 1.0 for the value head; zero biases.
 from __future__ import annotations
 
 import math
-import time
-from typing import Any, Callable, Optional
+from typing import Any, Optional
 
 import torch
 import torch.nn.functional as F
@@ -494,118 +493,3 @@ def build_model(arch: str = "compact", cfg: Any = None, **kw: Any) -> ActorCriti
     if arch == "paper":
         return PaperActorCritic(**kw)
     raise ValueError(f"unknown arch {arch!r}: expected one of {', '.join(ARCHS)}")
-
-
-def _macs_hook(counter: list[int]) -> Callable[[nn.Module, Any, Tensor], None]:
-    def hook(mod: nn.Module, inputs: Any, out: Tensor) -> None:
-        batch = out.shape[0]
-        if isinstance(mod, nn.Conv1d):
-            counter[0] += (out.numel() // batch) * (mod.in_channels // mod.groups) * mod.kernel_size[0]
-        elif isinstance(mod, nn.Linear):
-            counter[0] += (out.numel() // batch) * mod.in_features
-    return hook
-
-
-def count_macs(model: ActorCriticBase) -> dict[str, int]:
-    """Multiply-accumulates per sample of the Conv1d and Linear layers (forward hooks, batch 1).
-
-    ``actor``: :meth:`forward_actor`; ``critic``: :meth:`value`; ``total``: :meth:`forward`
-    (both, the shared trunk once) -- the cost of one training sample's forward pass.
-    """
-    counter = [0]
-    handles = [m.register_forward_hook(_macs_hook(counter)) for m in model.modules()
-               if isinstance(m, (nn.Conv1d, nn.Linear))]
-    obs = torch.zeros((1,) + model.obs_shape)
-    extra = torch.zeros(1, model.critic_extra_dim) if model.critic_extra_dim else None
-    out: dict[str, int] = {}
-    try:
-        with torch.no_grad():
-            for name, fn in (("actor", lambda: model.forward_actor(obs)),
-                             ("critic", lambda: model.value(obs, extra)),
-                             ("total", lambda: model(obs, extra))):
-                counter[0] = 0
-                fn()
-                out[name] = counter[0]
-    finally:
-        for h in handles:
-            h.remove()
-    return out
-
-
-def measure_cost(model: ActorCriticBase, batch: int = 1024, *, bf16: bool = False,
-                 threads: Optional[int] = None, iters: int = 5, warmup: int = 2) -> dict[str, float]:
-    """Measured microseconds per sample of ``forward`` (no grad) and of forward + backward.
-
-    Best of ``iters`` timings after ``warmup`` runs; ``bf16`` uses CPU autocast to bfloat16.
-    """
-    old_threads = torch.get_num_threads()
-    if threads is not None:
-        torch.set_num_threads(threads)
-    try:
-        obs = torch.rand((batch,) + model.obs_shape)
-        extra = torch.rand(batch, model.critic_extra_dim) if model.critic_extra_dim else None
-
-        def fwd() -> None:
-            with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-                model(obs, extra)
-
-        def fwdbwd() -> None:
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-                mean, log_std, value = model(obs, extra)
-                loss = mean.float().square().mean() + value.float().square().mean() + log_std.sum()
-            model.zero_grad(set_to_none=True)
-            loss.backward()
-
-        res = {}
-        for name, fn in (("fwd_us", fwd), ("fwdbwd_us", fwdbwd)):
-            for _ in range(warmup):
-                fn()
-            best = math.inf
-            for _ in range(iters):
-                t0 = time.perf_counter()
-                fn()
-                best = min(best, time.perf_counter() - t0)
-            res[name] = best / batch * 1e6
-        model.zero_grad(set_to_none=True)
-        return res
-    finally:
-        torch.set_num_threads(old_threads)
-
-
-# =========================================================================== warm starts
-
-def load_weights_from(model: ActorCriticBase, state: dict[str, Tensor]) -> dict[str, list[str]]:
-    """Copy a checkpoint's weights into ``model`` where they fit; returns what happened.
-
-    Made for fine-tuning a distilled policy with a different critic: every tensor whose name and
-    shape match is copied (the whole actor, ``log_std``); a ``critic_encoder`` missing from
-    ``state`` (the checkpoint shared its trunk) starts as a copy of the checkpoint's actor
-    encoder; a critic head whose first layer is wider here (privileged features appended) gets
-    the checkpoint's columns and zeros for the new ones, so its initial value is the old critic's.
-    The rest keeps its fresh initialisation. Keys: ``copied``, ``from_actor``, ``widened``, ``fresh``.
-    """
-    own = model.state_dict()
-    report: dict[str, list[str]] = {"copied": [], "from_actor": [], "widened": [], "fresh": []}
-    new: dict[str, Tensor] = {}
-    for name, tensor in own.items():
-        src = state.get(name)
-        if src is None and name.startswith("critic_encoder."):
-            alt = "actor_encoder." + name[len("critic_encoder."):]
-            if alt in state and state[alt].shape == tensor.shape:
-                new[name] = state[alt].clone()
-                report["from_actor"].append(name)
-                continue
-        if src is not None and src.shape == tensor.shape:
-            new[name] = src.clone()
-            report["copied"].append(name)
-        elif (src is not None and name.startswith("critic_head.") and name.endswith("weight")
-              and src.dim() == 2 and tensor.dim() == 2 and src.shape[0] == tensor.shape[0]
-              and src.shape[1] < tensor.shape[1]):
-            w = torch.zeros_like(tensor)
-            w[:, : src.shape[1]] = src
-            new[name] = w
-            report["widened"].append(name)
-        else:
-            report["fresh"].append(name)
-    model.load_state_dict({**own, **new})
-    return report

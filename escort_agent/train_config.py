@@ -141,7 +141,7 @@ class TrainConfig:
     """MAPPO-style critic: also sees privileged global state (escort_sim.privileged), training only."""
     init: str = ""
     """Checkpoint to start from (fine-tuning): weights are copied where they fit
-    (escort_agent.model.load_weights_from); optimizer and counters start fresh."""
+    (escort_agent.warm_start.load_weights_from); optimizer and counters start fresh."""
     obstacle_curriculum: str = ""
     """Obstacle-density curriculum, ``"COUNT:UNTIL,..."``: roll out with COUNT obstacles while the
     sample count is below UNTIL, then the next stage; after the last, the sim's ``obstacles.count``.

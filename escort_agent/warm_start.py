@@ -9,7 +9,7 @@ from typing import NamedTuple, Optional
 
 from escort_sim.config import ConfigError
 
-__all__ = ["check_init", "warm_start"]
+__all__ = ["check_init", "load_weights_from", "warm_start"]
 
 
 class InitSource(NamedTuple):
@@ -43,8 +43,6 @@ def warm_start(model, path: str) -> dict:
     actor only; the critic then starts fresh or as a copy of the actor's trunk -- give it a
     ``critic_warmup_steps``). Every actor tensor must fit. Returns the load report (which
     tensors were copied, which start fresh, the source and its samples)."""
-    from .model import load_weights_from
-
     src = _init_state(path)
     canonical = bool(getattr(model.actor_encoder, "canonical", False))
     if src.canonical is not None and src.canonical != canonical:
@@ -100,3 +98,42 @@ def _init_state(path: str) -> InitSource:
             canonical = None
     return InitSource(state["model"] if "model" in state else state, "checkpoint", int(state.get("global_step", 0)),
                       canonical)
+
+
+def load_weights_from(model, state: dict) -> dict[str, list[str]]:
+    """Copy a checkpoint's weights into ``model`` where they fit; returns what happened.
+
+    Made for fine-tuning a distilled policy with a different critic: every tensor whose name and
+    shape match is copied (the whole actor, ``log_std``); a ``critic_encoder`` missing from
+    ``state`` (the checkpoint shared its trunk) starts as a copy of the checkpoint's actor
+    encoder; a critic head whose first layer is wider here (privileged features appended) gets
+    the checkpoint's columns and zeros for the new ones, so its initial value is the old critic's.
+    The rest keeps its fresh initialisation. Keys: ``copied``, ``from_actor``, ``widened``, ``fresh``.
+    """
+    import torch
+
+    own = model.state_dict()
+    report: dict[str, list[str]] = {"copied": [], "from_actor": [], "widened": [], "fresh": []}
+    new: dict = {}
+    for name, tensor in own.items():
+        src = state.get(name)
+        if src is None and name.startswith("critic_encoder."):
+            alt = "actor_encoder." + name[len("critic_encoder."):]
+            if alt in state and state[alt].shape == tensor.shape:
+                new[name] = state[alt].clone()
+                report["from_actor"].append(name)
+                continue
+        if src is not None and src.shape == tensor.shape:
+            new[name] = src.clone()
+            report["copied"].append(name)
+        elif (src is not None and name.startswith("critic_head.") and name.endswith("weight")
+              and src.dim() == 2 and tensor.dim() == 2 and src.shape[0] == tensor.shape[0]
+              and src.shape[1] < tensor.shape[1]):
+            w = torch.zeros_like(tensor)
+            w[:, : src.shape[1]] = src
+            new[name] = w
+            report["widened"].append(name)
+        else:
+            report["fresh"].append(name)
+    model.load_state_dict({**own, **new})
+    return report

@@ -10,11 +10,11 @@ import pytest
 import torch
 
 from escort_agent import train
-from escort_agent.model import build_model, load_weights_from
+from escort_agent.model import build_model
 from escort_agent.ppo import gaussian_kl, ppo_loss
 from escort_agent.rollout import Collector, RolloutBuffer, advantages
 from escort_agent.train_config import TrainConfig
-from escort_agent.warm_start import warm_start
+from escort_agent.warm_start import load_weights_from, warm_start
 from escort_agent.updates import Batch, PPOCoefs, ppo_update
 from escort_sim import privileged
 from escort_sim.config import ConfigError, SimConfig

@@ -7,8 +7,9 @@ import math
 import pytest
 import torch
 
+from escort_agent.cost import count_macs
 from escort_agent.model import (ARCHS, LOG_STD_MAX, LOG_STD_MIN, CompactActorCritic, PaperActorCritic,
-                                bounded_mean, build_model, clip_norm, count_macs, gaussian_entropy, gaussian_log_prob)
+                                bounded_mean, build_model, clip_norm, gaussian_entropy, gaussian_log_prob)
 from escort_sim.config import SimConfig
 
 torch.set_num_threads(1)
