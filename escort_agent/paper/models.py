@@ -138,10 +138,13 @@ MODELS: dict[str, ModelSpec] = {m.name: m for m in (
               train_stages=(("--escorts", "1", "--obstacles", "30", "--total-steps", "3000000",
                              "--set", "train.eval_every=500000", "--set", "train.distill_steps=2000000",
                              "--set", "train.distill_beta_frac=0.8", "--set", "train.threads=1"),)),
-    ModelSpec("drl2", "escorts2_obs50.pt", "2 escorts, trained at 50 obstacles", (2,),
+    ModelSpec("drl2", "escorts2_obs50.pt",
+              "2 escorts, trained at 50 obstacles: DAgger of the interceptor, the scans read in the payload's frame "
+              "(train.canonical)", (2,),
               train_stages=(("--escorts", "2", "--obstacles", "50", "--total-steps", "2000000",
-                             "--set", "train.eval_every=500000", "--set", "train.distill_steps=1500000",
-                             "--set", "train.distill_beta_frac=0.8", "--set", "train.threads=1"),)),
+                             "--set", "train.eval_every=500000", "--set", "train.distill_steps=2000000",
+                             "--set", "train.distill_beta_frac=0.8", "--set", "train.threads=1",
+                             "--set", "train.canonical=true"),), keep="end"),
     ModelSpec("drl3", "escorts3_obs50.pt",
               "3 escorts at 50 obstacles (the standard policy): the distilled start (DAgger of the interceptor), "
               "then the standard PPO fine-tune to 6 M samples", (3,), start=_DISTILLED_START,
