@@ -155,10 +155,12 @@ MODELS: dict[str, ModelSpec] = {m.name: m for m in (
               "value-map experiments compare the two at their ends", (3,), start=_DISTILLED_START, keep="end",
               train_stages=(_DISTILL_3, _FT_3_TWIN + _FINETUNE + ("--seed", "1000"))),
     ModelSpec("variable", "escorts1-6_obs50.pt",
-              "1-6 escorts, random team per episode, churn: DAgger of the interceptor (the distilled start's recipe)",
+              "1-6 escorts, random team per episode, churn: DAgger of the interceptor (the distilled start's recipe), "
+              "the scans read in the payload's frame (train.canonical)",
               (3, 4), train_stages=(("--escorts", "1-6", "--obstacles", "50", "--total-steps", "3000000",
                                      "--set", "train.distill_steps=3000000", "--set", "train.distill_beta_frac=0.8",
-                                     "--set", "train.eval_every=500000", "--set", "train.threads=1"),), keep="end"),
+                                     "--set", "train.eval_every=500000", "--set", "train.threads=1",
+                                     "--set", "train.canonical=true"),), keep="end"),
     ModelSpec(NO_CORDON, "escorts3_obs50_nocordon.pt",
               "3 escorts at 50 obstacles: the same distilled start as drl3 and twin (DAgger of the interceptor), then the "
               "standard PPO fine-tune with reward.cordon_coef=0 (no cordon term); seed, recipe, samples and start "
