@@ -41,6 +41,8 @@ ROWS = [
     ("escorts3_obs50", "models/escorts3_obs50.pt", 3, 50, []),
     ("escorts3_obs50_distilled", "models/escorts3_obs50_distilled.pt", 3, 50, []),
     ("escorts3_obs50_scratch", "models/escorts3_obs50_scratch.pt", 3, 50, []),
+    ("escorts3_obs50_canonical", "models/escorts3_obs50_canonical.pt", 3, 50, []),
+    ("escorts3_obs50_canonical_distilled", "models/escorts3_obs50_canonical_distilled.pt", 3, 50, []),
     ("escorts3_obs50_nocordon", "models/escorts3_obs50_nocordon.pt", 3, 50, []),
     ("escorts3_obs50_twin", "models/escorts3_obs50_twin.pt", 3, 50, []),
     ("escorts3_obs50_robust", "models/escorts3_obs50_robust.pt", 3, 50, []),
