@@ -481,8 +481,8 @@ def test_a_dead_writer_process_is_reported_with_its_reason(tmp_path):
     msg = convert.make_scan(np.ones(512, np.float32), convert.stamp_from_nanoseconds(1), "escort_0/base_link")
     rec = McapRecorder(str(tmp_path / "dead.mcap"), process=True)
     rec.register(topic, LaserScan, qos.SCAN_QOS)
-    rec._sink.kill()
-    rec._sink.wait(timeout=10)
+    rec._sink.proc.kill()
+    rec._sink.proc.wait(timeout=10)
     with pytest.raises(RecorderError, match="writer process .* died: exit code -9"):
         for i in range(1, 50):  # the registration or the first batch meets the dead pipe
             rec.write(topic, msg, i)

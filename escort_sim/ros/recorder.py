@@ -23,7 +23,8 @@ long done): a SIGKILL loses at most ``flush_period_ns`` plus the time between tw
 writer thread (disk full, ...) is raised by the next call.
 
 ``process=True`` (the simulator's recorder): as ``threaded``, but the MCAP work itself (records,
-indexes, compression) runs in a child process, :mod:`escort_sim.ros.mcap_sink`, fed through a pipe:
+indexes, compression) runs in a child process, :mod:`escort_sim.ros.mcap_sink`, fed through a pipe
+(its parent's end: :class:`escort_sim.ros.mcap_sink_client.SinkProcess`):
 the writer thread only frames the batch and writes it to the pipe, which releases the GIL, so
 mcap-python's work takes no interpreter time of the simulator's (the lockstep rate did not rise
 measurably with it: most of the recording's cost is the simulator's own side, docs/performance.md). The
@@ -35,27 +36,25 @@ is answered by the child once its chunk is written and the file flushed.
 
 Extra recorder-only channel: :data:`COMMAND_LOG_TOPIC` (std_msgs/String, one JSON object per
 received command: ``{"escort", "step", "recv_time_ns", "vx", "vy", "status"}``).
-Metadata records: ``escort_config`` (dotted config keys -> str) and ``escort_versions``.
+Metadata records: ``escort_config`` (dotted config keys -> str) and ``escort_versions``
+(:mod:`escort_sim.ros.mcap_metadata`).
 """
 
 from __future__ import annotations
 
 import os
-import platform
 import queue
-import subprocess
-import sys
-import tempfile
 import threading
 import time
 from typing import Any, Mapping
 
 from escort_msgs_py.ros_env import ensure_ros_environment
 from escort_msgs_py.wire import string_cdr
-from escort_sim.ros import mcap_sink
 from escort_sim.ros.mcap_layout import (COMMAND_LOG_TOPIC, META_VERSIONS, MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING,
                                         command_json)
+from escort_sim.ros.mcap_metadata import config_metadata, versions_metadata
 from escort_sim.ros.mcap_qos import qos_to_yaml
+from escort_sim.ros.mcap_sink_client import SinkDied, SinkProcess, channel_frame, schema_frame
 from escort_sim.ros.mcap_types import schema_text, type_hash, type_name_of
 
 __all__ = ["McapRecorder", "COMMAND_LOG_TOPIC", "config_metadata", "versions_metadata",
@@ -66,59 +65,6 @@ _COMPRESSION = {"zstd": "ZSTD", "lz4": "LZ4", "none": "NONE", "": "NONE"}
 
 class RecorderError(RuntimeError):
     """Misuse of the recorder (unregistered topic, write after close, bad option)."""
-
-
-def config_metadata(cfg: Any) -> dict[str, str]:
-    """``escort_config`` record: every dotted config key -> ``str(value)`` (plus the config hash)."""
-    from escort_sim.config import config_hash, flatten
-
-    out = {k: (repr(v) if isinstance(v, float) else str(v)) for k, v in flatten(cfg).items()}
-    out["config_hash"] = config_hash(cfg)
-    return out
-
-
-def _dist_version(*names: str) -> str | None:
-    from importlib import metadata
-
-    for name in names:
-        try:
-            return metadata.version(name)
-        except metadata.PackageNotFoundError:
-            continue
-    return None
-
-
-def _git_rev() -> str | None:
-    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    if not os.path.isdir(os.path.join(root, ".git")):
-        return None
-    try:
-        out = subprocess.run(["git", "-C", root, "rev-parse", "HEAD"], capture_output=True,
-                             text=True, timeout=5)
-        rev = out.stdout.strip()
-        if out.returncode != 0 or not rev:
-            return None
-        dirty = subprocess.run(["git", "-C", root, "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=5)
-        return rev + ("-dirty" if dirty.returncode == 0 and dirty.stdout.strip() else "")
-    except (OSError, subprocess.SubprocessError):
-        return None
-
-
-def versions_metadata() -> dict[str, str]:
-    """``escort_versions`` record. torch is looked up by distribution metadata, not imported."""
-    out = {"python": platform.python_version(), "platform": platform.platform()}
-    for key, names in (("numpy", ("numpy",)), ("numba", ("numba",)), ("torch", ("torch",)),
-                       ("rclpy", ("rclpy", "ros-jazzy-rclpy", "ros-rclpy")), ("mcap", ("mcap",)),
-                       ("escort_teams", ("escort-teams",))):
-        v = _dist_version(*names)
-        if v is not None:
-            out[key] = v
-    rev = _git_rev()
-    if rev:
-        out["git_rev"] = rev
-    out["rmw_implementation"] = os.environ.get("RMW_IMPLEMENTATION", "")
-    return out
 
 
 class McapRecorder:
@@ -156,7 +102,7 @@ class McapRecorder:
             self._fh = open(self.path, "wb")
         except OSError as exc:
             raise RecorderError(f"cannot record to {self.path!r}: {exc.strerror or exc}") from exc
-        self._sink: subprocess.Popen | None = None
+        self._sink: SinkProcess | None = None
         self._writer = None
         if process:
             self._fh.close()  # created (a bad path fails here); the child writes it
@@ -204,55 +150,13 @@ class McapRecorder:
 
     # ------------------------------------------------------------------ the writer process
     def _start_sink(self, records: dict, compression: str, chunk_size: int) -> None:
-        """Start :mod:`escort_sim.ros.mcap_sink` on the file (run by path: no package imports)."""
+        """Start :mod:`escort_sim.ros.mcap_sink` on the file (:class:`SinkProcess`)."""
         try:
-            # stderr to a file: a chatty child can never block on a full pipe
-            self._sink_stderr = tempfile.TemporaryFile()
-            self._sink = subprocess.Popen([sys.executable, os.path.abspath(mcap_sink.__file__), self.path],
-                                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._sink_stderr,
-                                          start_new_session=True)
-        except OSError as exc:
-            raise RecorderError(f"cannot start the MCAP writer process for {self.path!r}: {exc}") from exc
-        self._sink_send(mcap_sink.json_frame(mcap_sink.START, {
-            "profile": PROFILE, "library": "escort_sim.ros.recorder (mcap-python, writer process)",
-            "compression": compression, "chunk_size": chunk_size, "metadata": records}))
-
-    def _sink_send(self, data: bytes) -> None:
-        try:
-            self._sink.stdin.write(data)
-            self._sink.stdin.flush()
-        except (BrokenPipeError, OSError) as exc:
-            raise RecorderError(f"the MCAP writer process for {self.path!r} died: {self._sink_error(exc)}") from None
-
-    def _sink_reply(self, want: bytes) -> int:
-        """The child's answer to FLUSH / CLOSE: the file position it reports."""
-        reply = self._sink.stdout.read(mcap_sink.REPLY.size)
-        if len(reply) != mcap_sink.REPLY.size or reply[:1] != want:
-            raise RecorderError(f"the MCAP writer process for {self.path!r} died: {self._sink_error(None)}")
-        return mcap_sink.REPLY.unpack(reply)[1]
-
-    def _sink_error(self, exc: BaseException | None) -> str:
-        try:
-            self._sink.wait(timeout=5)
-            self._sink_stderr.seek(0)
-            err = self._sink_stderr.read().decode("utf-8", "replace").strip().splitlines()[-1:]
-            err = err[0] if err else ""
-        except (subprocess.TimeoutExpired, OSError, ValueError):
-            err = ""
-        code = self._sink.returncode
-        return err or (f"exit code {code}" if code is not None else repr(exc))
-
-    def _sink_batch(self, batch: list[tuple]) -> None:
-        """The writer thread: one MESSAGES frame for one step's batch."""
-        pack = mcap_sink.MESSAGE.pack
-        parts = [b""]  # the frame header, once the size is known: one join, no second copy
-        size = 0
-        for cid, t, data, pub_t, seq in batch:
-            parts.append(pack(cid, t, pub_t, seq, len(data)))
-            parts.append(data)
-            size += mcap_sink.MESSAGE.size + len(data)
-        parts[0] = mcap_sink.FRAME.pack(mcap_sink.MESSAGES, size)
-        self._sink_send(b"".join(parts))
+            self._sink = SinkProcess(self.path, {
+                "profile": PROFILE, "library": "escort_sim.ros.recorder (mcap-python, writer process)",
+                "compression": compression, "chunk_size": chunk_size, "metadata": records})
+        except SinkDied as exc:
+            raise RecorderError(str(exc)) from None
 
     # ------------------------------------------------------------------ the writer thread
     def _drain(self) -> None:
@@ -269,7 +173,7 @@ class McapRecorder:
                 if item[0] == "b":
                     self._add_batch(item[1])
                 elif item[0] == "r":  # a registration frame for the writer process
-                    self._sink_send(item[1])
+                    self._sink.send(item[1])
                 else:  # a flush marker
                     self._flush_now()
                     item[1].set()
@@ -314,8 +218,7 @@ class McapRecorder:
                                                        data=schema_text(type_name).encode("utf-8"))
                 else:  # mcap's ids: registration order from 1 (the child checks)
                     sid = len(self._schemas) + 1
-                    frames.append(mcap_sink.json_frame(mcap_sink.SCHEMA, {
-                        "id": sid, "name": type_name, "encoding": SCHEMA_ENCODING, "data": schema_text(type_name)}))
+                    frames.append(schema_frame(sid, type_name, SCHEMA_ENCODING, schema_text(type_name)))
                 self._schemas[type_name] = sid
             profiles = list(qos_profiles) if qos_profiles else ([qos_profile] if qos_profile else [])
             meta = {"offered_qos_profiles": qos_to_yaml(profiles)}
@@ -327,9 +230,7 @@ class McapRecorder:
                                                     schema_id=sid, metadata=meta)
             else:
                 cid = len(self._channels) + 1
-                frames.append(mcap_sink.json_frame(mcap_sink.CHANNEL, {
-                    "id": cid, "topic": topic, "message_encoding": MESSAGE_ENCODING, "schema_id": sid,
-                    "metadata": meta}))
+                frames.append(channel_frame(cid, topic, MESSAGE_ENCODING, sid, meta))
                 # in order with the messages: what was written before goes first
                 batch, self._batch = self._batch, []
             self._channels[topic] = (cid, type_name)
@@ -411,7 +312,7 @@ class McapRecorder:
         after every message cost the lockstep more than the batch's ~0.3 ms), or one frame to
         the writer process."""
         if self._sink is not None:
-            self._sink_batch(batch)
+            self._sink.send_messages(batch)
             return
         with self._lock:
             for cid, t, data, pub_t, seq in batch:
@@ -486,8 +387,7 @@ class McapRecorder:
 
     def _flush_now(self) -> None:
         if self._sink is not None:  # the writer thread: the child answers once it is on disk
-            self._sink_send(mcap_sink.frame(mcap_sink.FLUSH, b""))
-            pos = self._sink_reply(b"F")
+            pos = self._sink.flush()
             self.n_flushes += 1
             self.bytes_flushed = pos
             return
@@ -527,24 +427,13 @@ class McapRecorder:
         """CLOSE to the writer process, its answer, its exit (errors go to the next raise)."""
         try:
             if self._error is None:
-                self._sink_send(mcap_sink.frame(mcap_sink.CLOSE, b""))
-                self.bytes_flushed = self._sink_reply(b"C")
-        except RecorderError as exc:
+                self.bytes_flushed = self._sink.close()
+        except SinkDied as exc:
             self._error = exc
         finally:
-            for f in (self._sink.stdin, self._sink.stdout):
-                try:
-                    f.close()
-                except OSError:
-                    pass
-            try:
-                self._sink.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                self._sink.kill()
-                self._sink.wait()
-            if self._sink.returncode != 0 and self._error is None:
-                self._error = RuntimeError(self._sink_error(None))
-            self._sink_stderr.close()
+            failure = self._sink.release()
+            if failure is not None and self._error is None:
+                self._error = RuntimeError(failure)
 
     @property
     def closed(self) -> bool:
