@@ -33,7 +33,7 @@ SIM_PARTS = [  # (label, [(file fragment, function name), ...]) -- inclusive tim
         ("escort_msgs_py/convert.py", "make_odometry"), ("escort_msgs_py/convert.py", "make_pose_array"),
         ("escort_msgs_py/tf.py", "fill")]),
     ("publish (rclpy: conversion + DDS write)", [("rclpy/publisher.py", "publish")]),
-    ("markers (10 Hz)", [("escort_msgs_py/convert.py", "markers_from_state")]),
+    ("markers (10 Hz)", [("escort_msgs_py/markers.py", "markers_from_state")]),
     ("recorder calls", [("escort_sim/ros/recorder.py", "write_serialized")]),
     ("node logic (commands, lockstep, episodes)", [("escort_sim/ros/sim_node.py", "_on_cmd")]),
 ]

@@ -35,7 +35,7 @@ except ImportError as _exc:  # pragma: no cover - only without ./setup.sh
                       "ros_ws/interfaces/tf2_msgs (scripts/build_interfaces.sh)") from _exc
 
 from escort_msgs_py import topics
-from escort_msgs_py.convert import _stamp, nanoseconds_from_stamp
+from escort_msgs_py.convert import as_stamp, nanoseconds_from_stamp
 
 TF_MESSAGE_TYPE_HASH = "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087"
 """The official ROS 2 Jazzy type hash of tf2_msgs/msg/TFMessage (what RViz, Foxglove and every
@@ -66,7 +66,7 @@ def _planar(parent: str, child: str, x: float, y: float, stamp) -> TransformStam
 
 def static_transforms_message(stamp: Any = 0.0) -> TFMessage:
     """The ``/tf_static`` message: ``map -> odom``, identity (ground-truth odometry)."""
-    return TFMessage(transforms=[_planar(topics.MAP_FRAME, topics.ODOM_FRAME, 0.0, 0.0, _stamp(stamp))])
+    return TFMessage(transforms=[_planar(topics.MAP_FRAME, topics.ODOM_FRAME, 0.0, 0.0, as_stamp(stamp))])
 
 
 def _finite_xy(a: Any, shape: tuple[int, ...], what: str) -> np.ndarray:
@@ -96,7 +96,7 @@ def transforms_message(stamp: Any, escort_pos: Any, active: Any, payload_pos: An
     slots = np.flatnonzero(mask)
     _finite_xy(pos[slots], (len(slots), 2), "escort_pos of the active slots")
     px, py = _finite_xy(payload_pos, (2,), "payload_pos")
-    t = _stamp(stamp)
+    t = as_stamp(stamp)
     out = [_planar(topics.ODOM_FRAME, topics.base_frame(int(k)), float(pos[k, 0]), float(pos[k, 1]), t) for k in slots]
     out.append(_planar(topics.ODOM_FRAME, topics.PAYLOAD_FRAME, float(px), float(py), t))
     return TFMessage(transforms=out)

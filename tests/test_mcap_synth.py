@@ -95,7 +95,7 @@ def build_recording(path: str, *, flush_period_ns: int = 1_000_000_000,
     """Write the synthetic two-episode recording to ``path``. ``doctor`` overrides fields of
     episode_end events ({episode: {field: value}}). ``receive_clock`` logs every message at a
     jittered wall-clock receive time (as escort-record does) instead of its sim time."""
-    from escort_msgs_py import convert, events, qos, topics as T
+    from escort_msgs_py import convert, events, markers, qos, topics as T
     from geometry_msgs.msg import PoseArray
     from nav_msgs.msg import Odometry
     from rosgraph_msgs.msg import Clock
@@ -157,7 +157,7 @@ def build_recording(path: str, *, flush_period_ns: int = 1_000_000_000,
         put(T.PAYLOAD_ODOM, convert.make_odometry(p, (0.25, 0.0), stamp,
                                                   child_frame_id=T.PAYLOAD_FRAME), t)
         put(T.OBSTACLES, convert.make_pose_array(o, stamp), t)
-        put(T.MARKERS, convert.make_markers(stamp=stamp, payload_pos=p, payload_radius=1.5,
+        put(T.MARKERS, markers.make_markers(stamp=stamp, payload_pos=p, payload_radius=1.5,
                                             goal=goal, obstacle_pos=o,
                                             escort_pos={k: e[j] for j, k in enumerate(ESC)}), t)
         n_states += 1

@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 import escort_msgs_py  # noqa: F401  (sets the ROS environment)
-from escort_msgs_py import convert, events, qos, topics
+from escort_msgs_py import convert, events, markers, qos, topics
 from escort_msgs_py.ros_env import ensure_ros_environment
 
 R = 512
@@ -349,7 +349,7 @@ def test_markers_count_types_and_ids():
     obstacles = np.random.default_rng(3).uniform(0, 50, (50, 2))
     active = np.array([True, False, True, True, False, False, False, False])
     escort_pos = np.arange(16, dtype=np.float64).reshape(8, 2)
-    ma = convert.make_markers(stamp=1.0, payload_pos=(10, 10), payload_radius=1.5, goal=(25, 20),
+    ma = markers.make_markers(stamp=1.0, payload_pos=(10, 10), payload_radius=1.5, goal=(25, 20),
                               obstacle_pos=obstacles, escort_pos=escort_pos, escort_active=active,
                               cordon_radius=5.0, delete_all=True, removed_escorts=[1])
     ms = ma.markers
@@ -360,7 +360,7 @@ def test_markers_count_types_and_ids():
     (payload,) = by_ns[("payload", Marker.ADD)]
     assert payload.type == Marker.CYLINDER and payload.scale.x == pytest.approx(3.0)
     (cordon,) = by_ns[("cordon", Marker.ADD)]
-    assert cordon.type == Marker.LINE_STRIP and len(cordon.points) == convert.CORDON_SEGMENTS + 1
+    assert cordon.type == Marker.LINE_STRIP and len(cordon.points) == markers.CORDON_SEGMENTS + 1
     assert math.hypot(cordon.points[7].x, cordon.points[7].y) == pytest.approx(5.0)
     (goal,) = by_ns[("goal", Marker.ADD)]
     assert goal.type == Marker.SPHERE and goal.pose.position.x == 25.0
@@ -374,9 +374,9 @@ def test_markers_count_types_and_ids():
     assert [m.id for m in by_ns[("escorts", Marker.DELETE)]] == [1]
     assert len(ms) == 1 + 4 + 3 * 2 + 2
     assert all(m.header.frame_id == "map" and m.header.stamp.sec == 1 for m in ms)
-    assert {m.ns for m in ms[1:]} <= set(convert.MARKER_NAMESPACES)
+    assert {m.ns for m in ms[1:]} <= set(markers.MARKER_NAMESPACES)
     # mapping form and no obstacles
-    ma2 = convert.make_markers(stamp=0.0, payload_pos=(0, 0), payload_radius=1.5, goal=(1, 1),
+    ma2 = markers.make_markers(stamp=0.0, payload_pos=(0, 0), payload_radius=1.5, goal=(1, 1),
                                escort_pos={5: (1.0, 2.0)})
     kinds = [(m.ns, m.id, m.action) for m in ma2.markers]
     assert ("obstacles", 0, Marker.DELETE) in kinds and ("escorts", 5, Marker.ADD) in kinds
@@ -391,7 +391,7 @@ def test_markers_from_state():
         "escort_pos": np.ones((B, E, 2), np.float32), "active": np.zeros((B, E), bool),
     }
     state["active"][1, [0, 4]] = True
-    ma = convert.markers_from_state(state, 1, stamp=0.0, obstacle_radius=0.5, escort_radius=0.5,
+    ma = markers.markers_from_state(state, 1, stamp=0.0, obstacle_radius=0.5, escort_radius=0.5,
                                     cordon_radius=5.0)
     assert sorted(m.id for m in ma.markers if m.ns == "escorts") == [0, 4]
 

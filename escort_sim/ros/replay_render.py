@@ -104,11 +104,8 @@ def collision_mark(ep: Episode, cfg: SimConfig, payload_r: float) -> Any:
 def _goal_from_markers(rec: Recording, ep: Episode) -> Any:
     """The goal marker (namespace ``goal``) of the episode's first MarkerArray, if recorded."""
     from escort_msgs_py import topics as T
+    from escort_msgs_py.markers import MARKER_NS_GOAL
 
-    try:
-        from escort_msgs_py.convert import MARKER_NS_GOAL
-    except ImportError:  # pragma: no cover
-        MARKER_NS_GOAL = "goal"
     if T.MARKERS not in rec.topics or not ep.frames:
         return None
     lo, hi = ep.frames[0].t_ns, ep.frames[-1].t_ns

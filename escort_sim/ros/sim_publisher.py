@@ -33,6 +33,7 @@ from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
 from escort_msgs_py import convert, events, qos, templates, tf, topics
+from escort_msgs_py.markers import markers_from_state
 
 PUB_WALL_KEEP = 32
 """Publication wall times kept for latency measurement (the most recent stamps)."""
@@ -214,7 +215,7 @@ class SimPublisher:
             self._last_markers_wall = now
             removed = sorted(self._markers_deleted)
             self._markers_deleted.clear()
-            m = convert.markers_from_state(state, 0, stamp=stamp, obstacle_radius=self.cfg.obstacles.radius,
+            m = markers_from_state(state, 0, stamp=stamp, obstacle_radius=self.cfg.obstacles.radius,
                                            escort_radius=self.cfg.escorts.radius,
                                            cordon_radius=self.cfg.reward.cordon_radius,
                                            removed_escorts=removed, delete_all=int(state.step[0]) == 0)
