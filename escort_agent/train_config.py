@@ -147,7 +147,9 @@ class TrainConfig:
     sample count is below UNTIL, then the next stage; after the last, the sim's ``obstacles.count``.
     Held-out evaluations always use the sim's count. '' = off (local rollouts only, not ``--ray``)."""
     max_wall_s: float = 0.0
-    """Stop after this much wall time (0 = no limit): for equal-wall-time comparisons."""
+    """Stop after this much wall time (0 = no limit): for equal-wall-time comparisons. It counts
+    the run's whole wall time, across ``--resume``: to give a resumed run another hour, add 3600
+    to the wall time it had (``--set train.max_wall_s=...``)."""
     ray_workers: int = 2
     """Rollout actors with ``escort-train --ray`` (each owns num_envs / ray_workers envs)."""
 
