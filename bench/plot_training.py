@@ -75,6 +75,9 @@ def curve_plot(run: Path, out: Path, refs: dict[str, float]) -> None:
     fig.savefig(out / "learning.png", dpi=110)
 
 
+REF_STYLES = ["--", ":", "-."]
+
+
 def compare_plot(runs: dict[str, Path], out: Path, name: str, refs: dict[str, float]) -> None:
     panels = (("loss/approx_kl", "approx-KL"), ("loss/clipfrac", "clip fraction"),
               ("loss/explained_variance", "explained variance"))
@@ -88,9 +91,9 @@ def compare_plot(runs: dict[str, Path], out: Path, name: str, refs: dict[str, fl
         for a, (tag, _) in zip(ax[1:], panels):
             pts = scalars(run, tag)
             a.plot([p[1] for p in pts], [p[2] for p in pts], lw=1, color=line.get_color(), label=label)
-    for rname, v in refs.items():
-        ax[0].axhline(100 * v, ls="--", lw=1, color="black", label=rname)
-    ax[0].set(xlabel="samples", ylabel="held-out success (%), seed 1, 100 episodes")
+    for rname, v, ls in zip(refs, refs.values(), REF_STYLES * len(refs)):  # one line style per reference
+        ax[0].axhline(100 * v, ls=ls, lw=1, color="black", label=rname)
+    ax[0].set(xlabel="samples", ylabel="in-training success (%), seed 1, 100 episodes")
     for a, (_, title) in zip(ax[1:], panels):
         a.set(xlabel="samples", title=title)
     for a in ax:
