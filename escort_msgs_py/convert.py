@@ -243,6 +243,7 @@ def scans_to_array(msgs: Sequence[LaserScan | ScanView], n_beams: int, range_max
 
 
 def as_xy(v: Any, what: str) -> tuple[float, float]:
+    """Two numbers ``(x, y)`` from any 2-element array-like; ``what`` names it in the error."""
     a = np.asarray(v, dtype=np.float64).reshape(-1)
     if a.shape != (2,):
         raise ValueError(f"{what} must have 2 elements (x, y), got shape {np.shape(v)}")

@@ -1,6 +1,6 @@
 """The scene as RViz / Foxglove markers (``visualization_msgs/MarkerArray``; pure, no
 ``rclpy.init`` needed): payload, cordon, goal, obstacles and escorts in fixed namespaces and
-ids, so each publication replaces the previous scene (docs/ros.md, "Markers")."""
+ids, so each publication replaces the previous scene (``/escort_sim/markers``, docs/ros.md)."""
 
 from __future__ import annotations
 
