@@ -17,6 +17,7 @@ explained variance) on the same axis.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 from pathlib import Path
 
@@ -91,7 +92,7 @@ def compare_plot(runs: dict[str, Path], out: Path, name: str, refs: dict[str, fl
         for a, (tag, _) in zip(ax[1:], panels):
             pts = scalars(run, tag)
             a.plot([p[1] for p in pts], [p[2] for p in pts], lw=1, color=line.get_color(), label=label)
-    for rname, v, ls in zip(refs, refs.values(), REF_STYLES * len(refs)):  # one line style per reference
+    for (rname, v), ls in zip(refs.items(), itertools.cycle(REF_STYLES)):  # one line style per reference
         ax[0].axhline(100 * v, ls=ls, lw=1, color="black", label=rname)
     ax[0].set(xlabel="samples", ylabel="in-training success (%), seed 1, 100 episodes")
     for a, (_, title) in zip(ax[1:], panels):

@@ -216,9 +216,9 @@ class SimPublisher:
             removed = sorted(self._markers_deleted)
             self._markers_deleted.clear()
             m = markers_from_state(state, 0, stamp=stamp, obstacle_radius=self.cfg.obstacles.radius,
-                                           escort_radius=self.cfg.escorts.radius,
-                                           cordon_radius=self.cfg.reward.cordon_radius,
-                                           removed_escorts=removed, delete_all=int(state.step[0]) == 0)
+                                   escort_radius=self.cfg.escorts.radius,
+                                   cordon_radius=self.cfg.reward.cordon_radius,
+                                   removed_escorts=removed, delete_all=int(state.step[0]) == 0)
             self.publish(self.markers, m, stamp_ns, heard=h, step=step)
         if step is not None:
             self.recorder.write_many(step, stamp_ns)
