@@ -51,7 +51,8 @@ from escort_sim.baselines import StaticFormation  # noqa: E402
 from escort_sim.config import SimConfig  # noqa: E402
 from escort_sim.env import EscortEnv  # noqa: E402
 from escort_sim.geometry import min_image_delta, wrap_coord  # noqa: E402
-from escort_sim.social_force import grid_dims, new_force_grid, obstacle_accel_into  # noqa: E402
+from escort_sim.force_grid import grid_dims, new_force_grid  # noqa: E402
+from escort_sim.social_force import obstacle_accel_into  # noqa: E402
 
 N_ESCORTS = 3
 TARGET_VMAS = 100.0

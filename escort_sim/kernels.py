@@ -28,11 +28,11 @@ from typing import NamedTuple
 import numba as nb
 
 from .config import SimConfig
+from .force_grid import grid_dims
 from .metrics import Outcome
 from .physics import cordon_penalty, goal_distance_now, new_physics_scratch, physics_period
 from .rng import uniform
 from .sensing import sense_env, sense_one
-from .social_force import grid_dims
 from .spawn import clear_slot, reset_one, spawn_escort
 
 __all__ = ["KernelParams", "clear_slot", "params_from_config", "reset_kernel", "sense_one", "spawn_escort",
@@ -151,11 +151,11 @@ def _churn(b, S, P, out):
 # --------------------------------------------------------------------------- drivers
 
 @nb.njit(cache=True)
-def step_one(b, actions, S, P, run, out):
+def step_one(b, actions, S, P, run, out, scratch):
     """One control period of env b (serial): physics, reward, sensing, churn, episode end and
-    auto-reset; writes every ``out`` field of env b."""
+    auto-reset; writes every ``out`` field of env b. scratch: a :class:`PhysicsScratch` of
+    this thread (:func:`new_physics_scratch`; overwritten, so one serves envs in turn)."""
     E = actions.shape[1]
-    N = S.obstacle_pos.shape[1]
     out.reward[b] = 0.0
     out.terminated[b] = False
     out.truncated[b] = False
@@ -165,7 +165,7 @@ def step_one(b, actions, S, P, run, out):
     if run.idle[b]:
         return
     d_before = goal_distance_now(b, S, P) if P.payload_policy else 0.0
-    code = physics_period(b, actions, S, P, new_physics_scratch(E, N, P))
+    code = physics_period(b, actions, S, P, scratch)
     S.step[b] += 1
     pen, inside = cordon_penalty(b, S, P)
     if inside:
@@ -220,6 +220,11 @@ def step_one(b, actions, S, P, run, out):
         sense_env(b, S, P)
 
 
+ENVS_PER_SCRATCH = 4
+"""Envs that :func:`step_kernel` steps in turn with one :class:`PhysicsScratch` (one allocation
+of its ~20 arrays per chunk instead of per env; a chunk is the unit the threads share)."""
+
+
 @nb.njit(cache=True, parallel=True)
 def step_kernel(actions, S, P, run, out):
     """One control period for every env that is not ``run.idle``; see :func:`step_one`.
@@ -227,8 +232,11 @@ def step_kernel(actions, S, P, run, out):
     actions (B, E, 2) float32 (already finite); S an :class:`EnvState`, P :class:`KernelParams`,
     run a :class:`Schedule`, out the :class:`StepOutputs` (written for every env).
     """
-    for b in nb.prange(actions.shape[0]):
-        step_one(b, actions, S, P, run, out)
+    B = actions.shape[0]
+    for c in nb.prange((B + ENVS_PER_SCRATCH - 1) // ENVS_PER_SCRATCH):
+        scratch = new_physics_scratch(actions.shape[1], S.obstacle_pos.shape[1], P)  # one per chunk of envs
+        for b in range(c * ENVS_PER_SCRATCH, min(B, (c + 1) * ENVS_PER_SCRATCH)):
+            step_one(b, actions, S, P, run, out, scratch)
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -241,8 +249,9 @@ def step_kernel_serial(actions, S, P, run, out):
     division carries a zero check that can raise, which made this twin slower than the parallel
     kernel on one thread. Every run where the old twin did not raise gives the same bits
     (``bench/trajectory_check.py``); the parallel kernel always ran this way."""
+    scratch = new_physics_scratch(actions.shape[1], S.obstacle_pos.shape[1], P)
     for b in range(actions.shape[0]):
-        step_one(b, actions, S, P, run, out)
+        step_one(b, actions, S, P, run, out, scratch)
 
 
 @nb.njit(cache=True)

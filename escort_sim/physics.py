@@ -20,11 +20,13 @@ import numpy as np
 from .geometry import clip_speed, dist2, wrap_coord
 from .metrics import Outcome
 from .rng import normal
-from .social_force import ForceGrid, new_force_grid, obstacle_accel_into
+from .force_grid import ForceGrid, new_force_grid
+from .social_force import obstacle_accel_into
 
 
 class PhysicsScratch(NamedTuple):
-    """Per-env scratch of :func:`physics_period` (overwritten; one per concurrent env)."""
+    """Scratch of :func:`physics_period` (overwritten by every call: one serves the envs that one
+    thread steps in turn, :data:`escort_sim.kernels.ENVS_PER_SCRATCH`)."""
 
     acc: np.ndarray
     """(N, 2) float32 obstacle accelerations of the current sub-step."""

@@ -25,14 +25,15 @@ Two implementations:
 
 * :func:`obstacle_accel_into` -- numba kernel, float32 in/out, float64 arithmetic inside,
   sequential (the env step kernel calls it inside its own ``prange`` over envs). Obstacle pairs
-  are found with a cell grid (3x3 neighbouring cells of side >= cutoff, with wrap), so the cost
-  is linear in N at fixed density. The grid is a counting sort of the obstacles by cell
-  (:class:`ForceGrid`): the three cells of a neighbouring column are one contiguous run, each
-  obstacle's ellipse step is computed once per call, the candidates within the cutoff are
-  gathered without branches before their forces are summed, and each source (escort, payload)
-  visits only its own 3x3 cells. The summation order is fixed -- per obstacle: the sources in
-  slot order, then the other obstacles with cells in 3x3 order and descending index within a
-  cell -- so results are reproducible to the bit.
+  are found with a cell grid (3x3 neighbouring cells of side >= cutoff, with wrap;
+  :mod:`escort_sim.force_grid`), so the cost is linear in N at fixed density; each source
+  (escort, payload) visits only its own 3x3 cells. The obstacle pairs of many obstacles are
+  evaluated as one batch: their geometry (two focal distances, g, the cheap cone test) in a
+  loop without data-dependent branches, which the compiler runs on SIMD lanes (IEEE sqrt and
+  division: the same bits), then the exp and the exact cone test for the pairs that may be in
+  view. The summation order is fixed -- per obstacle: the sources in slot order, then the
+  other obstacles with cells in 3x3 order and descending index within a cell -- so results
+  are reproducible to the bit.
 * :func:`obstacle_accel_reference` -- plain float64 numpy, all pairs, written for clarity; the
   tests compare the kernel against it.
 """
@@ -40,76 +41,33 @@ Two implementations:
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import numba as nb
 import numpy as np
 
+from escort_sim.force_grid import (
+    PAIR_B2,
+    PAIR_EX,
+    PAIR_EY,
+    PAIR_GX,
+    PAIR_GY,
+    PAIR_KEEP,
+    PAIR_Q,
+    PAIR_ROWS,
+    PAIR_RX,
+    PAIR_RY,
+    PAIR_SX,
+    PAIR_SY,
+    cell_index,
+    gather_grid,
+    grid_dims,
+    sort_into_cells,
+    wrap_run,
+)
 from escort_sim.geometry import min_image, min_image_delta, wrap_coord
 
 EPS_DIST = 1e-9
 """Distances (|r|, |r - s|, b) below this many metres count as coincident: zero force."""
-
-MAX_CELLS = 64
-"""Upper bound on cells per side of the grid (bounds the scratch size for tiny cutoffs)."""
-
-
-# --------------------------------------------------------------------------- grid helpers
-
-@nb.njit(cache=True)
-def grid_dims(world_size, cutoff):
-    """Cells per side of the obstacle grid: ``max(1, floor(world_size / cutoff))``, capped at
-    :data:`MAX_CELLS`, so that every cell is ``world_size / n_cells >= cutoff`` wide.
-
-    The caller allocates the kernel's scratch once from it (:func:`new_force_grid`).
-    """
-    if not (cutoff > 0.0) or not (world_size > 0.0):
-        return 1
-    ratio = world_size / cutoff
-    if ratio >= MAX_CELLS:
-        n = MAX_CELLS
-    else:
-        n = int(math.floor(ratio))
-    # floating rounding must never make a cell narrower than the cutoff
-    while n > 1 and world_size / n < cutoff:
-        n -= 1
-    if n < 1:
-        n = 1
-    return n
-
-
-class ForceGrid(NamedTuple):
-    """Scratch of :func:`obstacle_accel_into` for N obstacles in an n x n grid (overwritten by
-    every call; one per concurrently running call). Build it with :func:`new_force_grid`."""
-
-    cell_start: np.ndarray
-    """(n*n + 1,) int32: obstacles of cell c are at sorted positions cell_start[c]:cell_start[c+1]."""
-    cell_fill: np.ndarray
-    """(n*n,) int32 fill pointers of the counting sort."""
-    cell_x: np.ndarray
-    """(N,) int32 column of each obstacle."""
-    cell_y: np.ndarray
-    """(N,) int32 row of each obstacle."""
-    rank: np.ndarray
-    """(N,) int32 sorted position of each obstacle."""
-    order: np.ndarray
-    """(N,) int32 obstacle at each sorted position (the inverse of rank)."""
-    pts: np.ndarray
-    """(N, 4) float64 per sorted position: x, y and the ellipse step s = dt_e |w| e."""
-    near: np.ndarray
-    """(N, 3) float64 candidates of one obstacle within the cutoff: r (2) and sorted position."""
-    src_acc: np.ndarray
-    """(N, 2) float64 repulsion of each obstacle from the sources (escorts, payload)."""
-
-
-@nb.njit(cache=True)
-def new_force_grid(n_obstacles, n_cells):
-    """Scratch for :func:`obstacle_accel_into` with up to ``n_obstacles`` obstacles in a grid of
-    ``n_cells = grid_dims(world_size, cutoff)`` cells per side (callable from kernels)."""
-    m = max(n_obstacles, 1)
-    return ForceGrid(np.empty(n_cells * n_cells + 1, np.int32), np.empty(n_cells * n_cells, np.int32),
-                     np.empty(m, np.int32), np.empty(m, np.int32), np.empty(m, np.int32), np.empty(m, np.int32),
-                     np.empty((m, 4), np.float64), np.empty((m, 3), np.float64), np.empty((m, 2), np.float64))
 
 
 def params_from_config(cfg, world_size: float) -> tuple:
@@ -178,16 +136,6 @@ def _view_weight(ex, ey, fx, fy, cos_phi, out_weight):
 
 
 @nb.njit(cache=True, inline="always")
-def _cell_index(x, cell_w, n):
-    c = int(math.floor(x / cell_w))
-    if c < 0:
-        c = 0
-    elif c >= n:
-        c = n - 1
-    return c
-
-
-@nb.njit(cache=True, inline="always")
 def _obstacle_repulsion(xi, yi, ex, ey, j, pos, vel, e_des, V0, sigma, dt_e, cut2, cos_phi, out_weight,
                         world_size):
     """Weighted force on an obstacle at (xi, yi) looking along (ex, ey) from obstacle j
@@ -202,66 +150,6 @@ def _obstacle_repulsion(xi, yi, ex, ey, j, pos, vel, e_des, V0, sigma, dt_e, cut
     fx, fy = _pair_force(rx, ry, step * np.float64(e_des[j, 0]), step * np.float64(e_des[j, 1]), V0, sigma)
     wgt = _view_weight(ex, ey, fx, fy, cos_phi, out_weight)
     return wgt * fx, wgt * fy
-
-
-@nb.njit(cache=True, inline="always")
-def _wrap_run(c, n, world_size):
-    """Neighbouring cell index c in [-1, n] wrapped into [0, n), and the image shift of its
-    obstacles seen from the centre cell (0.0, or +-world_size when c wrapped)."""
-    if c < 0:
-        return c + n, -world_size
-    if c >= n:
-        return c - n, world_size
-    return c, 0.0
-
-
-@nb.njit(cache=True)
-def _sort_into_cells(pos, vel, e_des, dt_e, cell_w, n, grid):
-    """Counting sort of the obstacles by cell c = cx * n + cy, descending index within a cell;
-    fills grid.pts (position and ellipse step, float64) in that order."""
-    start, fill, cell_x, cell_y, rank, pts = (grid.cell_start, grid.cell_fill, grid.cell_x, grid.cell_y,
-                                              grid.rank, grid.pts)
-    n_obs = pos.shape[0]
-    for c in range(n * n + 1):
-        start[c] = 0
-    for j in range(n_obs):
-        cx = _cell_index(np.float64(pos[j, 0]), cell_w, n)
-        cy = _cell_index(np.float64(pos[j, 1]), cell_w, n)
-        cell_x[j] = cx
-        cell_y[j] = cy
-        start[cx * n + cy + 1] += 1
-    for c in range(n * n):
-        start[c + 1] += start[c]
-        fill[c] = start[c]
-    for j in range(n_obs - 1, -1, -1):
-        c = cell_x[j] * n + cell_y[j]
-        p = fill[c]
-        fill[c] = p + 1
-        rank[j] = p
-        grid.order[p] = j
-        wx = np.float64(vel[j, 0])
-        wy = np.float64(vel[j, 1])
-        step = dt_e * math.sqrt(wx * wx + wy * wy)  # an obstacle's step: its speed along its desired direction
-        pts[p, 0] = np.float64(pos[j, 0])
-        pts[p, 1] = np.float64(pos[j, 1])
-        pts[p, 2] = step * np.float64(e_des[j, 0])
-        pts[p, 3] = step * np.float64(e_des[j, 1])
-
-
-@nb.njit(cache=True, inline="always")
-def _gather_near(lo, hi, skip, xi, yi, offx, offy, pts, cut2, near, m):
-    """Append the sorted positions lo..hi-1 (but ``skip``) closer than the cutoff to near[m:]
-    with r = x_i - x_p - off, where ``off`` (0 or +-world_size per axis) is the image shift of
-    the neighbouring cell run (see :func:`_gather_grid`); branch-free (the count advances by
-    the test)."""
-    for p in range(lo, hi):
-        rx = (xi - pts[p, 0]) - offx
-        ry = (yi - pts[p, 1]) - offy
-        near[m, 0] = rx
-        near[m, 1] = ry
-        near[m, 2] = p
-        m += (rx * rx + ry * ry < cut2) & (p != skip)
-    return m
 
 
 @nb.njit(cache=True, inline="always")
@@ -294,7 +182,7 @@ def _source_forces_grid(pos, e_des, src_pos, src_vel, src_valid, V0, sigma, dt_e
                         world_size, n, grid):
     """grid.src_acc[i] = the repulsion on obstacle i from the valid sources, the same sums as
     :func:`_source_forces_one` (each obstacle gets its terms in source order from 0.0), but each
-    source only visits the obstacles of its 3x3 cells (grid sorted by :func:`_sort_into_cells`)."""
+    source only visits the obstacles of its 3x3 cells (grid sorted by :func:`sort_into_cells`)."""
     n_obs = pos.shape[0]
     acc, start, order, pts = grid.src_acc, grid.cell_start, grid.order, grid.pts
     for i in range(n_obs):
@@ -316,11 +204,11 @@ def _source_forces_grid(pos, e_des, src_pos, src_vel, src_valid, V0, sigma, dt_e
             lo_p, hi_p, runs = 0, n_obs, 1  # next to a boundary: every obstacle
         else:
             lo_p, hi_p, runs = 0, 0, 9
-        cx = _cell_index(wrap_coord(skx, world_size), cell_w, n)
-        cy = _cell_index(wrap_coord(sky, world_size), cell_w, n)
+        cx = cell_index(wrap_coord(skx, world_size), cell_w, n)
+        cy = cell_index(wrap_coord(sky, world_size), cell_w, n)
         for r in range(runs):
             if runs == 9:
-                c = _wrap_run(cx + r // 3 - 1, n, 0.0)[0] * n + _wrap_run(cy + r % 3 - 1, n, 0.0)[0]
+                c = wrap_run(cx + r // 3 - 1, n, 0.0)[0] * n + wrap_run(cy + r % 3 - 1, n, 0.0)[0]
                 lo_p = start[c]
                 hi_p = start[c + 1]
             for p in range(lo_p, hi_p):
@@ -333,35 +221,6 @@ def _source_forces_grid(pos, e_des, src_pos, src_vel, src_valid, V0, sigma, dt_e
                 wgt = _view_weight(np.float64(e_des[i, 0]), np.float64(e_des[i, 1]), fx, fy, cos_phi, out_weight)
                 acc[i, 0] += wgt * fx
                 acc[i, 1] += wgt * fy
-
-
-@nb.njit(cache=True, inline="always")
-def _gather_grid(i, xi, yi, n, cut2, world_size, grid):
-    """Candidates of obstacle i within the cutoff from the sorted grid, in the fixed order:
-    columns cx-1, cx, cx+1, each from row cy-1 to cy+1 (one contiguous run of sorted positions
-    unless the column wraps in y), descending index within a cell. Fills grid.near[:m] (r, row of
-    grid.pts = sorted position); returns m.
-
-    The nearest image comes from the cell adjacency instead of a per-pair ``min_image``: an
-    obstacle in a wrapped neighbour run is shifted by the world size (``x_i - x_p - off``, the
-    same operations as ``min_image``'s one correction). With cells of width w >= cutoff and n >= 3
-    cells per side this is the nearest image of every pair within the cutoff (a different
-    image is at least (n - 1) w >= 2 cutoff away in that axis), so the accepted candidates and
-    their r are the same to the bit as with ``min_image``."""
-    start, pts, near = grid.cell_start, grid.pts, grid.near
-    cy = grid.cell_y[i]
-    me = grid.rank[i]
-    m = 0
-    for ox in range(-1, 2):
-        cx, offx = _wrap_run(grid.cell_x[i] + ox, n, world_size)
-        row = cx * n
-        if cy >= 1 and cy + 1 < n:
-            m = _gather_near(start[row + cy - 1], start[row + cy + 2], me, xi, yi, offx, 0.0, pts, cut2, near, m)
-        else:
-            for oy in range(-1, 2):
-                c, offy = _wrap_run(cy + oy, n, world_size)
-                m = _gather_near(start[row + c], start[row + c + 1], me, xi, yi, offx, offy, pts, cut2, near, m)
-    return m
 
 
 _VIEW_MARGIN = 1e-9
@@ -395,18 +254,116 @@ def _weighted_pair_force(rx, ry, sx, sy, V0, sigma, ex, ey, cos_phi, out_weight)
     return wgt * fx, wgt * fy
 
 
+@nb.njit(cache=True)
+def _batch_pair_geometry(count, pairs, cos_phi, out_weight):
+    """The branch-free part of :func:`_weighted_pair_force` for pairs[:, :count] (rows
+    ``PAIR_RX`` .. ``PAIR_EY`` filled): g, |r| + |r - s|, 4 b^2 and the keep flag (0.0 for a
+    degenerate pair, |r| or |r - s| < EPS_DIST, and for a pair that the cheap cone test on g puts
+    out of view by more than rounding when ``out_weight == 0``). The same float64 operations as
+    the scalar function, with no data-dependent branch: the loop runs several pairs at once (SIMD
+    lanes, no mispredicted branches), and each lane's results are the same to the bit."""
+    rx, ry, sx, sy = pairs[PAIR_RX], pairs[PAIR_RY], pairs[PAIR_SX], pairs[PAIR_SY]
+    ex, ey = pairs[PAIR_EX], pairs[PAIR_EY]
+    gxs, gys, qs, b2s, keep = pairs[PAIR_GX], pairs[PAIR_GY], pairs[PAIR_Q], pairs[PAIR_B2], pairs[PAIR_KEEP]
+    # the cheap test is off (never true) unless out-of-view sources count for nothing
+    thr = (cos_phi - _VIEW_MARGIN) if (out_weight == 0.0 and cos_phi > -1.0) else -math.inf
+    for q in range(count):
+        x = rx[q]
+        y = ry[q]
+        dx = x - sx[q]
+        dy = y - sy[q]
+        n1 = math.sqrt(x * x + y * y)
+        n2 = math.sqrt(dx * dx + dy * dy)
+        ok = (n1 >= EPS_DIST) & (n2 >= EPS_DIST)
+        d1 = n1 if ok else 1.0  # degenerate lanes divide by 1 (their results are dropped)
+        d2 = n2 if ok else 1.0
+        gx = x / d1 + dx / d2
+        gy = y / d1 + dy / d2
+        a = -(ex[q] * gx + ey[q] * gy)
+        out_of_view = a < thr * math.sqrt(gx * gx + gy * gy)
+        qq = n1 + n2
+        gxs[q] = gx
+        gys[q] = gy
+        qs[q] = qq
+        b2s[q] = qq * qq - (sx[q] * sx[q] + sy[q] * sy[q])
+        keep[q] = 1.0 if (ok & (not out_of_view)) else 0.0
+
+
 @nb.njit(cache=True, inline="always")
-def _near_forces(m, near, pts, ex, ey, V0, sigma, cos_phi, out_weight):
-    """Sum of the weighted forces of the m candidates in grid.near, in their order."""
-    ax = 0.0
-    ay = 0.0
-    for q in range(m):
-        p = int(near[q, 2])
-        fx, fy = _weighted_pair_force(near[q, 0], near[q, 1], pts[p, 2], pts[p, 3], V0, sigma, ex, ey, cos_phi,
-                                      out_weight)
-        ax += fx
-        ay += fy
-    return ax, ay
+def _kept_pair_force(q, pairs, V0, sigma, cos_phi, out_weight):
+    """:func:`_weighted_pair_force` of a kept pair q from its batch geometry, the same to the bit."""
+    b2 = pairs[PAIR_B2, q]
+    if b2 <= 0.0:
+        return 0.0, 0.0
+    b = 0.5 * math.sqrt(b2)
+    if b < EPS_DIST:
+        return 0.0, 0.0
+    coef = (V0 / sigma) * math.exp(-b / sigma) * pairs[PAIR_Q, q] / (4.0 * b)
+    if coef == 0.0:
+        return 0.0, 0.0
+    fx = coef * pairs[PAIR_GX, q]
+    fy = coef * pairs[PAIR_GY, q]
+    wgt = _view_weight(pairs[PAIR_EX, q], pairs[PAIR_EY, q], fx, fy, cos_phi, out_weight)
+    return wgt * fx, wgt * fy
+
+
+@nb.njit(cache=True)
+def _flush_pairs(count, pairs, pair_owner, kept, acc, V0, sigma, cos_phi, out_weight):
+    """acc[pair_owner[q]] += the weighted force of pair q, for the pairs q < count in order.
+
+    Only the kept pairs (:func:`_batch_pair_geometry`) are visited: the others' forces are 0.0
+    (or -0.0), and adding a zero to a sum that started at 0.0 changes none of its bits (such a
+    sum is never -0.0), so each obstacle's sum is the one over all its candidates in their
+    order, the same to the bit. Takes the grid's arrays, not the grid: a call passes fewer words."""
+    _batch_pair_geometry(count, pairs, cos_phi, out_weight)
+    keep = pairs[PAIR_KEEP]
+    n_kept = 0
+    for q in range(count):  # branch-free compaction of the kept pairs, in order
+        kept[n_kept] = q
+        n_kept += keep[q] != 0.0
+    for k in range(n_kept):
+        q = kept[k]
+        fx, fy = _kept_pair_force(q, pairs, V0, sigma, cos_phi, out_weight)
+        i = pair_owner[q]
+        acc[i, 0] += fx
+        acc[i, 1] += fy
+
+
+@nb.njit(cache=True, inline="always")
+def _obstacle_forces_grid(pos, e_des, V0, sigma, cos_phi, out_weight, world_size, n, cut2, grid, out):
+    """Add the obstacle-obstacle forces to out (N, 2): each obstacle's candidates within the
+    cutoff (:func:`gather_grid`, in the documented order) are appended to a batch of pairs,
+    which is evaluated (:func:`_flush_pairs`) whenever the next obstacle's might not fit and at
+    the end; each obstacle's sum starts at 0.0 and is added to out[i] once (as every sum was)."""
+    n_obs = pos.shape[0]
+    pairs, near, pts, owner, acc = grid.pairs, grid.near, grid.pts, grid.pair_owner, grid.obs_acc
+    cap = pairs.shape[1]
+    count = 0
+    for i in range(n_obs):
+        acc[i, 0] = 0.0
+        acc[i, 1] = 0.0
+    for i in range(n_obs):
+        m = gather_grid(i, np.float64(pos[i, 0]), np.float64(pos[i, 1]), n, cut2, world_size, grid)
+        if count + m > cap:
+            _flush_pairs(count, pairs, owner, grid.kept, acc, V0, sigma, cos_phi, out_weight)
+            count = 0
+        ex = np.float64(e_des[i, 0])
+        ey = np.float64(e_des[i, 1])
+        for c in range(m):
+            p = int(near[c, 2])
+            pairs[PAIR_RX, count] = near[c, 0]
+            pairs[PAIR_RY, count] = near[c, 1]
+            pairs[PAIR_SX, count] = pts[p, 2]
+            pairs[PAIR_SY, count] = pts[p, 3]
+            pairs[PAIR_EX, count] = ex
+            pairs[PAIR_EY, count] = ey
+            owner[count] = i
+            count += 1
+    if count > 0:
+        _flush_pairs(count, pairs, owner, grid.kept, acc, V0, sigma, cos_phi, out_weight)
+    for i in range(n_obs):
+        out[i, 0] += acc[i, 0]
+        out[i, 1] += acc[i, 1]
 
 
 @nb.njit(cache=True)
@@ -418,9 +375,9 @@ def obstacle_accel_into(pos, vel, e_des, v_des, src_pos, src_vel, src_valid,
     pos, vel, e_des: (N, 2) float32 obstacle positions (in [0, world_size)), velocities w and
     unit desired directions e; v_des: (N,) desired speeds v0. src_pos, src_vel: (M, 2) float32
     escort/payload positions and velocities, src_valid: (M,) bool (invalid slots are ignored).
-    Scalars in :func:`params_from_config` order. grid: a :class:`ForceGrid` for at least N
-    obstacles and this world and cutoff (:func:`new_force_grid`; overwritten, one per
-    concurrently running call). With a smaller grid, or fewer than 3 cells per side, obstacle
+    Scalars in :func:`params_from_config` order. grid: a :class:`~escort_sim.force_grid.ForceGrid`
+    for at least N obstacles and this world and cutoff (``force_grid.new_force_grid``;
+    overwritten, one per concurrently running call). With a smaller grid, or fewer than 3 cells per side, obstacle
     pairs are summed over all pairs instead (the same forces up to rounding, O(N^2)).
 
     Sequential on purpose: the caller runs it inside its own ``prange`` over envs.
@@ -440,11 +397,13 @@ def obstacle_accel_into(pos, vel, e_des, v_des, src_pos, src_vel, src_valid,
     n = grid_dims(world_size, cutoff)
     use_grid = (n >= 3 and grid.cell_start.shape[0] >= n * n + 1 and grid.cell_fill.shape[0] >= n * n
                 and min(grid.cell_x.shape[0], grid.cell_y.shape[0], grid.rank.shape[0], grid.order.shape[0],
-                        grid.pts.shape[0], grid.near.shape[0], grid.src_acc.shape[0]) >= n_obs)
+                        grid.pts.shape[0], grid.near.shape[0], grid.src_acc.shape[0], grid.obs_acc.shape[0]) >= n_obs
+                and grid.pairs.shape[0] == PAIR_ROWS
+                and min(grid.pairs.shape[1], grid.pair_owner.shape[0], grid.kept.shape[0]) >= n_obs)
 
     # sources (escorts, payload): per obstacle, summed in source order, added before the others
     if use_grid:
-        _sort_into_cells(pos, vel, e_des, dt_e, world_size / n, n, grid)
+        sort_into_cells(pos, vel, e_des, dt_e, world_size / n, n, grid)
         _source_forces_grid(pos, e_des, src_pos, src_vel, src_valid, V0, sigma, dt_e, cut2, cos_phi, out_weight,
                             world_size, n, grid)
         for i in range(n_obs):
@@ -480,12 +439,7 @@ def obstacle_accel_into(pos, vel, e_des, v_des, src_pos, src_vel, src_valid,
             out[i, 1] += ay
         return
 
-    for i in range(n_obs):
-        m = _gather_grid(i, np.float64(pos[i, 0]), np.float64(pos[i, 1]), n, cut2, world_size, grid)
-        ax, ay = _near_forces(m, grid.near, grid.pts, np.float64(e_des[i, 0]), np.float64(e_des[i, 1]), V0, sigma,
-                              cos_phi, out_weight)
-        out[i, 0] += ax
-        out[i, 1] += ay
+    _obstacle_forces_grid(pos, e_des, V0, sigma, cos_phi, out_weight, world_size, n, cut2, grid, out)
 
 
 # --------------------------------------------------------------------------- float64 reference

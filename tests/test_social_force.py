@@ -16,19 +16,29 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from escort_sim.config import ObstacleConfig
-from escort_sim.geometry import min_image
-from escort_sim.social_force import (
-    _cell_index,
-    _gather_grid,
-    _obstacle_repulsion,
-    _pair_force,
-    _view_weight,
-    _weighted_pair_force,
-    _sort_into_cells,
-    _source_forces_grid,
-    _source_forces_one,
+from escort_sim.force_grid import (
+    PAIR_EX,
+    PAIR_EY,
+    PAIR_ROWS,
+    PAIR_RX,
+    PAIR_RY,
+    PAIR_SX,
+    PAIR_SY,
+    cell_index,
+    gather_grid,
     grid_dims,
     new_force_grid,
+    sort_into_cells,
+)
+from escort_sim.geometry import min_image
+from escort_sim.social_force import (
+    _flush_pairs,
+    _obstacle_repulsion,
+    _pair_force,
+    _source_forces_grid,
+    _source_forces_one,
+    _view_weight,
+    _weighted_pair_force,
     obstacle_accel_into,
     obstacle_accel_reference,
     params_from_config,
@@ -319,14 +329,14 @@ def _linked_list_accel(pos, vel, e_des, v_des, src_pos, src_vel, src_valid, tau,
     nxt = np.empty(n_obs, np.int64)
     w = world_size / n
     for j in range(n_obs):
-        c = _cell_index(np.float64(pos[j, 0]), w, n) * n + _cell_index(np.float64(pos[j, 1]), w, n)
+        c = cell_index(np.float64(pos[j, 0]), w, n) * n + cell_index(np.float64(pos[j, 1]), w, n)
         nxt[j] = head[c]
         head[c] = j
     for i in range(n_obs):
         xi, yi = np.float64(pos[i, 0]), np.float64(pos[i, 1])
         ex, ey = np.float64(e_des[i, 0]), np.float64(e_des[i, 1])
-        cx = _cell_index(xi, w, n)
-        cy = _cell_index(yi, w, n)
+        cx = cell_index(xi, w, n)
+        cy = cell_index(yi, w, n)
         ax = 0.0
         ay = 0.0
         for ox in range(-1, 2):
@@ -377,7 +387,7 @@ def test_source_forces_through_the_grid_equal_the_plain_sums_in_float64(world, c
         src_vel = rng.normal(0.0, 1.5, src_pos.shape).astype(np.float32)
         src_valid = rng.random(len(src_pos)) < 0.8
         grid = new_force_grid(len(pos), n)
-        _sort_into_cells(pos, vel, e, DT_E, w, n, grid)
+        sort_into_cells(pos, vel, e, DT_E, w, n, grid)
         _source_forces_grid(pos, e, src_pos, src_vel, src_valid, 7.8, 1.0, DT_E, cutoff * cutoff, cos_phi, 0.5,
                             world, n, grid)
         for i in range(len(pos)):
@@ -418,14 +428,56 @@ def test_weighted_pair_force_equals_weight_times_force_to_the_bit(angle, weight)
     assert 0 < edge_kept < len(cases) if angle < 360.0 else edge_kept == len(cases)
 
 
+@pytest.mark.parametrize("angle", [200.0, 120.0, 360.0])
+@pytest.mark.parametrize("weight", [0.0, 0.5])
+def test_batched_pairs_sum_like_the_scalar_pair_force_to_the_bit(angle, weight):
+    """_flush_pairs (branch-free geometry over all pairs, then the kept ones only) gives every
+    owner the bits of summing _weighted_pair_force over its pairs in order from 0.0: random
+    pairs, coincident ones (|r| = 0, r = s), the segment between the foci (b = 0), zero steps,
+    and sources within ~1e-12 rad of the cone's edge."""
+    rng = np.random.default_rng(int(angle) + int(10 * weight))
+    cos_phi = math.cos(math.radians(angle / 2.0))
+    half = math.radians(angle / 2.0)
+    rows = []
+    for k in range(1200):
+        r = rng.uniform(-5, 5, 2)
+        s = rng.normal(0, 0.5, 2) * rng.integers(0, 2)
+        phi = rng.uniform(0, 2 * math.pi)
+        if k % 4 == 1:  # the cone's edge
+            g = r / np.linalg.norm(r) + (r - s) / max(np.linalg.norm(r - s), 1e-300)
+            phi = math.atan2(-g[1], -g[0]) + rng.choice([-1.0, 1.0]) * half + rng.normal(0, 1e-12)
+        elif k % 50 == 2:
+            r = np.zeros(2)  # on the first focus
+        elif k % 50 == 3:
+            r = s.copy()  # on the second focus
+        elif k % 50 == 4:
+            s = rng.normal(0, 0.5, 2)
+            r = 0.3 * s  # on the segment between the foci: b = 0
+        rows.append((r, s, (math.cos(phi), math.sin(phi))))
+    n_owner = 40
+    owner = np.sort(rng.integers(0, n_owner, len(rows))).astype(np.int32)
+    pairs = np.zeros((PAIR_ROWS, len(rows)), np.float64)
+    for q, (r, s, e) in enumerate(rows):
+        pairs[[PAIR_RX, PAIR_RY, PAIR_SX, PAIR_SY, PAIR_EX, PAIR_EY], q] = (r[0], r[1], s[0], s[1], e[0], e[1])
+    acc = np.zeros((n_owner, 2), np.float64)
+    _flush_pairs(len(rows), pairs, owner, np.empty(len(rows), np.int32), acc, 7.8, 1.0, cos_phi, weight)
+    expected = np.zeros((n_owner, 2), np.float64)
+    for q, (r, s, e) in enumerate(rows):
+        fx, fy = _weighted_pair_force(r[0], r[1], s[0], s[1], 7.8, 1.0, e[0], e[1], cos_phi, weight)
+        expected[owner[q], 0] += fx
+        expected[owner[q], 1] += fy
+    assert np.array_equal(acc.view(np.int64), expected.view(np.int64))
+    assert np.count_nonzero(acc) > n_owner  # the sums are not all zero
+
+
 @nb.njit
 def _grid_candidates(pos, vel, e, world, cutoff, out_j, out_m):
     n_obs = pos.shape[0]
     n = grid_dims(world, cutoff)
     grid = new_force_grid(n_obs, n)
-    _sort_into_cells(pos, vel, e, DT_E, world / n, n, grid)
+    sort_into_cells(pos, vel, e, DT_E, world / n, n, grid)
     for i in range(n_obs):
-        m = _gather_grid(i, np.float64(pos[i, 0]), np.float64(pos[i, 1]), n, cutoff * cutoff, world, grid)
+        m = gather_grid(i, np.float64(pos[i, 0]), np.float64(pos[i, 1]), n, cutoff * cutoff, world, grid)
         out_m[i] = m
         for q in range(m):
             out_j[i, q] = grid.order[int(grid.near[q, 2])]
@@ -444,8 +496,8 @@ def test_grid_candidates_come_in_the_documented_summation_order(n, world, cutoff
     cells = grid_dims(world, cutoff)
     w = world / cells
     p64 = pos.astype(np.float64)
-    cx = [_cell_index(x, w, cells) for x in p64[:, 0]]
-    cy = [_cell_index(y, w, cells) for y in p64[:, 1]]
+    cx = [cell_index(x, w, cells) for x in p64[:, 0]]
+    cy = [cell_index(y, w, cells) for y in p64[:, 1]]
     total = 0
     for i in range(n):
         want = []
