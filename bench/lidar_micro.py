@@ -28,7 +28,9 @@ W = 50.0
 RMAX = 8.0
 
 
-@nb.njit(cache=True)
+# The bench kernels are not cached (cache=True): numba would keep a cached one whose escort_sim types
+# have since changed (escort_sim/jit_cache.py guards only that package's own cache).
+@nb.njit
 def brute_into(ox, oy, centers, radii, valid, n_beams, max_range, world_size, out, cos_t, sin_t):
     """Every beam x every disc in range, with precomputed beam directions (the comparison)."""
     for i in range(n_beams):
@@ -58,7 +60,7 @@ def brute_into(ox, oy, centers, radii, valid, n_beams, max_range, world_size, ou
                     out[i] = t
 
 
-@nb.njit(cache=True)
+@nb.njit
 def _drive(kernel_id, origins, centers, radii, valid, n_beams, reps, out, cos_t, sin_t):
     acc = 0.0
     for _ in range(reps):

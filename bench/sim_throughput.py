@@ -103,7 +103,9 @@ class OursFull:
 
 # --------------------------------------------------------------------------- our side: crowd step
 
-@nb.njit(cache=True)
+# The bench kernels are not cached (cache=True): numba would keep a cached one whose escort_sim types
+# have since changed (escort_sim/jit_cache.py guards only that package's own cache).
+@nb.njit
 def crowd_steps(n_steps, pos, vel, e_des, v_des, src_pos, src_vel, src_valid, tau, V0, sigma, dt_e,
                 cutoff, cos_phi, out_weight, world, grid, acc, h, vmax):
     """``n_steps`` crowd sub-steps of one env: social force + the integration of physics_period
@@ -125,7 +127,7 @@ def crowd_steps(n_steps, pos, vel, e_des, v_des, src_pos, src_vel, src_valid, ta
             pos[j, 1] = wrap_coord(pos[j, 1] + h * wy, world)
 
 
-@nb.njit(cache=True)
+@nb.njit
 def accel_calls(n_calls, pos, vel, e_des, v_des, src_pos, src_vel, src_valid, tau, V0, sigma, dt_e,
                 cutoff, cos_phi, out_weight, world, grid, acc):
     for _ in range(n_calls):

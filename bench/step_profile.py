@@ -41,7 +41,9 @@ from escort_sim.env import PARALLEL_MIN_ENVS, EscortEnv  # noqa: E402
 from escort_sim.social_force import obstacle_accel_into  # noqa: E402
 
 
-@nb.njit(cache=True)
+# The bench kernels are not cached (cache=True): numba would keep a cached one whose escort_sim types
+# have since changed (escort_sim/jit_cache.py guards only that package's own cache).
+@nb.njit
 def _restore(S, S0, b):
     """Copy env b's moving parts (not obs/scans) from snapshot S0 back into S."""
     S.payload_pos[b] = S0.payload_pos[b]
@@ -54,14 +56,14 @@ def _restore(S, S0, b):
     S.step[b] = S0.step[b]
 
 
-@nb.njit(cache=True)
+@nb.njit
 def t_restore(reps, S, S0):
     for _ in range(reps):
         for b in range(S.step.shape[0]):
             _restore(S, S0, b)
 
 
-@nb.njit(cache=True)
+@nb.njit
 def t_physics(reps, actions, S, S0, P, scratch):
     """physics_period of every env from the snapshot S0 (restored before each call)."""
     sink = 0
@@ -72,7 +74,7 @@ def t_physics(reps, actions, S, S0, P, scratch):
     return sink
 
 
-@nb.njit(cache=True)
+@nb.njit
 def t_social_force(reps, S, P, scratch):
     """obstacle_accel_into once per sub-step with the escorts as sources (as physics_period)."""
     acc, src_pos, src_vel, src_valid, grid = scratch
@@ -95,7 +97,7 @@ def t_social_force(reps, S, P, scratch):
     return sink
 
 
-@nb.njit(cache=True)
+@nb.njit
 def t_collision(reps, S, P):
     sink = 0
     for _ in range(reps):
@@ -105,7 +107,7 @@ def t_collision(reps, S, P):
     return sink
 
 
-@nb.njit(cache=True)
+@nb.njit
 def t_cordon(reps, S, P):
     sink = 0.0
     for _ in range(reps):
@@ -115,7 +117,7 @@ def t_cordon(reps, S, P):
     return sink
 
 
-@nb.njit(cache=True)
+@nb.njit
 def t_scan(reps, S, P):
     for _ in range(reps):
         for b in range(S.step.shape[0]):
@@ -125,7 +127,7 @@ def t_scan(reps, S, P):
                     sensing.scan_escort(b, k, S, P, valid_e, radii_e, radii_p, valid_p, radii_o, valid_o)
 
 
-@nb.njit(cache=True)
+@nb.njit
 def t_observe(reps, S, P):
     for _ in range(reps):
         for b in range(S.step.shape[0]):
@@ -134,7 +136,7 @@ def t_observe(reps, S, P):
                     sensing.observe_escort(b, k, S, P)
 
 
-@nb.njit(cache=True)
+@nb.njit
 def t_scratch(reps, S, P):
     """The per-env scratch set-up of one step: physics' and sensing's."""
     E = S.escort_pos.shape[1]
@@ -148,7 +150,7 @@ def t_scratch(reps, S, P):
     return sink
 
 
-@nb.njit(cache=True)
+@nb.njit
 def t_reset(reps, S, P, run):
     for _ in range(reps):
         for b in range(S.step.shape[0]):

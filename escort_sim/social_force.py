@@ -262,16 +262,15 @@ def _batch_pair_geometry(count, pairs, cos_phi, out_weight):
     out of view by more than rounding when ``out_weight == 0``). The same float64 operations as
     the scalar function, with no data-dependent branch: the loop runs several pairs at once (SIMD
     lanes, no mispredicted branches), and each lane's results are the same to the bit."""
-    rx, ry, sx, sy = pairs[PAIR_RX], pairs[PAIR_RY], pairs[PAIR_SX], pairs[PAIR_SY]
-    ex, ey = pairs[PAIR_EX], pairs[PAIR_EY]
-    gxs, gys, qs, b2s, keep = pairs[PAIR_GX], pairs[PAIR_GY], pairs[PAIR_Q], pairs[PAIR_B2], pairs[PAIR_KEEP]
     # the cheap test is off (never true) unless out-of-view sources count for nothing
     thr = (cos_phi - _VIEW_MARGIN) if (out_weight == 0.0 and cos_phi > -1.0) else -math.inf
-    for q in range(count):
-        x = rx[q]
-        y = ry[q]
-        dx = x - sx[q]
-        dy = y - sy[q]
+    for q in range(count):  # 2-D indexing, not row views: a view costs a reference count per call
+        x = pairs[PAIR_RX, q]
+        y = pairs[PAIR_RY, q]
+        sx = pairs[PAIR_SX, q]
+        sy = pairs[PAIR_SY, q]
+        dx = x - sx
+        dy = y - sy
         n1 = math.sqrt(x * x + y * y)
         n2 = math.sqrt(dx * dx + dy * dy)
         ok = (n1 >= EPS_DIST) & (n2 >= EPS_DIST)
@@ -279,14 +278,14 @@ def _batch_pair_geometry(count, pairs, cos_phi, out_weight):
         d2 = n2 if ok else 1.0
         gx = x / d1 + dx / d2
         gy = y / d1 + dy / d2
-        a = -(ex[q] * gx + ey[q] * gy)
+        a = -(pairs[PAIR_EX, q] * gx + pairs[PAIR_EY, q] * gy)
         out_of_view = a < thr * math.sqrt(gx * gx + gy * gy)
         qq = n1 + n2
-        gxs[q] = gx
-        gys[q] = gy
-        qs[q] = qq
-        b2s[q] = qq * qq - (sx[q] * sx[q] + sy[q] * sy[q])
-        keep[q] = 1.0 if (ok & (not out_of_view)) else 0.0
+        pairs[PAIR_GX, q] = gx
+        pairs[PAIR_GY, q] = gy
+        pairs[PAIR_Q, q] = qq
+        pairs[PAIR_B2, q] = qq * qq - (sx * sx + sy * sy)
+        pairs[PAIR_KEEP, q] = 1.0 if (ok & (not out_of_view)) else 0.0
 
 
 @nb.njit(cache=True, inline="always")
@@ -316,17 +315,21 @@ def _flush_pairs(count, pairs, pair_owner, kept, acc, V0, sigma, cos_phi, out_we
     sum is never -0.0), so each obstacle's sum is the one over all its candidates in their
     order, the same to the bit. Takes the grid's arrays, not the grid: a call passes fewer words."""
     _batch_pair_geometry(count, pairs, cos_phi, out_weight)
-    keep = pairs[PAIR_KEEP]
     n_kept = 0
     for q in range(count):  # branch-free compaction of the kept pairs, in order
         kept[n_kept] = q
-        n_kept += keep[q] != 0.0
+        n_kept += pairs[PAIR_KEEP, q] != 0.0
     for k in range(n_kept):
         q = kept[k]
         fx, fy = _kept_pair_force(q, pairs, V0, sigma, cos_phi, out_weight)
         i = pair_owner[q]
         acc[i, 0] += fx
         acc[i, 1] += fy
+
+
+_MIN_BATCH = 16
+"""Below this many pairs the last batch is summed pair by pair (:func:`_weighted_pair_force`,
+the same bits): the batched loops' set-up and the call cost more than they save there."""
 
 
 @nb.njit(cache=True, inline="always")
@@ -359,8 +362,15 @@ def _obstacle_forces_grid(pos, e_des, V0, sigma, cos_phi, out_weight, world_size
             pairs[PAIR_EY, count] = ey
             owner[count] = i
             count += 1
-    if count > 0:
+    if count >= _MIN_BATCH:
         _flush_pairs(count, pairs, owner, grid.kept, acc, V0, sigma, cos_phi, out_weight)
+    else:  # a few pairs (sparse crowds): the batch's set-up costs more than it saves
+        for q in range(count):
+            fx, fy = _weighted_pair_force(pairs[PAIR_RX, q], pairs[PAIR_RY, q], pairs[PAIR_SX, q], pairs[PAIR_SY, q],
+                                          V0, sigma, pairs[PAIR_EX, q], pairs[PAIR_EY, q], cos_phi, out_weight)
+            i = owner[q]
+            acc[i, 0] += fx
+            acc[i, 1] += fy
     for i in range(n_obs):
         out[i, 0] += acc[i, 0]
         out[i, 1] += acc[i, 1]
@@ -377,8 +387,9 @@ def obstacle_accel_into(pos, vel, e_des, v_des, src_pos, src_vel, src_valid,
     escort/payload positions and velocities, src_valid: (M,) bool (invalid slots are ignored).
     Scalars in :func:`params_from_config` order. grid: a :class:`~escort_sim.force_grid.ForceGrid`
     for at least N obstacles and this world and cutoff (``force_grid.new_force_grid``;
-    overwritten, one per concurrently running call). With a smaller grid, or fewer than 3 cells per side, obstacle
-    pairs are summed over all pairs instead (the same forces up to rounding, O(N^2)).
+    overwritten, one per concurrently running call). With a smaller grid, or fewer than 3
+    cells per side, obstacle pairs are summed over all pairs instead (the same forces up to
+    rounding, O(N^2)).
 
     Sequential on purpose: the caller runs it inside its own ``prange`` over envs.
     """

@@ -354,7 +354,8 @@ def _linked_list_accel(pos, vel, e_des, v_des, src_pos, src_vel, src_valid, tau,
 
 
 @pytest.mark.parametrize("n,world,cutoff,cluster", [(50, 50.0, 5.0, False), (200, 50.0, 5.0, True),
-                                                    (90, 50.0, 3.3, False), (40, 15.0, 5.0, True)])
+                                                    (90, 50.0, 3.3, False), (40, 15.0, 5.0, True),
+                                                    (12, 50.0, 5.0, True)])  # few pairs: summed one by one
 def test_counting_sort_grid_is_bit_identical_to_the_linked_list_grid(n, world, cutoff, cluster):
     rng = np.random.default_rng(n)
     for trial in range(4):

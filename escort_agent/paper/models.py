@@ -94,6 +94,20 @@ _DISTILL_3 = ("--escorts", "3", "--obstacles", "50", "--total-steps", "3000000")
 
 _DRL3_STAGES = (_DISTILL_3, _FT_3 + _FINETUNE + ("--seed", "1001"))
 """drl3's two stages (the distilled start, then the standard fine-tune)."""
+_CANONICAL = ("--set", "train.canonical=true")
+"""The scans read in the payload's frame (docs/training.md, "The payload's frame")."""
+_CDISTILL_2 = ("--escorts", "2", "--obstacles", "50", "--total-steps", "2000000", "--set", "train.eval_every=500000",
+               "--set", "train.distill_steps=2000000", "--set", "train.distill_beta_frac=0.8",
+               "--set", "train.threads=1") + _CANONICAL
+_CDISTILL_1 = ("--escorts", "1", "--obstacles", "30") + _CDISTILL_2[4:]
+"""The 2-escort and 1-escort distilled starts: 2 M samples of DAgger of the interceptor in the payload's frame
+(runs/cdist_e2 and runs/cdist_e1, models/README.md)."""
+_DISTILLED_START_2 = "models/escorts2_obs50_distilled.pt"
+_DISTILLED_START_1 = "models/escorts1_obs30_distilled.pt"
+_FT_2 = ("--escorts", "2", "--obstacles", "50", "--total-steps", "4194304")
+_FT_1 = ("--escorts", "1", "--obstacles", "30", "--total-steps", "3629056")
+"""drl2's and drl1's fine-tunes: the standard schedule, training seed 1000, to the samples the shipped runs
+reached when their 6,600 s wall limit stopped them (runs/cft_e2_s1000, runs/cft_e1_s1000; their ends)."""
 _DAGGER_UNDER = ("--escorts", "3", "--obstacles", "50", "--set", "train.distill_beta_frac=0.8",
                  "--set", "train.eval_every=400000", "--set", "train.threads=1", "--set", "train.keep_exports=true",
                  "--set", "train.bf16=false")
@@ -134,17 +148,14 @@ def set_args(overrides: dict) -> tuple[str, ...]:
 
 
 MODELS: dict[str, ModelSpec] = {m.name: m for m in (
-    ModelSpec("drl1", "escorts1_obs30.pt", "1 escort, trained at 30 obstacles", (1,),
-              train_stages=(("--escorts", "1", "--obstacles", "30", "--total-steps", "3000000",
-                             "--set", "train.eval_every=500000", "--set", "train.distill_steps=2000000",
-                             "--set", "train.distill_beta_frac=0.8", "--set", "train.threads=1"),)),
+    ModelSpec("drl1", "escorts1_obs30.pt",
+              "1 escort, trained at 30 obstacles: DAgger of the interceptor, then the standard PPO fine-tune, both "
+              "with the scans read in the payload's frame (train.canonical)", (1,), start=_DISTILLED_START_1, keep="end",
+              train_stages=(_CDISTILL_1, _FT_1 + _FINETUNE + _CANONICAL + ("--seed", "1000"))),
     ModelSpec("drl2", "escorts2_obs50.pt",
-              "2 escorts, trained at 50 obstacles: DAgger of the interceptor, the scans read in the payload's frame "
-              "(train.canonical)", (2,),
-              train_stages=(("--escorts", "2", "--obstacles", "50", "--total-steps", "2000000",
-                             "--set", "train.eval_every=500000", "--set", "train.distill_steps=2000000",
-                             "--set", "train.distill_beta_frac=0.8", "--set", "train.threads=1",
-                             "--set", "train.canonical=true"),), keep="end"),
+              "2 escorts, trained at 50 obstacles: DAgger of the interceptor, then the standard PPO fine-tune, both "
+              "with the scans read in the payload's frame (train.canonical)", (2,), start=_DISTILLED_START_2, keep="end",
+              train_stages=(_CDISTILL_2, _FT_2 + _FINETUNE + _CANONICAL + ("--seed", "1000"))),
     ModelSpec("drl3", "escorts3_obs50.pt",
               "3 escorts at 50 obstacles (the standard policy): the distilled start (DAgger of the interceptor), "
               "then the standard PPO fine-tune to 6 M samples", (3,), start=_DISTILLED_START,
