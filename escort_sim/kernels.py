@@ -222,7 +222,7 @@ def step_one(b, actions, S, P, run, out, scratch):
 
 ENVS_PER_SCRATCH = 4
 """Envs that :func:`step_kernel` steps in turn with one :class:`PhysicsScratch` (one allocation
-of its ~20 arrays per chunk instead of per env; a chunk is the unit the threads share)."""
+of its 16 arrays per chunk instead of per env; a chunk is the unit the threads share)."""
 
 
 @nb.njit(cache=True, parallel=True)

@@ -96,12 +96,12 @@ _DRL3_STAGES = (_DISTILL_3, _FT_3 + _FINETUNE + ("--seed", "1001"))
 """drl3's two stages (the distilled start, then the standard fine-tune)."""
 _CANONICAL = ("--set", "train.canonical=true")
 """The scans read in the payload's frame (docs/training.md, "The payload's frame")."""
-_CDISTILL_2 = ("--escorts", "2", "--obstacles", "50", "--total-steps", "2000000", "--set", "train.eval_every=500000",
-               "--set", "train.distill_steps=2000000", "--set", "train.distill_beta_frac=0.8",
-               "--set", "train.threads=1") + _CANONICAL
-_CDISTILL_1 = ("--escorts", "1", "--obstacles", "30") + _CDISTILL_2[4:]
+_CDISTILL = ("--total-steps", "2000000", "--set", "train.eval_every=500000", "--set", "train.distill_steps=2000000",
+             "--set", "train.distill_beta_frac=0.8", "--set", "train.threads=1") + _CANONICAL
 """The 2-escort and 1-escort distilled starts: 2 M samples of DAgger of the interceptor in the payload's frame
 (runs/cdist_e2 and runs/cdist_e1, models/README.md)."""
+_CDISTILL_2 = ("--escorts", "2", "--obstacles", "50") + _CDISTILL
+_CDISTILL_1 = ("--escorts", "1", "--obstacles", "30") + _CDISTILL
 _DISTILLED_START_2 = "models/escorts2_obs50_distilled.pt"
 _DISTILLED_START_1 = "models/escorts1_obs30_distilled.pt"
 _FT_2 = ("--escorts", "2", "--obstacles", "50", "--total-steps", "4194304")
