@@ -78,7 +78,7 @@ class ForceGrid(NamedTuple):
     """(N, 2) float64 repulsion of each obstacle from the sources (escorts, payload)."""
     pairs: np.ndarray
     """(PAIR_ROWS, 2N) float64 candidate pairs of a batch of obstacles, one row per quantity
-    (``PAIR_RX`` ...): see :func:`_batch_pair_geometry`."""
+    (``PAIR_RX`` ...): see ``escort_sim.social_force._batch_pair_geometry``."""
     pair_owner: np.ndarray
     """(2N,) int32 obstacle i of each pair in ``pairs``."""
     kept: np.ndarray
