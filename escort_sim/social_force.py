@@ -92,13 +92,29 @@ def _ellipse_coef(n1, n2, sx, sy, V0, sigma):
     """|f| / |g| for g = r/|r| + (r - s)/|r - s| (n1 = |r|, n2 = |r - s|):
     (V0 / sigma) exp(-b / sigma) (n1 + n2) / (4 b); 0 when b is degenerate (< EPS_DIST)."""
     q = n1 + n2
-    b2 = q * q - (sx * sx + sy * sy)
+    return _coef_from_q_b2(q, q * q - (sx * sx + sy * sy), V0, sigma)
+
+
+@nb.njit(cache=True, inline="always")
+def _coef_from_q_b2(q, b2, V0, sigma):
+    """:func:`_ellipse_coef` from q = |r| + |r - s| and b2 = q^2 - |s|^2 (= 4 b^2)."""
     if b2 <= 0.0:
         return 0.0
     b = 0.5 * math.sqrt(b2)
     if b < EPS_DIST:
         return 0.0
     return (V0 / sigma) * math.exp(-b / sigma) * q / (4.0 * b)
+
+
+@nb.njit(cache=True, inline="always")
+def _weighted_force(coef, gx, gy, ex, ey, cos_phi, out_weight):
+    """``_view_weight(e, f) * f`` for f = coef * g (0 when coef is 0)."""
+    if coef == 0.0:
+        return 0.0, 0.0
+    fx = coef * gx
+    fy = coef * gy
+    wgt = _view_weight(ex, ey, fx, fy, cos_phi, out_weight)
+    return wgt * fx, wgt * fy
 
 
 @nb.njit(cache=True, inline="always")
@@ -245,13 +261,7 @@ def _weighted_pair_force(rx, ry, sx, sy, V0, sigma, ex, ey, cos_phi, out_weight)
         a = -(ex * gx + ey * gy)
         if a < (cos_phi - _VIEW_MARGIN) * math.sqrt(gx * gx + gy * gy):
             return 0.0, 0.0  # out of view by more than rounding: weight 0
-    coef = _ellipse_coef(n1, n2, sx, sy, V0, sigma)
-    if coef == 0.0:
-        return 0.0, 0.0
-    fx = coef * gx
-    fy = coef * gy
-    wgt = _view_weight(ex, ey, fx, fy, cos_phi, out_weight)
-    return wgt * fx, wgt * fy
+    return _weighted_force(_ellipse_coef(n1, n2, sx, sy, V0, sigma), gx, gy, ex, ey, cos_phi, out_weight)
 
 
 @nb.njit(cache=True)
@@ -291,19 +301,9 @@ def _batch_pair_geometry(count, pairs, cos_phi, out_weight):
 @nb.njit(cache=True, inline="always")
 def _kept_pair_force(q, pairs, V0, sigma, cos_phi, out_weight):
     """:func:`_weighted_pair_force` of a kept pair q from its batch geometry, the same to the bit."""
-    b2 = pairs[PAIR_B2, q]
-    if b2 <= 0.0:
-        return 0.0, 0.0
-    b = 0.5 * math.sqrt(b2)
-    if b < EPS_DIST:
-        return 0.0, 0.0
-    coef = (V0 / sigma) * math.exp(-b / sigma) * pairs[PAIR_Q, q] / (4.0 * b)
-    if coef == 0.0:
-        return 0.0, 0.0
-    fx = coef * pairs[PAIR_GX, q]
-    fy = coef * pairs[PAIR_GY, q]
-    wgt = _view_weight(pairs[PAIR_EX, q], pairs[PAIR_EY, q], fx, fy, cos_phi, out_weight)
-    return wgt * fx, wgt * fy
+    coef = _coef_from_q_b2(pairs[PAIR_Q, q], pairs[PAIR_B2, q], V0, sigma)
+    return _weighted_force(coef, pairs[PAIR_GX, q], pairs[PAIR_GY, q], pairs[PAIR_EX, q], pairs[PAIR_EY, q],
+                           cos_phi, out_weight)
 
 
 @nb.njit(cache=True)
