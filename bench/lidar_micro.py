@@ -28,7 +28,7 @@ W = 50.0
 RMAX = 8.0
 
 
-# The bench kernels are not cached (cache=True): numba would keep a cached one whose escort_sim types
+# The bench kernels are compiled without cache=True: numba would keep a cached one whose escort_sim types
 # have since changed (escort_sim/jit_cache.py guards only that package's own cache).
 @nb.njit
 def brute_into(ox, oy, centers, radii, valid, n_beams, max_range, world_size, out, cos_t, sin_t):

@@ -103,7 +103,7 @@ class OursFull:
 
 # --------------------------------------------------------------------------- our side: crowd step
 
-# The bench kernels are not cached (cache=True): numba would keep a cached one whose escort_sim types
+# The bench kernels are compiled without cache=True: numba would keep a cached one whose escort_sim types
 # have since changed (escort_sim/jit_cache.py guards only that package's own cache).
 @nb.njit
 def crowd_steps(n_steps, pos, vel, e_des, v_des, src_pos, src_vel, src_valid, tau, V0, sigma, dt_e,

@@ -41,7 +41,7 @@ from escort_sim.env import PARALLEL_MIN_ENVS, EscortEnv  # noqa: E402
 from escort_sim.social_force import obstacle_accel_into  # noqa: E402
 
 
-# The bench kernels are not cached (cache=True): numba would keep a cached one whose escort_sim types
+# The bench kernels are compiled without cache=True: numba would keep a cached one whose escort_sim types
 # have since changed (escort_sim/jit_cache.py guards only that package's own cache).
 @nb.njit
 def _restore(S, S0, b):
