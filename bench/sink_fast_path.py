@@ -39,9 +39,8 @@ def main(argv=None) -> int:
                                         "metadata": {}}) for c in range(1, 23)]
     blob = os.urandom(2000)
     for s in range(a.steps):
-        frames.append(S.frame(S.MESSAGES, b"".join(
-            S.MESSAGE.pack(c, s * 1000, s * 1000, s, 2000 if c <= 9 else 300) + blob[:2000 if c <= 9 else 300]
-            for c in range(1, 23))))
+        frames.append(S.messages_frame([(c, s * 1000, blob[:2000 if c <= 9 else 300], s * 1000, s)
+                                        for c in range(1, 23)]))
     frames.append(S.frame(S.CLOSE, b""))
     data = b"".join(frames)
     fast = S.fast_adder

@@ -14,6 +14,7 @@ Incoming: :class:`ScanReader` reads a raw (``raw=True`` subscription) LaserScan 
 
 from __future__ import annotations
 
+import math
 import struct
 from dataclasses import dataclass
 from typing import Any
@@ -22,7 +23,7 @@ import numpy as np
 
 from escort_msgs_py import convert, tf, topics
 from escort_msgs_py.convert import ScanView, scan_view
-from escort_msgs_py.wire import Field, WireError, WireTemplate
+from escort_msgs_py.wire import Field, WireBlock, WireError, WireTemplate
 
 NS = 1_000_000_000
 _STAMP = {"sec": Field("header.stamp.sec", "<i4"), "nanosec": Field("header.stamp.nanosec", "<u4")}
@@ -166,6 +167,175 @@ class TransformsOut:
         s, ns = divmod(int(stamp_ns), NS)
         for (vs, vns, vx, vy), (x, y) in zip(tpl.per_transform, xy.tolist()):
             vs[0], vns[0], vx[0], vy[0] = s, ns, x, y
+        return tpl.to_bytes()
+
+
+class TruthOut:
+    """A step's ground truth as a recording writes it, in one fill: the odometry of each escort
+    in ``shown`` (in that order), the payload's odometry, ``/tf`` (the shown escorts' slots and
+    the payload), the obstacles and ``/clock`` -- the bytes of ``escort_odom[k]``,
+    ``payload``, ``transforms``, ``obstacles`` and ``clock`` filled one by one
+    (``tests/test_wire.py``), with one gather of the state's numbers and one
+    :class:`~escort_msgs_py.wire.WireBlock` scatter instead of about thirty field writes. One
+    block per ``(shown, E)`` (they change only when escorts join or leave), at most ``keep`` kept."""
+
+    def __init__(self, escort_odom: dict[int, OdometryOut], payload: OdometryOut, transforms: TransformsOut,
+                 obstacles: PoseArrayOut, clock: ClockOut, keep: int = 16) -> None:
+        self.escort_odom, self.payload, self.transforms = escort_odom, payload, transforms
+        self.obstacles, self.clock, self.keep = obstacles, clock, int(keep)
+        self._blocks: dict[tuple, tuple[WireBlock, np.ndarray, np.ndarray]] = {}
+
+    def _block(self, shown: tuple[int, ...], n_escorts: int) -> tuple[WireBlock, np.ndarray, np.ndarray]:
+        """The block for ``shown``, the float64 values it takes (indices into :meth:`fill`'s
+        source vector: escort positions (E, 2), escort velocities (E, 2), payload position,
+        payload velocity, obstacle positions (N, 2), each flattened) and the byte gather that
+        builds the block's input from that vector's bytes followed by the stamp's 8 bytes
+        (``<i4`` sec, ``<u4`` nanosec)."""
+        key = (shown, n_escorts)
+        got = self._blocks.get(key)
+        if got is not None:
+            return got
+        slots = sorted(set(shown))
+        tf_tpl = self.transforms._template(tuple(slots))
+        tpls = [self.escort_odom[k].tpl for k in shown] + [self.payload.tpl, tf_tpl, self.obstacles.tpl,
+                                                          self.clock.tpl]
+        E, N = n_escorts, self.obstacles.count
+        pos, vel, ppos, pvel, obs = 0, 2 * E, 4 * E, 4 * E + 2, 4 * E + 4  # where each part starts
+        stamp = 8 * (4 * E + 4 + 2 * N)  # the stamp's bytes follow the source vector's
+        fields, values = [], []  # (template, field) and each field's source elements (-1: sec, -2: nanosec)
+
+        def add(ti: int, names: tuple[str, ...], sources: list[list[int]]) -> None:
+            for name, src in zip(names, sources):
+                fields.append((ti, name))
+                values.append(src)
+
+        for i, k in enumerate(list(shown) + [None]):
+            if k is None:
+                xy = [[-1], [-2], [ppos], [ppos + 1], [pvel], [pvel + 1]]
+            else:
+                xy = [[-1], [-2], [pos + 2 * k], [pos + 2 * k + 1], [vel + 2 * k], [vel + 2 * k + 1]]
+            add(i, ("sec", "nanosec", "x", "y", "vx", "vy"), xy)
+        n_odom = len(shown) + 1
+        for i, k in enumerate(slots + [None]):
+            at = ppos if k is None else pos + 2 * k
+            add(n_odom, (f"sec{i}", f"nanosec{i}", f"x{i}", f"y{i}"), [[-1], [-2], [at], [at + 1]])
+        add(n_odom + 1, ("sec", "nanosec"), [[-1], [-2]])
+        if N:
+            add(n_odom + 1, ("x", "y"), [list(range(obs, obs + 2 * N, 2)), list(range(obs + 1, obs + 2 * N, 2))])
+        add(n_odom + 2, ("sec", "nanosec"), [[-1], [-2]])
+        block = WireBlock(tpls, fields)
+        floats, gather = [], []
+        for src in values:
+            for e in src:
+                if e == -1:
+                    gather.extend(range(stamp, stamp + 4))
+                elif e == -2:
+                    gather.extend(range(stamp + 4, stamp + 8))
+                else:
+                    floats.append(e)
+                    gather.extend(range(8 * e, 8 * e + 8))
+        got = (block, np.array(floats, np.intp), np.array(gather, np.intp))
+        if len(self._blocks) >= self.keep:
+            self._blocks.pop(next(iter(self._blocks)))
+        self._blocks[key] = got
+        return got
+
+    def fill(self, stamp_ns: int, shown: tuple[int, ...], escort_pos: np.ndarray, escort_vel: np.ndarray,
+             payload_pos: np.ndarray, payload_vel: np.ndarray, obstacle_pos: np.ndarray) -> list[bytes]:
+        """The messages' bytes, in the order above, for ``escort_pos``/``escort_vel`` (E, 2),
+        ``payload_pos``/``payload_vel`` (2,) and ``obstacle_pos`` (N, 2)."""
+        obstacle_pos = np.asarray(obstacle_pos)
+        if obstacle_pos.size != 2 * self.obstacles.count or np.shape(escort_vel) != np.shape(escort_pos):
+            raise ValueError(f"obstacle_pos must have shape ({self.obstacles.count}, 2) and escort_vel the shape "
+                             f"of escort_pos, got {obstacle_pos.shape} and {np.shape(escort_vel)}")
+        block, floats, gather = self._block(tuple(shown), len(escort_pos))
+        src = np.concatenate([np.ravel(escort_pos), np.ravel(escort_vel), np.ravel(payload_pos),
+                              np.ravel(payload_vel), obstacle_pos.ravel(), np.zeros(1)], dtype=np.float64)
+        if not math.isfinite(src[floats].sum()):  # a sum is finite only if every term is (or overflows)
+            _finite(src[floats], "the shown escorts', the payload's and the obstacles' positions and velocities")
+        src[-1:].view(np.int32)[:] = divmod(int(stamp_ns), NS)  # the stamp: <i4 sec, <u4 nanosec
+        return block.fill(src.view(np.uint8)[gather])
+
+
+class MarkersOut:
+    """The scene's MarkerArray (:func:`escort_msgs_py.markers.make_markers`) when nothing is
+    deleted -- no DELETEALL, no removed escorts, at least one obstacle:
+    ``fill(stamp_ns, payload_pos, payload_radius, goal, obstacle_pos (N, 2), escort_pos (E, 2),
+    active (E,))``. Building the ~10 markers as Python messages and serializing them took ~0.7 ms
+    (docs/performance.md); the template writes ~40 numbers. One template per set of active
+    slots, at most ``keep`` kept; the other cases are rare and built as messages by the caller."""
+
+    def __init__(self, *, obstacle_radius: float, escort_radius: float, cordon_radius: float,
+                 frame_id: str = topics.MAP_FRAME, keep: int = 16) -> None:
+        self.kw = {"obstacle_radius": float(obstacle_radius), "escort_radius": float(escort_radius),
+                   "cordon_radius": float(cordon_radius), "frame_id": frame_id}
+        self.keep = int(keep)
+        self._by_slots: dict[tuple, tuple[WireTemplate, dict]] = {}
+
+    def _template(self, slots: tuple[int, ...], n_escorts: int, n_obstacles: int) -> tuple[WireTemplate, dict]:
+        key = (slots, n_escorts, n_obstacles)
+        got = self._by_slots.get(key)
+        if got is not None:
+            return got
+        from builtin_interfaces.msg import Time
+
+        from escort_msgs_py.markers import make_markers
+
+        active = np.zeros(n_escorts, bool)
+        active[list(slots)] = True
+        msg = make_markers(stamp=0, payload_pos=(0.0, 0.0), payload_radius=1.0, goal=(0.0, 0.0),
+                           obstacle_pos=np.zeros((n_obstacles, 2)), escort_pos=np.zeros((n_escorts, 2)),
+                           escort_active=active, **self.kw)
+        for m in msg.markers:  # one stamp object per marker (they share one)
+            m.header.stamp = Time()
+        fields = {}
+        for i in range(len(msg.markers)):
+            fields[f"sec{i}"] = Field(f"markers[{i}].header.stamp.sec", "<i4")
+            fields[f"nanosec{i}"] = Field(f"markers[{i}].header.stamp.nanosec", "<u4")
+        # make_markers' order: payload, cordon, goal, obstacles, then a cylinder and a label per escort
+        xy = {"payload": 0, "cordon": 1, "goal": 2}
+        for j in range(len(slots)):
+            xy[f"escort{j}"], xy[f"label{j}"] = 4 + 2 * j, 5 + 2 * j
+        for name, i in xy.items():
+            fields[f"{name}_x"] = Field(f"markers[{i}].pose.position.x", "<f8")
+            fields[f"{name}_y"] = Field(f"markers[{i}].pose.position.y", "<f8")
+        fields["scale_x"] = Field("markers[0].scale.x", "<f8")
+        fields["scale_y"] = Field("markers[0].scale.y", "<f8")
+        fields["obstacles_x"] = Field("markers[3].points[*].x", "<f8", n_obstacles)
+        fields["obstacles_y"] = Field("markers[3].points[*].y", "<f8", n_obstacles)
+        tpl = WireTemplate(msg, fields, layout_key=("markers", len(slots), n_obstacles, tuple(self.kw.items())))
+        v = tpl.views
+        views = {"stamps": [(v[f"sec{i}"], v[f"nanosec{i}"]) for i in range(len(msg.markers))],
+                 "xy": [(v[f"{name}_x"], v[f"{name}_y"]) for name in xy]}
+        if len(self._by_slots) >= self.keep:
+            self._by_slots.pop(next(iter(self._by_slots)))
+        self._by_slots[key] = got = (tpl, views)
+        return got
+
+    def fill(self, stamp_ns: int, payload_pos: np.ndarray, payload_radius: float, goal: np.ndarray,
+             obstacle_pos: np.ndarray, escort_pos: np.ndarray, active: np.ndarray) -> bytes:
+        obs = np.asarray(obstacle_pos).reshape(-1, 2)
+        if not len(obs):
+            raise ValueError("MarkersOut needs at least one obstacle (make_markers deletes the list otherwise)")
+        mask = np.asarray(active, bool).reshape(-1)
+        slots = tuple(np.flatnonzero(mask).tolist())
+        tpl, views = self._template(slots, len(mask), len(obs))
+        e = np.asarray(escort_pos, np.float64)[list(slots)]
+        pts = np.empty((3 + 2 * len(slots), 2), np.float64)
+        pts[0] = pts[1] = payload_pos
+        pts[2] = goal
+        pts[3::2], pts[4::2] = e, e
+        _finite(pts, "the payload's, the goal's and the active escorts' positions")
+        _finite(obs, "obstacle_pos")
+        sec, nanosec = divmod(int(stamp_ns), NS)
+        for vs, vns in views["stamps"]:
+            vs[0], vns[0] = sec, nanosec
+        for (vx, vy), (x, y) in zip(views["xy"], pts.tolist()):
+            vx[0], vy[0] = x, y
+        v = tpl.views
+        v["scale_x"][0] = v["scale_y"][0] = 2.0 * float(payload_radius)
+        v["obstacles_x"][:] = obs[:, 0]
+        v["obstacles_y"][:] = obs[:, 1]
         return tpl.to_bytes()
 
 

@@ -222,6 +222,47 @@ class WireTemplate:
         self.views[nanosec][0] = ns
 
 
+class WireBlock:
+    """Several :class:`WireTemplate` messages side by side in one buffer, their changing fields
+    written by one scatter instead of one assignment per field and message.
+
+    ``fields`` lists ``(template index, field name)``. :meth:`fill` takes the new values of all
+    of them as one little-endian byte string: the fields in this order, each field's elements in
+    a row (:attr:`sizes` gives each field's byte count), and returns each message's bytes, in the
+    templates' order -- those the templates would give with the same values in their own views
+    (``tests/test_wire.py``); the templates themselves are not changed."""
+
+    def __init__(self, templates: list[WireTemplate], fields: list[tuple[int, str]]) -> None:
+        starts = np.cumsum([0] + [len(t.buf) for t in templates])
+        self.bounds = [(int(a), int(b)) for a, b in zip(starts[:-1], starts[1:])]
+        self.buf = bytearray(b"".join(bytes(t.buf) for t in templates))
+        self._u8 = np.frombuffer(self.buf, np.uint8)
+        self._mv = memoryview(self.buf)
+        dst, self.sizes = [], []
+        for ti, name in fields:
+            tpl = templates[ti]
+            v = tpl.views[name]
+            first = int(starts[ti]) + tpl.offset(name)
+            at = first + v.strides[0] * np.arange(v.shape[0])
+            dst.append((at[:, None] + np.arange(v.dtype.itemsize)).ravel())
+            self.sizes.append(v.shape[0] * v.dtype.itemsize)
+        self._dst = np.concatenate(dst) if dst else np.zeros(0, np.intp)
+        """The byte positions of every field's elements, in the order of ``fields``."""
+
+    @property
+    def nbytes(self) -> int:
+        """The length of :meth:`fill`'s byte string."""
+        return len(self._dst)
+
+    def fill(self, values: np.ndarray) -> list[bytes]:
+        """Write ``values`` (uint8, :attr:`nbytes` long) into the fields; the messages' bytes."""
+        if values.dtype != np.uint8 or values.shape != self._dst.shape:
+            raise ValueError(f"{len(self._dst)} bytes (uint8) expected, got {values.dtype} of shape {values.shape}")
+        self._u8[self._dst] = values
+        mv = self._mv
+        return [bytes(mv[a:b]) for a, b in self.bounds]
+
+
 _CDR_LE = b"\x00\x01\x00\x00"
 """The CDR encapsulation header of little-endian plain CDR, as rclpy writes it."""
 

@@ -436,7 +436,7 @@ def test_threaded_writer_records_the_same_messages_and_reports_a_full_queue(tmp_
         msg = convert.make_scan(r + i, convert.stamp_from_nanoseconds(t), "escort_0/base_link")
         for rec in (sync, thr):
             rec.write(topic, msg, t)
-            rec.commit()  # one batch a message here (the simulator commits once a step)
+            rec.commit()  # one batch a message here (the simulator commits once a flush period)
             rec.maybe_flush(t)
     opener.join()
     assert thr.queue_full >= 1 and fulls and thr.queue_wait_s > 0.1
@@ -517,12 +517,11 @@ def test_the_writer_process_fast_path_writes_the_same_file_as_add_message(tmp_pa
     frames += [S.json_frame(S.CHANNEL, {"id": c, "topic": f"/t{c}", "message_encoding": "cdr", "schema_id": 1,
                                         "metadata": {}}) for c in range(1, 8)]
     for step in range(120):
-        body = b""
+        rows = []
         for _ in range(rng.randrange(1, 12)):
             c, t = rng.randrange(1, 8), step * 1000 + rng.randrange(-1500, 1500)  # not monotonic
-            data = rng.randbytes(rng.randrange(0, 900))
-            body += S.MESSAGE.pack(c, max(t, 0), t + 5 if t > 0 else 0, step, len(data)) + data
-        frames.append(S.frame(S.MESSAGES, body))
+            rows.append((c, max(t, 0), rng.randbytes(rng.randrange(0, 900)), t + 5 if t > 0 else 0, step))
+        frames.append(S.messages_frame(rows))
         if step % 50 == 49:
             frames.append(S.frame(S.FLUSH, b""))
     frames.append(S.frame(S.CLOSE, b""))
@@ -539,7 +538,59 @@ def test_the_writer_process_fast_path_writes_the_same_file_as_add_message(tmp_pa
     probe = mcap.writer.Writer(io.BytesIO())
     assert S.fast_adder(probe) is not None, \
         f"the fast path is off (mcap is not {S.FAST_MCAP_VERSION}): check its internals, then FAST_MCAP_VERSION"
+    fast_adder = S.fast_adder
     fast = write("fast.mcap")
     monkeypatch.setattr(S, "fast_adder", lambda writer: None)
     slow = write("slow.mcap")
     assert len(fast) > 3 * 4096 and fast == slow
+
+    # both branches: a payload that fits goes in as it is; one that crosses the 4 KiB limit goes
+    # record by record, and the chunk is finalized right after the record that crossed it
+    import mcap.writer as W
+
+    probe = W.Writer(io.BytesIO(), chunk_size=4096)
+    probe.start(profile="ros2", library="test")
+    probe.register_schema(name="pkg/msg/T", encoding="ros2msg", data=b"int32 x")
+    probe.register_channel(topic="/t1", message_encoding="cdr", schema_id=1)
+    add = fast_adder(probe)
+    buf = lambda: probe._Writer__chunk_builder.record_writer._buffer  # noqa: E731
+    small = S.messages_frame([(1, 10, b"x" * 100, 10, 1)])[S.FRAME.size:]
+    before = buf().tell()  # the chunk opens with the schema and channel records
+    add(memoryview(small), len(small))
+    assert buf().tell() == before + S.MESSAGE.size + 100  # the record, appended as it is
+    big = S.messages_frame([(1, 20 + i, b"y" * 1000, 20, 2 + i) for i in range(5)])[S.FRAME.size:]
+    add(memoryview(big), len(big))
+    assert probe._Writer__statistics.chunk_count == 1
+    assert buf().tell() == S.MESSAGE.size + 1000  # the fifth record opens the next chunk
+
+
+def test_the_writer_process_refuses_a_malformed_message_record(tmp_path):
+    """A MESSAGES payload whose record has a wrong opcode, a length its table entry does not
+    give, or a table that does not add up to the records: exit 1 with the reason on stderr, and
+    the file keeps what came before (it is finished)."""
+    from escort_sim.ros import mcap_sink as S
+
+    start = [S.json_frame(S.START, {"profile": "ros2", "library": "test", "compression": "ZSTD",
+                                    "chunk_size": 4096, "metadata": {}}),
+             S.json_frame(S.SCHEMA, {"id": 1, "name": "std_msgs/msg/String", "encoding": "ros2msg",
+                                     "data": "string data"}),
+             S.json_frame(S.CHANNEL, {"id": 1, "topic": "/s", "message_encoding": "cdr", "schema_id": 1,
+                                      "metadata": {}})]
+    good = S.messages_frame([(1, 5, b"\x00\x01\x00\x00\x02\x00\x00\x00a\x00", 5, 1)])
+    rec_at = S.FRAME.size + 4 + S.ENTRY.size  # the record, after the count and the table
+    wrong_op = bytearray(good)
+    wrong_op[rec_at] = 0x06
+    too_long = bytearray(good)
+    S.MESSAGE.pack_into(too_long, rec_at, S.OP_MESSAGE, 500, 1, 2, 6, 6)
+    short_table = bytearray(good)
+    S.ENTRY.pack_into(short_table, S.FRAME.size + 4, 1, 6, S.MESSAGE.size)
+    for name, bad, want in (("op", wrong_op, b"opcode 0x6"), ("long", too_long, b"length 500"),
+                            ("table", short_table, b"table gives 31 bytes")):
+        path = tmp_path / f"{name}.mcap"
+        path.write_bytes(b"")
+        proc = subprocess.run([sys.executable, S.__file__, str(path)], input=b"".join(start) + good + bytes(bad),
+                              capture_output=True, timeout=60)
+        assert proc.returncode == 1 and b"malformed" in proc.stderr and want in proc.stderr, proc.stderr
+        fh, reader = _reader(str(path))
+        with fh:
+            assert [m.log_time for _s, _c, m in reader.iter_messages()] == [5]

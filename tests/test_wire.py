@@ -75,6 +75,79 @@ def test_odometry_pose_array_clock_twist_and_tf_templates_equal_the_message_path
         tfo.fill(0, bad, np.ones(8, bool), np.zeros(2))
 
 
+def test_truth_block_writes_the_bytes_of_the_templates_filled_one_by_one():
+    """templates.TruthOut (one gather, one WireBlock scatter) against OdometryOut / TransformsOut /
+    PoseArrayOut / ClockOut filled one by one: the same bytes, for shown sets in any order
+    (joins and leaves: the block cache turns over), float32 and float64 state, stamps at the
+    edges, and no obstacles; non-finite numbers of a shown escort are refused, an absent one's
+    are not read."""
+    rng = np.random.default_rng(5)
+    E = 8
+    for n_obs in (37, 0):
+        odoms = {k: templates.OdometryOut(topics.ODOM_FRAME, topics.base_frame(k)) for k in range(E)}
+        payload = templates.OdometryOut(topics.ODOM_FRAME, topics.PAYLOAD_FRAME)
+        tfo, obs, clock = templates.TransformsOut(E), templates.PoseArrayOut(n_obs), templates.ClockOut()
+        truth = templates.TruthOut(odoms, payload, tfo, obs, clock, keep=3)
+        for i, stamp in enumerate(_stamps(rng)):
+            shown = tuple(int(k) for k in rng.permutation(E)[:rng.integers(0, E + 1)])
+            dt = np.float32 if i % 2 else np.float64
+            ep, ev = (rng.normal(size=(E, 2)) * 20).astype(dt), rng.normal(size=(E, 2)).astype(dt)
+            pp, pv = (rng.normal(size=2) * 20).astype(dt), rng.normal(size=2).astype(dt)
+            xy = (rng.random((n_obs, 2)) * 50).astype(dt)
+            absent = [k for k in range(E) if k not in shown]
+            if absent:  # never read
+                ep[absent[0]] = np.nan
+            got = truth.fill(stamp, shown, ep, ev, pp, pv, xy)
+            mask = np.zeros(E, bool)
+            mask[list(shown)] = True
+            want = [odoms[k].fill(stamp, ep[k], ev[k]) for k in shown]
+            want += [payload.fill(stamp, pp, pv), tfo.fill(stamp, np.nan_to_num(ep), mask, pp), obs.fill(stamp, xy),
+                     clock.fill(stamp)]
+            assert got == want, (shown, stamp)
+        assert len(truth._blocks) <= 3
+    ep = np.zeros((E, 2))
+    ep[2, 1] = np.inf
+    with pytest.raises(ValueError, match="finite"):
+        truth.fill(0, (1, 2), ep, np.zeros((E, 2)), np.zeros(2), np.zeros(2), np.zeros((0, 2)))
+    with pytest.raises(ValueError, match="obstacle_pos"):
+        truth.fill(0, (1,), np.zeros((E, 2)), np.zeros((E, 2)), np.zeros(2), np.zeros(2), np.zeros((3, 2)))
+    block, _floats, _gather = truth._block((1,), E)
+    with pytest.raises(ValueError, match="bytes"):
+        block.fill(np.zeros(block.nbytes - 1, np.uint8))
+
+
+def test_markers_template_equals_make_markers():
+    """templates.MarkersOut against markers.make_markers (serialized and read back): the same
+    MarkerArray for changing active sets (the template cache turns over), payload radii, stamps
+    at the edges; no obstacles and non-finite positions are refused."""
+    from visualization_msgs.msg import MarkerArray
+
+    from escort_msgs_py.markers import make_markers
+
+    rng = np.random.default_rng(9)
+    E, N = 8, 23
+    out = templates.MarkersOut(obstacle_radius=0.4, escort_radius=0.3, cordon_radius=2.5, keep=3)
+    for stamp in _stamps(rng, 12):
+        active = rng.random(E) < 0.5
+        pp, goal = rng.normal(size=2) * 30, rng.normal(size=2) * 30
+        obs, ep = rng.random((N, 2)) * 50, (rng.normal(size=(E, 2)) * 20).astype(np.float32)
+        radius = float(rng.uniform(0.5, 2.0))
+        got = deserialize_message(out.fill(stamp, pp, radius, goal, obs, ep, active), MarkerArray)
+        ref = make_markers(stamp=convert.stamp_from_nanoseconds(stamp), payload_pos=pp, payload_radius=radius,
+                           goal=goal, obstacle_pos=obs, obstacle_radius=0.4, escort_pos=ep, escort_active=active,
+                           escort_radius=0.3, cordon_radius=2.5)
+        assert got == _roundtrip(ref)
+    assert len(out._by_slots) <= 3
+    with pytest.raises(ValueError, match="obstacle"):
+        out.fill(0, pp, 1.0, goal, np.zeros((0, 2)), ep, active)
+    ep[1] = np.nan
+    active[:] = False
+    out.fill(0, pp, 1.0, goal, obs, ep, active)  # an absent escort's numbers are not read
+    active[1] = True
+    with pytest.raises(ValueError, match="finite"):
+        out.fill(0, pp, 1.0, goal, obs, ep, active)
+
+
 def test_probing_refuses_what_it_cannot_locate():
     msg = convert.make_scan(np.zeros(R, np.float32), 0, "f")
     with pytest.raises(WireError, match="elements"):

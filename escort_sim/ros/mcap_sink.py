@@ -16,8 +16,11 @@ bytes of payload:
 * ``SCHEMA`` json ``{"id", "name", "encoding", "data"}`` and ``CHANNEL`` json ``{"id", "topic",
   "message_encoding", "schema_id", "metadata"}``: ``id`` is the id the parent computed (mcap's
   rule: registration order from 1); a mismatch is an error;
-* ``MESSAGES``: messages one after another, each ``<H channel><Q log_time><Q publish_time>
-  <I sequence><I size>`` and ``size`` bytes of CDR;
+* ``MESSAGES``: ``<I count>``, a table of ``count`` entries ``<H channel><Q log_time><I record
+  size>``, then the ``count`` MCAP Message records exactly as they go into a chunk (``<B opcode
+  0x05><Q length><H channel><I sequence><Q log_time><Q publish_time>`` and ``length - 22`` bytes
+  of CDR); :func:`messages_frame` builds it. The fast path appends the records to the chunk with
+  one write and takes the message index from the table;
 * ``FLUSH``: finish the chunk, flush the file; answered on stdout with ``F<Q file position>``;
 * ``CLOSE``: write the summary and footer, close; answered with ``C<Q file size>``, then exit 0.
 
@@ -31,17 +34,25 @@ from __future__ import annotations
 import json
 import struct
 import sys
+from itertools import chain
 from typing import BinaryIO
 
 START, SCHEMA, CHANNEL, MESSAGES, FLUSH, CLOSE = range(1, 7)
 FRAME = struct.Struct("<BI")
-MESSAGE = struct.Struct("<HQQII")
+MESSAGE = struct.Struct("<BQHIQQ")
+"""An MCAP Message record's head: opcode, record length, channel, sequence, log time, publish time."""
 REPLY = struct.Struct("<cQ")
 
 FAST_MCAP_VERSION = "1.6.0"
 """The mcap release whose writer internals :func:`fast_adder` relies on (requirements.txt pins it)."""
-_RECORD_HEAD = struct.Struct("<BQHIQQ")  # a Message record: opcode, length, channel, sequence, log, publish
-_RECORD_FIXED = 2 + 4 + 8 + 8            # its length without the data
+OP_MESSAGE = 0x05        # MCAP's Message opcode (mcap.opcode.Opcode.MESSAGE; the fast path checks)
+OP_MESSAGE_INDEX = 0x07  # MCAP's MessageIndex opcode (mcap.opcode.Opcode.MESSAGE_INDEX)
+_RECORD_FIXED = 2 + 4 + 8 + 8  # a Message record's length without the data
+_INDEX_HEAD = struct.Struct("<BQHI")  # a MessageIndex record: opcode, length, channel, entries' byte length
+_COUNT = struct.Struct("<I")
+_OPLEN = struct.Struct("<BQ")  # a record's opcode and length
+ENTRY = struct.Struct("<HQI")
+"""A MESSAGES frame's table entry: channel, log time, the record's size (head included)."""
 
 
 def frame(kind: int, payload: bytes) -> bytes:
@@ -66,15 +77,52 @@ def _read_exact(src: BinaryIO, n: int) -> bytes | None:
     return bytes(buf)
 
 
+def messages_frame(rows) -> bytes:
+    """One MESSAGES frame of ``(channel id, log time, data, publish time, sequence)`` rows."""
+    pack, entry, fixed, head = MESSAGE.pack, ENTRY.pack, _RECORD_FIXED, MESSAGE.size
+    table, records = [], []
+    for cid, t, data, pub_t, seq in rows:
+        table.append(entry(cid, t, head + len(data)))
+        records.append(pack(OP_MESSAGE, fixed + len(data), cid, seq, t, pub_t))
+        records.append(data)
+    body = b"".join(records)
+    n = _COUNT.size + ENTRY.size * len(table) + len(body)
+    return b"".join([FRAME.pack(MESSAGES, n), _COUNT.pack(len(table))] + table + [body])
+
+
+def _table(view: memoryview, n: int) -> tuple[list[tuple[int, int, int]], memoryview]:
+    """A MESSAGES payload (``n`` bytes in ``view``): its table ``[(channel, log time, record
+    size)]`` and its records; a table that does not describe the records raises ValueError."""
+    if n < _COUNT.size:
+        raise ValueError(f"a MESSAGES frame of {n} bytes has no record count")
+    count = _COUNT.unpack_from(view, 0)[0]
+    end = _COUNT.size + ENTRY.size * count
+    if end > n:
+        raise ValueError(f"a MESSAGES frame of {n} bytes cannot hold its table of {count} entries")
+    entries = list(ENTRY.iter_unpack(view[_COUNT.size:end]))
+    sizes = [e[2] for e in entries]
+    records = view[end:n]
+    if sum(sizes) != len(records) or (sizes and min(sizes) < MESSAGE.size):
+        raise ValueError(f"a malformed MESSAGES frame: its table gives {sum(sizes)} bytes of records "
+                         f"(smallest {min(sizes, default=0)}), the frame holds {len(records)}")
+    pos, head = 0, _OPLEN.unpack_from
+    for size in sizes:  # every record: the Message opcode and the length its table entry gives
+        op, length = head(records, pos)
+        if op != OP_MESSAGE or length != size - _OPLEN.size:
+            raise ValueError(f"a malformed Message record at byte {pos} of a MESSAGES frame "
+                             f"(opcode {op:#x}, length {length}; its table entry says {size - _OPLEN.size})")
+        pos += size
+    return entries, records
+
+
 def messages(view: memoryview, n: int):
     """The messages of a MESSAGES payload (``n`` bytes in ``view``), in order:
     ``(channel, log_time, publish_time, sequence, data view)``."""
-    unpack_from, msg_size = MESSAGE.unpack_from, MESSAGE.size
+    entries, records = _table(view, n)
     pos = 0
-    while pos < n:
-        cid, t, pub_t, seq, size = unpack_from(view, pos)
-        pos += msg_size
-        yield cid, t, pub_t, seq, view[pos:pos + size]
+    for _cid, _t, size in entries:
+        _op, _length, cid, seq, t, pub_t = MESSAGE.unpack_from(records, pos)
+        yield cid, t, pub_t, seq, records[pos + MESSAGE.size:pos + size]
         pos += size
 
 
@@ -82,9 +130,12 @@ def fast_adder(writer):
     """``add(view, n)``: every message of a MESSAGES payload (``n`` bytes in ``view``) into the
     chunked ``writer``, exactly as one ``writer.add_message`` call each would -- the same
     records, message indexes, statistics and chunk boundaries, so the same file
-    (``tests/test_mcap_recorder.py`` compares them byte for byte) -- at half the CPU:
-    mcap-python's per-message path packs each field with its own ``struct.pack`` and seeks back to
-    patch the record length, ~4 us a message, ~90 us for the simulator's ~22 messages a step.
+    (``tests/test_mcap_recorder.py`` compares them byte for byte) -- at a fraction of the CPU.
+    mcap-python packs each field of a record with its own ``struct.pack`` and seeks back to patch
+    its length (~4 us a message), and writes a message index entry by entry (two ``struct.pack``
+    calls each). Here the payload's records, already in their chunk form, go into the chunk with
+    one write when the chunk stays within its size limit (else record by record, finalizing
+    where ``add_message`` would), and each message index is packed in one call.
 
     Reads mcap 1.6.0's private writer state; returns None (use ``add_message``) for any other
     version or an unchunked writer."""
@@ -93,6 +144,8 @@ def fast_adder(writer):
     from mcap.records import MessageIndex
 
     if getattr(mcap, "__version__", "") != FAST_MCAP_VERSION:
+        return None
+    if int(Opcode.MESSAGE) != OP_MESSAGE or int(Opcode.MESSAGE_INDEX) != OP_MESSAGE_INDEX:
         return None
     try:
         stats = writer._Writer__statistics
@@ -103,33 +156,63 @@ def fast_adder(writer):
         return None
     if builder is None or not hasattr(builder.record_writer, "_buffer"):
         return None
-    op = int(Opcode.MESSAGE)
+
+    class PackedIndex(MessageIndex):
+        """A MessageIndex written in two calls (the same bytes as ``MessageIndex.write``)."""
+
+        def write(self, stream) -> None:
+            n = len(self.records)
+            stream.write(_INDEX_HEAD.pack(OP_MESSAGE_INDEX, 2 + 4 + 16 * n, self.channel_id, 16 * n))
+            stream.write(struct.pack(f"<{2 * n}Q", *chain.from_iterable(self.records)))
+
     counts = stats.channel_message_counts
     indices = builder.message_indices
-    head = _RECORD_HEAD.pack
+
+    def index_of(cid: int):
+        index = indices.get(cid)
+        if not index:
+            index = indices[cid] = PackedIndex(channel_id=cid, records=[])
+        return index
+
+    def times(lo: int, hi: int, k: int) -> None:
+        """The file's and the chunk's message times and counts after ``k`` messages whose log
+        times span ``lo``..``hi`` (Writer.add_message and ChunkBuilder.add_message, each message
+        in turn, give the same)."""
+        if stats.message_count == 0 or lo < stats.message_start_time:
+            stats.message_start_time = lo
+        if hi > stats.message_end_time:
+            stats.message_end_time = hi
+        stats.message_count += k
+        if builder.num_messages == 0 or lo < builder.message_start_time:
+            builder.message_start_time = lo
+        if hi > builder.message_end_time:
+            builder.message_end_time = hi
+        builder.num_messages += k
 
     def add(view: memoryview, n: int) -> None:
-        for cid, t, pub_t, seq, data in messages(view, n):
-            # Writer.add_message: the file's statistics
-            if stats.message_count == 0 or t < stats.message_start_time:
-                stats.message_start_time = t
-            if t > stats.message_end_time:
-                stats.message_end_time = t
+        entries, records = _table(view, n)
+        if not entries:
+            return
+        buf = builder.record_writer._buffer  # a new buffer after each chunk
+        base = buf.tell()
+        if base + len(records) <= limit:  # no record inside can cross the limit: all at once
+            pos = base
+            for cid, t, size in entries:
+                index_of(cid).records.append((t, pos))
+                counts[cid] += 1
+                pos += size
+            ts = [e[1] for e in entries]
+            times(min(ts), max(ts), len(entries))
+            buf.write(records)
+            return
+        pos = 0
+        for cid, t, size in entries:  # record by record, finalizing where add_message would
+            buf = builder.record_writer._buffer
             counts[cid] += 1
-            stats.message_count += 1
-            # ChunkBuilder.add_message: the chunk's times, its message index, the record
-            if builder.num_messages == 0 or t < builder.message_start_time:
-                builder.message_start_time = t
-            if t > builder.message_end_time:
-                builder.message_end_time = t
-            buf = builder.record_writer._buffer  # a new buffer after each chunk
-            index = indices.get(cid)
-            if not index:
-                index = indices[cid] = MessageIndex(channel_id=cid, records=[])
-            index.records.append((t, buf.tell()))
-            builder.num_messages += 1
-            buf.write(head(op, _RECORD_FIXED + len(data), cid, seq, t, pub_t))
-            buf.write(data)
+            times(t, t, 1)
+            index_of(cid).records.append((t, buf.tell()))
+            buf.write(records[pos:pos + size])
+            pos += size
             if buf.tell() > limit:
                 finalize()
 
@@ -145,6 +228,28 @@ def _adder(writer):
             add(channel_id=cid, log_time=t, data=bytes(data), publish_time=pub_t, sequence=seq)
 
     return add_frame
+
+
+ZSTD_LEVEL = 1
+"""The writer process's zstd level: on the simulator's chunks (a flush period's scans and poses,
+~100 KB) level 1 with one reused compressor takes ~55 us a chunk against ~85 us for mcap 1.6.0's
+``zstandard.compress`` (level 3, a new compressor each call), and its chunks come out no larger."""
+
+
+def _reuse_zstd_compressor() -> None:
+    """Make mcap 1.6.0's chunk compression (``zstandard.compress(data)`` in ``mcap.writer``) use
+    one reused :data:`ZSTD_LEVEL` compressor; left alone for any other mcap version."""
+    import mcap
+    import mcap.writer
+    import zstandard
+
+    if getattr(mcap, "__version__", "") != FAST_MCAP_VERSION or getattr(mcap.writer, "zstandard", None) is not zstandard:
+        return
+
+    class _Zstd:
+        compress = zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress
+
+    mcap.writer.zstandard = _Zstd
 
 
 def serve(path: str, src: BinaryIO, out: BinaryIO) -> int:
@@ -166,6 +271,8 @@ def serve(path: str, src: BinaryIO, out: BinaryIO) -> int:
         writer.add_metadata(name, data)
     fh.flush()
     add_frame = fast_adder(writer) or _adder(writer)
+    if cfg["compression"] == "ZSTD":
+        _reuse_zstd_compressor()
     done = False
     try:
         while True:

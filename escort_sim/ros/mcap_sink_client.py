@@ -64,15 +64,7 @@ class SinkProcess:
 
     def send_messages(self, rows: Iterable[tuple]) -> None:
         """One MESSAGES frame of ``(channel id, log time, data, publish time, sequence)`` rows."""
-        pack, head_size = mcap_sink.MESSAGE.pack, mcap_sink.MESSAGE.size
-        parts = [b""]  # the frame header, once the size is known: one join, no second copy
-        size = 0
-        for cid, t, data, pub_t, seq in rows:
-            parts.append(pack(cid, t, pub_t, seq, len(data)))
-            parts.append(data)
-            size += head_size + len(data)
-        parts[0] = mcap_sink.FRAME.pack(mcap_sink.MESSAGES, size)
-        self.send(b"".join(parts))
+        self.send(mcap_sink.messages_frame(rows))
 
     def flush(self) -> int:
         """FLUSH, then wait for the child's answer (its chunk written, the file flushed): the file position."""

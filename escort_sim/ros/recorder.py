@@ -10,10 +10,11 @@ and flushes the file once ``flush_period_ns`` of (sim) time has passed, so a SIG
 most that much; ``escort-replay recover`` salvages such a file.
 
 ``threaded=True`` (the simulator's recorder): calls only check, count and collect the bytes (no
-copy: they are the published ``bytes``); :meth:`McapRecorder.commit` (the simulator calls it once
-a step, after publishing) hands the collected batch to a writer thread in one queue item, and the
-thread adds the messages to the MCAP writer, compresses and flushes while the simulator waits
-for its escorts' answers. The queue is bounded (``queue_size`` batches): when it is full the caller
+copy: they are the published ``bytes``); :meth:`McapRecorder.commit` hands the collected batch to
+a writer thread in one queue item (every :meth:`McapRecorder.flush` commits first: the simulator
+commits only so, once per flush period, which costs fewer hand-overs than a commit a step), and
+the thread adds the messages to the MCAP writer, compresses and flushes while the simulator
+waits for its escorts' answers. The queue is bounded (``queue_size`` batches): when it is full the caller
 waits -- nothing is dropped -- and ``on_full(queued)`` reports it (the simulator logs a warning
 and counts it in its summary). A flush is a marker in the queue, and every later
 :meth:`McapRecorder.maybe_flush` call first waits until that marker has reached the disk (normally

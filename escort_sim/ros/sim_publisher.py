@@ -69,9 +69,15 @@ class SimPublisher:
         self._payload_out = templates.OdometryOut(topics.ODOM_FRAME, topics.PAYLOAD_FRAME)
         self._obstacles_out = templates.PoseArrayOut(cfg.obstacles.count)
         self._clock_out = templates.ClockOut()
+        self._odom_outs: dict[int, templates.OdometryOut] = {}
+        self._truth = (templates.TruthOut(self._odom_outs, self._payload_out, self._tf_out, self._obstacles_out,
+                                          self._clock_out) if recorder is not None else None)
         self.tf_static = self._publisher(tf.TFMessage, topics.TF_STATIC, qos.TF_STATIC_QOS)
         self.publish(self.tf_static, tf.static_transforms_message(0), 0)
         self.markers = self._publisher(MarkerArray, topics.MARKERS, qos.MARKERS_QOS) if markers else None
+        self._markers_out_ok = cfg.obstacles.count > 0  # make_markers deletes an empty obstacle list
+        self._markers_out = templates.MarkersOut(obstacle_radius=cfg.obstacles.radius, escort_radius=cfg.escorts.radius,
+                                                 cordon_radius=cfg.reward.cordon_radius)
         self.escorts: dict[int, EscortPublishers] = {}
         self._pub_wall: dict[int, float] = {}
         self._last_markers_wall = -1e9
@@ -125,11 +131,12 @@ class SimPublisher:
                                                    scan_time=self.cfg.world.dt))
             pubs.scan_last.append(None)
         pubs.odom = self._publisher(Odometry, topics.escort_topic(k, topics.ODOM), qos.ODOM_QOS)
-        pubs.odom_out = templates.OdometryOut(topics.ODOM_FRAME, topics.base_frame(k))
+        pubs.odom_out = self._odom_outs[k] = templates.OdometryOut(topics.ODOM_FRAME, topics.base_frame(k))
         self.escorts[k] = pubs
 
     def remove_escort(self, k: int) -> None:
         pubs = self.escorts.pop(k, None)
+        self._odom_outs.pop(k, None)
         if pubs is not None:
             for p in pubs.scan + [pubs.odom]:
                 self._topics.pop(p, None)
@@ -192,37 +199,53 @@ class SimPublisher:
         heard = self._heard
         shown = [k for k in in_world if k in self.escorts]
         pos, vel = state.escort_pos[0], state.escort_vel[0]
-        for k in shown:
-            pubs = self.escorts[k]
-            if (h := heard(pubs.odom)) is not None:
-                self.publish(pubs.odom, pubs.odom_out.fill(stamp_ns, pos[k], vel[k]), stamp_ns, heard=h, step=step)
-        if (h := heard(self.payload)) is not None:
-            self.publish(self.payload, self._payload_out.fill(stamp_ns, state.payload_pos[0], env.payload_vel[0]),
-                         stamp_ns, heard=h, step=step)
-        if (h := heard(self.tf)) is not None:
-            mask = np.zeros(state.escort_pos.shape[1], bool)
-            mask[shown] = True
-            self.publish(self.tf, self._tf_out.fill(stamp_ns, pos, mask, state.payload_pos[0]), stamp_ns,
-                         heard=h, step=step)
-        if (h := heard(self.obstacles)) is not None:
-            self.publish(self.obstacles, self._obstacles_out.fill(stamp_ns, state.obstacle_pos[0]), stamp_ns,
-                         heard=h, step=step)
-        if (h := heard(self.clock)) is not None:
-            self.publish(self.clock, self._clock_out.fill(stamp_ns), stamp_ns, heard=h, step=step)
+        if step is not None:  # recording: all of it, in one fill (templates.TruthOut)
+            datas = self._truth.fill(stamp_ns, tuple(shown), pos, vel, state.payload_pos[0], env.payload_vel[0],
+                                     state.obstacle_pos[0])
+            pubs = [self.escorts[k].odom for k in shown] + [self.payload, self.tf, self.obstacles, self.clock]
+            topic_of = self._topics
+            for pub, data in zip(pubs, datas):
+                if pub.get_subscription_count() > 0:
+                    pub.publish(data)
+                step.append((topic_of[pub], data))
+        else:  # not recording: only what a subscription hears
+            for k in shown:
+                pubs = self.escorts[k]
+                if heard(pubs.odom):
+                    pubs.odom.publish(pubs.odom_out.fill(stamp_ns, pos[k], vel[k]))
+            if heard(self.payload):
+                self.payload.publish(self._payload_out.fill(stamp_ns, state.payload_pos[0], env.payload_vel[0]))
+            if heard(self.tf):
+                mask = np.zeros(state.escort_pos.shape[1], bool)
+                mask[shown] = True
+                self.tf.publish(self._tf_out.fill(stamp_ns, pos, mask, state.payload_pos[0]))
+            if heard(self.obstacles):
+                self.obstacles.publish(self._obstacles_out.fill(stamp_ns, state.obstacle_pos[0]))
+            if heard(self.clock):
+                self.clock.publish(self._clock_out.fill(stamp_ns))
         if (self.markers is not None and now - self._last_markers_wall >= self.markers_period
                 and (h := heard(self.markers)) is not None):
-            stamp = convert.stamp_from_nanoseconds(stamp_ns)
             self._last_markers_wall = now
             removed = sorted(self._markers_deleted)
             self._markers_deleted.clear()
-            m = markers_from_state(state, 0, stamp=stamp, obstacle_radius=self.cfg.obstacles.radius,
-                                   escort_radius=self.cfg.escorts.radius,
-                                   cordon_radius=self.cfg.reward.cordon_radius,
-                                   removed_escorts=removed, delete_all=int(state.step[0]) == 0)
+            delete_all = int(state.step[0]) == 0
+            if removed or delete_all or not self._markers_out_ok:  # rare: built as a message
+                m = markers_from_state(state, 0, stamp=convert.stamp_from_nanoseconds(stamp_ns),
+                                       obstacle_radius=self.cfg.obstacles.radius,
+                                       escort_radius=self.cfg.escorts.radius,
+                                       cordon_radius=self.cfg.reward.cordon_radius,
+                                       removed_escorts=removed, delete_all=delete_all)
+            else:  # the steady scene: its wire template (templates.MarkersOut)
+                m = self._markers_out.fill(stamp_ns, state.payload_pos[0], float(state.payload_radius[0]),
+                                           state.goal[0], state.obstacle_pos[0], state.escort_pos[0],
+                                           state.active[0])
             self.publish(self.markers, m, stamp_ns, heard=h, step=step)
         if step is not None:
             self.recorder.write_many(step, stamp_ns)
-            self.recorder.commit()  # the step's messages (and the commands before it) to the writer thread
+            # Committed with each flush (every 1 s of sim time minus one step), not every step: one
+            # hand-over to the writer thread and one pipe write per flush period instead of four
+            # (docs/performance.md, "Recording cost"); a SIGKILL loses what is not yet committed,
+            # less than the flush period.
             self.recorder.maybe_flush(stamp_ns)
 
     def published_at(self, stamp_ns: int) -> float | None:
