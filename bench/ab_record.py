@@ -67,8 +67,10 @@ def main(argv=None) -> int:
                     s = L.run_launch(a.escorts, "lockstep", a.steps, policy, domain, 50, None,
                                      timeout=120 + a.steps / 20, record=rec)
                     runs[b]["record" if rec else "plain"].append(s["steps_per_s"])
+                    wait = (s.get("recording") or {}).get("flush_wait_s")
                     print(f"round {r + 1} {b:4s} {'record' if rec else 'plain ':6s} {s['steps_per_s']:6.0f} steps/s "
-                          f"(load {os.getloadavg()[0]:.2f})", flush=True)
+                          f"(load {os.getloadavg()[0]:.2f})" + (f", {wait} s waited for flushes" if wait else ""),
+                          flush=True)
     out = {"args": {k: v for k, v in vars(a).items()}, "runs": runs, "summary": {}}
     for b in builds:
         p, q = runs[b]["plain"], runs[b]["record"]

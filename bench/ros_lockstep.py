@@ -256,7 +256,8 @@ def _report(args, results: dict, info: str) -> int:
     for i, p in enumerate(results["record_pairs"]):
         verdict.append(f"recording pair {i + 1}: {p['plain']:.0f} -> {p['record']:.0f} steps/s "
                        f"({100 * (p['ratio'] - 1):+.1f}%; the target is within -10%), writer queue full "
-                       f"{(p.get('recording') or {}).get('queue_full', '?')} times")
+                       f"{(p.get('recording') or {}).get('queue_full', '?')} times, "
+                       f"{(p.get('recording') or {}).get('flush_wait_s', '?')} s waited for flushes")
     if results.get("flood"):
         f = results["flood"]
         verdict.append(f"3-escort lockstep while a foreign node floods escort 0's cmd_vel at {f['hz']:g} Hz: "

@@ -469,6 +469,41 @@ def test_threaded_writer_records_the_same_messages_and_reports_a_full_queue(tmp_
         bad.close()
 
 
+def test_waiting_for_a_slow_flush_is_counted(tmp_path):
+    """A flush still on its way to the disk when the next maybe_flush comes makes that call wait
+    (the crash bound): the wait is counted in flush_wait_s, which the simulator's summary shows."""
+    import time
+
+    from escort_sim.ros.recorder import McapRecorder
+    from sensor_msgs.msg import LaserScan
+
+    from escort_msgs_py import convert, qos, topics
+
+    topic = topics.escort_topic(0, topics.SCAN_OBSTACLES)
+    rec = McapRecorder(str(tmp_path / "slow.mcap"), threaded=True, flush_period_ns=1_000_000_000)
+    rec.register(topic, LaserScan, qos.SCAN_QOS)
+    real = rec._flush_now
+
+    def slow_flush():
+        time.sleep(0.3)
+        real()
+
+    rec._flush_now = slow_flush
+    msg = convert.make_scan(np.ones(512, np.float32), convert.stamp_from_nanoseconds(1), "escort_0/base_link")
+    for i, t in enumerate((0, 1_000_000_000, 1_200_000_000)):  # the second call flushes, the third waits
+        rec.write(topic, msg, t)
+        assert rec.maybe_flush(t) == (i == 1)
+    assert 0.2 < rec.flush_wait_s < 5.0
+    rec.close()
+
+    from escort_sim.ros.summary import summary_text
+
+    s = {"episodes": [], "stats": {}, "steps": 3, "run_s": 1.0, "step_timeouts": 0, "resends": 0,
+         "latency_ms": {}, "recording": {"messages": 3, "flushes": 1, "queue_full": 0, "queue_wait_s": 0.0,
+                                         "flush_wait_s": round(rec.flush_wait_s, 3)}}
+    assert f"{rec.flush_wait_s:.2f} s waited for flushes" in summary_text(s)
+
+
 def test_a_dead_writer_process_is_reported_with_its_reason(tmp_path):
     """process=True: the writer process's death reaches the next call as a RecorderError, never a
     silent loss; a child that fails reports its own one-line reason."""

@@ -138,6 +138,9 @@ class McapRecorder:
         """How many times a write found the writer thread's queue full and waited."""
         self.queue_wait_s = 0.0
         """Total time writes waited for room in the queue."""
+        self.flush_wait_s = 0.0
+        """Total time :meth:`maybe_flush` and :meth:`flush` waited for the previous flush to reach
+        the disk (normally nothing: it is done a step later)."""
         self._on_full = on_full
         self._queue: queue.Queue | None = None
         self._thread: threading.Thread | None = None
@@ -349,7 +352,7 @@ class McapRecorder:
         since the last flush (or time went backwards). Returns True if it flushed."""
         now = int(now_ns)
         if self._pending_marker is not None:  # the previous flush is on disk before we go on
-            self._pending_marker.wait()
+            self._wait_marker()
             self._pending_marker = None
             self._raise_writer_error()
         last = self._last_flush_ns
@@ -373,7 +376,7 @@ class McapRecorder:
             return
         self.commit()
         if self._pending_marker is not None:
-            self._pending_marker.wait()
+            self._wait_marker()
         done = threading.Event()
         self._pending_marker = done
         self._put(("f", done))
@@ -381,6 +384,13 @@ class McapRecorder:
             done.wait()
             self._pending_marker = None
         self._raise_writer_error()
+
+    def _wait_marker(self) -> None:
+        """Wait for the pending flush marker's answer, counting the time in :attr:`flush_wait_s`."""
+        if not self._pending_marker.is_set():
+            t0 = time.monotonic()
+            self._pending_marker.wait()
+            self.flush_wait_s += time.monotonic() - t0
 
     def _raise_writer_error(self) -> None:
         if self._error is not None:

@@ -450,7 +450,8 @@ class EscortSimNode(JoinLeave, Node):
             recording=None if self.recorder is None else {
                 "path": self.recorder.path, "messages": sum(self.recorder.counts.values()),
                 "flushes": self.recorder.n_flushes, "queue_full": self.recorder.queue_full,
-                "queue_wait_s": round(self.recorder.queue_wait_s, 3)})
+                "queue_wait_s": round(self.recorder.queue_wait_s, 3),
+                "flush_wait_s": round(self.recorder.flush_wait_s, 3)})
 
     def summary_text(self) -> str:
         return summary_text(self.summary())

@@ -57,7 +57,8 @@ def summary_text(s: Mapping[str, Any]) -> str:
     rec = s.get("recording")
     if rec:
         lines.append(f"recording: {rec['messages']} messages, {rec['flushes']} flushes, writer queue full "
-                     f"{rec['queue_full']} times ({rec['queue_wait_s']:.2f} s waited)")
+                     f"{rec['queue_full']} times ({rec['queue_wait_s']:.2f} s waited), "
+                     f"{rec.get('flush_wait_s', 0.0):.2f} s waited for flushes")
     return "\n".join(lines)
 
 
