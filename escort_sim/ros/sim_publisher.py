@@ -7,8 +7,10 @@ The per-step messages (scans, odometry, obstacles, /clock, /tf) are wire templat
 the bytes published as they are (rclpy's ``publish_raw``), which cost a fraction of building and
 converting Python messages (docs/performance.md); the bytes decode to exactly the messages of
 ``escort_msgs_py.convert`` / ``escort_msgs_py.tf`` (tests/test_wire.py). With a recorder, the same
-bytes are written to the MCAP file at the step's sim time (rare messages -- events, markers,
-/tf_static -- are serialized once for both). It converts env state to messages and nothing else:
+bytes are written to the MCAP file at the step's sim time, and the ground truth that is built for
+the recording alone comes from one fill of all its templates (``templates.TruthOut``); the
+markers come from their template (``templates.MarkersOut``) except when something is deleted,
+and rare messages -- events, /tf_static, markers that delete -- are serialized once for both. It converts env state to messages and nothing else:
 which escorts get a triple, and when, is decided by the node.
 
 TF (REP 105, :mod:`escort_msgs_py.tf`): ``/tf_static`` carries ``map -> odom`` once at start
