@@ -484,9 +484,9 @@ def test_waiting_for_a_slow_flush_is_counted(tmp_path):
     rec.register(topic, LaserScan, qos.SCAN_QOS)
     real = rec._flush_now
 
-    def slow_flush():
+    def slow_flush(batch=None):
         time.sleep(0.3)
-        real()
+        real(batch)
 
     rec._flush_now = slow_flush
     msg = convert.make_scan(np.ones(512, np.float32), convert.stamp_from_nanoseconds(1), "escort_0/base_link")

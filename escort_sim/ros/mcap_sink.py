@@ -64,30 +64,37 @@ def json_frame(kind: int, obj: dict) -> bytes:
     return frame(kind, json.dumps(obj, separators=(",", ":")).encode("utf-8"))
 
 
-def _read_exact(src: BinaryIO, n: int) -> bytes | None:
+def _read_exact(src: BinaryIO, n: int) -> bytes | bytearray | None:
     """n bytes, or None at a clean end of input (an end inside a frame is an error)."""
-    buf = bytearray()
-    while len(buf) < n:
-        part = src.read(n - len(buf))
-        if not part:
-            if buf:
-                raise EOFError(f"input ended inside a frame ({len(buf)} of {n} bytes)")
-            return None
-        buf += part
-    return bytes(buf)
+    first = src.read(n)
+    if len(first) == n or not first:
+        return first if first else (None if n else b"")
+    buf = bytearray(n)  # a short read (a pipe hands over what it holds): fill the rest in place
+    view = memoryview(buf)
+    view[:len(first)] = first
+    got = len(first)
+    while got < n:
+        k = src.readinto(view[got:])
+        if not k:
+            raise EOFError(f"input ended inside a frame ({got} of {n} bytes)")
+        got += k
+    return buf
 
 
-def messages_frame(rows) -> bytes:
-    """One MESSAGES frame of ``(channel id, log time, data, publish time, sequence)`` rows."""
+def messages_frame(rows, then: bytes = b"") -> bytes:
+    """One MESSAGES frame of ``(channel id, log time, data, publish time, sequence)`` rows,
+    followed by the frame(s) ``then`` in the same bytes (one pipe write for both)."""
     pack, entry, fixed, head = MESSAGE.pack, ENTRY.pack, _RECORD_FIXED, MESSAGE.size
     table, records = [], []
+    size = 0
     for cid, t, data, pub_t, seq in rows:
-        table.append(entry(cid, t, head + len(data)))
-        records.append(pack(OP_MESSAGE, fixed + len(data), cid, seq, t, pub_t))
+        n = len(data)
+        table.append(entry(cid, t, head + n))
+        records.append(pack(OP_MESSAGE, fixed + n, cid, seq, t, pub_t))
         records.append(data)
-    body = b"".join(records)
-    n = _COUNT.size + ENTRY.size * len(table) + len(body)
-    return b"".join([FRAME.pack(MESSAGES, n), _COUNT.pack(len(table))] + table + [body])
+        size += head + n
+    size += _COUNT.size + ENTRY.size * len(table)
+    return b"".join([FRAME.pack(MESSAGES, size), _COUNT.pack(len(table)), *table, *records, then])  # one copy
 
 
 def _table(view: memoryview, n: int) -> tuple[list[tuple[int, int, int]], memoryview]:

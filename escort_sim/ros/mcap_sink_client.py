@@ -27,6 +27,22 @@ def channel_frame(cid: int, topic: str, message_encoding: str, sid: int, metadat
                                                     "schema_id": sid, "metadata": metadata})
 
 
+PIPE_SIZE = 1 << 20
+"""The pipe to the child is grown to this (Linux's default ``pipe-max-size``): a flush period's
+batch (~100 KB at 3 escorts) then goes through in one write and one read instead of a ping-pong
+of 64 KiB fills."""
+
+
+def _grow_pipe(fd: int) -> None:
+    """``F_SETPIPE_SZ`` to :data:`PIPE_SIZE` where the platform has it; left as it is otherwise."""
+    try:
+        import fcntl
+
+        fcntl.fcntl(fd, getattr(fcntl, "F_SETPIPE_SZ", 1031), PIPE_SIZE)
+    except (ImportError, OSError):
+        pass
+
+
 class SinkDied(RuntimeError):
     """The writer process is gone or failed; the message carries its own reason where it gave one."""
 
@@ -48,6 +64,7 @@ class SinkProcess:
         except OSError as exc:
             self._stderr.close()
             raise SinkDied(f"cannot start the MCAP writer process for {path!r}: {exc}") from exc
+        _grow_pipe(self.proc.stdin.fileno())
         self.send(mcap_sink.json_frame(mcap_sink.START, start))
 
     @property
@@ -66,9 +83,12 @@ class SinkProcess:
         """One MESSAGES frame of ``(channel id, log time, data, publish time, sequence)`` rows."""
         self.send(mcap_sink.messages_frame(rows))
 
-    def flush(self) -> int:
-        """FLUSH, then wait for the child's answer (its chunk written, the file flushed): the file position."""
-        self.send(mcap_sink.frame(mcap_sink.FLUSH, b""))
+    def flush(self, rows: Iterable[tuple] = ()) -> int:
+        """The MESSAGES frame of ``rows`` (if any) and FLUSH in one write, then wait for the child's
+        answer (its chunk written, the file flushed): the file position."""
+        rows = list(rows)
+        flush = mcap_sink.frame(mcap_sink.FLUSH, b"")
+        self.send(mcap_sink.messages_frame(rows, then=flush) if rows else flush)
         return self._reply(b"F")
 
     def close(self) -> int:

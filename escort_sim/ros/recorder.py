@@ -11,12 +11,14 @@ most that much; ``escort-replay recover`` salvages such a file.
 
 ``threaded=True`` (the simulator's recorder): calls only check, count and collect the bytes (no
 copy: they are the published ``bytes``); :meth:`McapRecorder.commit` hands the collected batch to
-a writer thread in one queue item (every :meth:`McapRecorder.flush` commits first: the simulator
-commits only so, once per flush period, which costs fewer hand-overs than a commit a step), and
+a writer thread in one queue item (:meth:`McapRecorder.flush` hands the batch over with its
+marker, below: the simulator hands over only so, once per flush period, which costs fewer
+hand-overs than a commit a step), and
 the thread adds the messages to the MCAP writer, compresses and flushes while the simulator
 waits for its escorts' answers. The queue is bounded (``queue_size`` batches): when it is full the caller
 waits -- nothing is dropped -- and ``on_full(queued)`` reports it (the simulator logs a warning
-and counts it in its summary). A flush is a marker in the queue, and every later
+and counts it in its summary). A flush is a marker in the queue (with the batch written since the
+last commit: one item, one wake-up of the thread), and every later
 :meth:`McapRecorder.maybe_flush` call first waits until that marker has reached the disk (normally
 long done): a SIGKILL loses at most ``flush_period_ns`` plus the time between two
 ``maybe_flush`` calls. The simulator calls it once a step with a period of 1 s minus one step
@@ -115,7 +117,6 @@ class McapRecorder:
         self._channels: dict[str, tuple[int, str]] = {}  # topic -> (channel id, type name)
         self._seq: dict[int, int] = {}
         self._now_ns = 0  # latest log time written (the recording's clock)
-        self._counts: dict[str, int] = {}
         self.flush_period_ns = int(flush_period_ns)
         self._last_flush_ns: int | None = None
         self._closed = False
@@ -178,8 +179,8 @@ class McapRecorder:
                     self._add_batch(item[1])
                 elif item[0] == "r":  # a registration frame for the writer process
                     self._sink.send(item[1])
-                else:  # a flush marker
-                    self._flush_now()
+                else:  # a flush marker, with the batch written since the last commit
+                    self._flush_now(item[2])
                     item[1].set()
             except BaseException as exc:  # noqa: BLE001 - reported to the next caller
                 self._error = exc
@@ -238,8 +239,7 @@ class McapRecorder:
                 # in order with the messages: what was written before goes first
                 batch, self._batch = self._batch, []
             self._channels[topic] = (cid, type_name)
-            self._seq[cid] = 0
-            self._counts[topic] = 0
+            self._seq[cid] = 0  # also the channel's message count so far
         if self._sink is not None:
             if batch:
                 self._put(("b", batch))
@@ -252,7 +252,7 @@ class McapRecorder:
     @property
     def counts(self) -> dict[str, int]:
         """Messages written per topic so far."""
-        return dict(self._counts)
+        return {topic: self._seq[cid] for topic, (cid, _type) in self._channels.items()}
 
     # ------------------------------------------------------------------ writing
     def write(self, topic: str, msg: Any, log_time_ns: int, publish_time_ns: int | None = None) -> None:
@@ -278,16 +278,15 @@ class McapRecorder:
         with self._lock:
             self._check_open()
             self._raise_writer_error()
-            channels, seqs, counts = self._channels, self._seq, self._counts
-            for topic, _ in items:
-                if topic not in channels:
-                    raise RecorderError(f"topic {topic!r} is not registered with the recorder "
-                                        f"(call register(topic, type, qos) first)")
+            channels, seqs = self._channels, self._seq
+            try:
+                cids = [channels[topic][0] for topic, _ in items]
+            except KeyError as exc:
+                raise RecorderError(f"topic {exc.args[0]!r} is not registered with the recorder "
+                                    f"(call register(topic, type, qos) first)") from None
             rows = []
-            for topic, data in items:
-                cid = channels[topic][0]
+            for cid, (_topic, data) in zip(cids, items):
                 seq = seqs[cid] = seqs[cid] + 1
-                counts[topic] += 1
                 rows.append((cid, t, data, pub_t, seq & 0xFFFFFFFF))
             if t > self._now_ns:
                 self._now_ns = t
@@ -374,12 +373,13 @@ class McapRecorder:
             return
         if self._closed or self._closing:
             return
-        self.commit()
+        with self._lock:
+            batch, self._batch = self._batch, []
         if self._pending_marker is not None:
             self._wait_marker()
         done = threading.Event()
         self._pending_marker = done
-        self._put(("f", done))
+        self._put(("f", done, batch))  # the batch so far and the marker: one hand-over, one wake-up
         if wait:
             done.wait()
             self._pending_marker = None
@@ -396,12 +396,15 @@ class McapRecorder:
         if self._error is not None:
             raise RecorderError(f"the MCAP writer thread for {self.path!r} failed: {self._error!r}")
 
-    def _flush_now(self) -> None:
+    def _flush_now(self, batch: list | None = None) -> None:
+        """Write ``batch`` (the writer thread's flush item), finish the chunk, flush the file."""
         if self._sink is not None:  # the writer thread: the child answers once it is on disk
-            pos = self._sink.flush()
+            pos = self._sink.flush(batch or ())
             self.n_flushes += 1
             self.bytes_flushed = pos
             return
+        if batch:
+            self._add_batch(batch)
         with self._lock:
             if self._closed:
                 return
