@@ -11,14 +11,13 @@ most that much; ``escort-replay recover`` salvages such a file.
 
 ``threaded=True`` (the simulator's recorder): calls only check, count and collect the bytes (no
 copy: they are the published ``bytes``); :meth:`McapRecorder.commit` hands the collected batch to
-a writer thread in one queue item (:meth:`McapRecorder.flush` hands the batch over with its
-marker, below: the simulator hands over only so, once per flush period, which costs fewer
-hand-overs than a commit a step), and
-the thread adds the messages to the MCAP writer, compresses and flushes while the simulator
-waits for its escorts' answers. The queue is bounded (``queue_size`` batches): when it is full the caller
-waits -- nothing is dropped -- and ``on_full(queued)`` reports it (the simulator logs a warning
-and counts it in its summary). A flush is a marker in the queue (with the batch written since the
-last commit: one item, one wake-up of the thread), and every later
+a writer thread in one queue item, and the thread adds the messages to the MCAP writer,
+compresses and flushes while the simulator waits for its escorts' answers. The queue is bounded
+(``queue_size`` batches): when it is full the caller waits -- nothing is dropped -- and
+``on_full(queued)`` reports it (the simulator logs a warning and counts it in its summary). A
+flush is a marker in the queue that carries the batch written since the last commit (one item,
+one wake-up of the thread; the simulator hands its messages over only so, once per flush period,
+which costs fewer hand-overs than a commit a step), and every later
 :meth:`McapRecorder.maybe_flush` call first waits until that marker has reached the disk (normally
 long done): a SIGKILL loses at most ``flush_period_ns`` plus the time between two
 ``maybe_flush`` calls. The simulator calls it once a step with a period of 1 s minus one step
