@@ -400,7 +400,7 @@ def test_sigkill_of_the_recorder_leaves_a_complete_file_with_the_writer_process(
     assert times == [200_000_000 * (i + 1) for i in range(len(times))]
 
 
-@pytest.mark.parametrize("process", [False, True])
+@pytest.mark.parametrize("process", [False])
 def test_threaded_writer_records_the_same_messages_and_reports_a_full_queue(tmp_path, process):
     """threaded=True: the same file content as the synchronous writer; a full queue makes the
     caller wait (counted, on_full called), never drops; close() writes what is queued or not yet
@@ -467,6 +467,55 @@ def test_threaded_writer_records_the_same_messages_and_reports_a_full_queue(tmp_
         bad.write(topic, msg, 2)
     with pytest.raises(RecorderError, match="writer thread"):
         bad.close()
+
+
+def test_a_full_pipe_to_the_writer_process_waits_and_is_reported(tmp_path):
+    """process=True: the pipe is the queue. With the child stopped (SIGSTOP) the batches fill its
+    pipe; the hand-over that finds no room is counted, reported to on_full with the unread bytes,
+    and waits -- nothing is dropped -- until the child runs again (SIGCONT); the file then holds
+    every message in order, the same as the synchronous writer's. A flush whose answer is late
+    makes the next maybe_flush wait, counted in flush_wait_s."""
+    import threading
+
+    from escort_sim.ros.mcap_reader import open_recording
+    from escort_sim.ros.recorder import McapRecorder
+    from sensor_msgs.msg import LaserScan
+
+    from escort_msgs_py import convert, qos, topics
+
+    topic = topics.escort_topic(0, topics.SCAN_OBSTACLES)
+    sync = McapRecorder(str(tmp_path / "sync.mcap"))
+    fulls = []
+    rec = McapRecorder(str(tmp_path / "proc.mcap"), process=True, on_full=fulls.append)
+    for r in (sync, rec):
+        r.register(topic, LaserScan, qos.SCAN_QOS)
+    n = 3 * rec._sink.capacity // 2100 + 10  # scans of ~2.1 KB: more than the pipe holds
+    child = rec._sink.pid
+    os.kill(child, signal.SIGSTOP)
+    opener = threading.Timer(0.4, os.kill, (child, signal.SIGCONT))
+    opener.start()
+    try:
+        for i in range(n):
+            t = (i + 1) * 200_000_000
+            msg = convert.make_scan(np.full(512, 1.0 + i % 7, np.float32), convert.stamp_from_nanoseconds(t),
+                                    "escort_0/base_link")
+            for r in (sync, rec):
+                r.write(topic, msg, t)
+            rec.commit()
+    finally:
+        opener.join()
+        os.kill(child, signal.SIGCONT)
+    assert rec.queue_full >= 1 and fulls and all(u > 0 for u in fulls) and rec.queue_wait_s > 0.2
+    os.kill(child, signal.SIGSTOP)  # the flush's answer is late: the next maybe_flush waits for it
+    threading.Timer(0.3, os.kill, (child, signal.SIGCONT)).start()
+    rec.flush(wait=False)
+    assert rec.maybe_flush(n * 200_000_000 + 1) is False and rec.flush_wait_s > 0.2
+    sync.close()
+    rec.close()
+    a, b = open_recording(sync.path), open_recording(rec.path)
+    assert a.message_count == b.message_count == n
+    assert [(lt, list(m.ranges)) for _t, m, lt, _p in a.iter_decoded()] == \
+        [(lt, list(m.ranges)) for _t, m, lt, _p in b.iter_decoded()]
 
 
 def test_waiting_for_a_slow_flush_is_counted(tmp_path):

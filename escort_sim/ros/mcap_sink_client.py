@@ -6,10 +6,12 @@ ROS or of the recorder's channels and queue."""
 from __future__ import annotations
 
 import os
+import select
+import struct
 import subprocess
 import sys
 import tempfile
-from typing import Iterable
+import time
 
 from escort_sim.ros import mcap_sink
 
@@ -33,14 +35,16 @@ batch (~100 KB at 3 escorts) then goes through in one write and one read instead
 of 64 KiB fills."""
 
 
-def _grow_pipe(fd: int) -> None:
-    """``F_SETPIPE_SZ`` to :data:`PIPE_SIZE` where the platform has it; left as it is otherwise."""
+def _grow_pipe(fd: int) -> int:
+    """``F_SETPIPE_SZ`` to :data:`PIPE_SIZE` where the platform has it; the pipe's size (Linux's
+    64 KiB default where it cannot be read)."""
     try:
         import fcntl
 
         fcntl.fcntl(fd, getattr(fcntl, "F_SETPIPE_SZ", 1031), PIPE_SIZE)
+        return int(fcntl.fcntl(fd, getattr(fcntl, "F_GETPIPE_SZ", 1032)))
     except (ImportError, OSError):
-        pass
+        return 1 << 16
 
 
 class SinkDied(RuntimeError):
@@ -64,31 +68,57 @@ class SinkProcess:
         except OSError as exc:
             self._stderr.close()
             raise SinkDied(f"cannot start the MCAP writer process for {path!r}: {exc}") from exc
-        _grow_pipe(self.proc.stdin.fileno())
+        self._fd = self.proc.stdin.fileno()
+        self.capacity = _grow_pipe(self._fd)
+        """The pipe's size in bytes."""
+        os.set_blocking(self._fd, False)  # a full pipe is seen (send), not just waited on
         self.send(mcap_sink.json_frame(mcap_sink.START, start))
 
     @property
     def pid(self) -> int:
         return self.proc.pid
 
-    def send(self, data: bytes) -> None:
-        """Write ``data`` (whole frames) to the child's stdin; the write releases the GIL."""
+    def send(self, data: bytes, on_block=None) -> float:
+        """Write ``data`` (whole frames) to the child's pipe (the writes release the GIL); returns
+        the seconds spent waiting for room, 0.0 when the pipe took it at once. The pipe is
+        non-blocking, so a full one is seen exactly: ``on_block(unread bytes)`` is called once,
+        before the first wait."""
+        view = memoryview(data)
+        waited = 0.0
         try:
-            self.proc.stdin.write(data)
-            self.proc.stdin.flush()
-        except (BrokenPipeError, OSError) as exc:
+            while view:
+                try:
+                    view = view[os.write(self._fd, view):]
+                except BlockingIOError:
+                    if on_block is not None and not waited:
+                        on_block(self.unread())
+                    t0 = time.monotonic()
+                    select.select([], [self._fd], [])
+                    waited += time.monotonic() - t0 or 1e-9
+        except OSError as exc:  # BrokenPipeError among them: the child is gone
             raise SinkDied(f"the MCAP writer process for {self.path!r} died: {self.reason(exc)}") from None
+        return waited
 
-    def send_messages(self, rows: Iterable[tuple]) -> None:
-        """One MESSAGES frame of ``(channel id, log time, data, publish time, sequence)`` rows."""
-        self.send(mcap_sink.messages_frame(rows))
+    def unread(self) -> int:
+        """Bytes written to the child's pipe that it has not read yet (0 where the platform cannot say)."""
+        try:
+            import fcntl
+            import termios
 
-    def flush(self, rows: Iterable[tuple] = ()) -> int:
-        """The MESSAGES frame of ``rows`` (if any) and FLUSH in one write, then wait for the child's
-        answer (its chunk written, the file flushed): the file position."""
-        rows = list(rows)
-        flush = mcap_sink.frame(mcap_sink.FLUSH, b"")
-        self.send(mcap_sink.messages_frame(rows, then=flush) if rows else flush)
+            return struct.unpack("i", fcntl.ioctl(self.proc.stdin.fileno(), termios.FIONREAD, b"\0\0\0\0"))[0]
+        except (ImportError, OSError):
+            return 0
+
+    def reply_ready(self) -> bool:
+        """Whether the child's answer to the last FLUSH is already there (reading it will not wait)."""
+        try:
+            return bool(select.select([self.proc.stdout], [], [], 0)[0])
+        except (OSError, ValueError):
+            return False
+
+    def flush_reply(self) -> int:
+        """The child's answer to a FLUSH sent earlier (its chunk written, the file flushed): the
+        file position. Waits for it; raises :class:`SinkDied`."""
         return self._reply(b"F")
 
     def close(self) -> int:

@@ -24,17 +24,22 @@ long done): a SIGKILL loses at most ``flush_period_ns`` plus the time between tw
 (``world.dt``), so it loses at most 1 s of sim time, as without the thread. A failure of the
 writer thread (disk full, ...) is raised by the next call.
 
-``process=True`` (the simulator's recorder): as ``threaded``, but the MCAP work itself (records,
-indexes, compression) runs in a child process, :mod:`escort_sim.ros.mcap_sink`, fed through a pipe
-(its parent's end: :class:`escort_sim.ros.mcap_sink_client.SinkProcess`):
-the writer thread only frames the batch and writes it to the pipe, which releases the GIL, so
-mcap-python's work takes no interpreter time of the simulator's (the lockstep rate did not rise
-measurably with it: most of the recording's cost is the simulator's own side, docs/performance.md). The
-child runs in its own session (a Ctrl-C or a group signal meant for the simulator does not cut
-the file short) and finishes the file when its input ends, so a SIGKILLed simulator leaves a
-complete recording of everything that reached the pipe; if the child is killed too, the file is
-the same as the threaded recorder's (flushed chunks, ``escort-replay recover``). A flush marker
-is answered by the child once its chunk is written and the file flushed.
+``process=True`` (the simulator's recorder): the MCAP work itself (records, indexes,
+compression) runs in a child process, :mod:`escort_sim.ros.mcap_sink`, fed through a pipe (its
+parent's end: :class:`escort_sim.ros.mcap_sink_client.SinkProcess`), and there is no writer
+thread: the calls collect the bytes as above, and :meth:`McapRecorder.commit` and
+:meth:`McapRecorder.flush` frame the batch and write it to the pipe from the caller's thread (the
+write releases the GIL; the pipe, grown to 1 MiB, holds about ten flush periods of a 3-escort
+run). The pipe is the queue: a hand-over that finds it full is counted in ``queue_full``, reported
+to ``on_full`` and waits -- nothing is dropped. A flush writes the batch and a FLUSH frame in one
+write; the child answers once its chunk is written and the file flushed, and the next
+:meth:`McapRecorder.maybe_flush` reads the answer (a wait there counts in ``flush_wait_s``), so
+the crash bound is the threaded one. The child runs in its own session (a Ctrl-C or a group
+signal meant for the simulator does not cut the file short) and finishes the file when its
+input ends, so a SIGKILLed simulator leaves a complete recording of everything that reached the
+pipe; if the child is killed too, the file is the same as the threaded recorder's (flushed
+chunks, ``escort-replay recover``). A failure of the child (disk full, killed) is raised by the
+call that meets it, or the next one.
 
 Extra recorder-only channel: :data:`COMMAND_LOG_TOPIC` (std_msgs/String, one JSON object per
 received command: ``{"escort", "step", "recv_time_ns", "vx", "vy", "status"}``).
@@ -56,6 +61,8 @@ from escort_sim.ros.mcap_layout import (COMMAND_LOG_TOPIC, META_VERSIONS, MESSAG
                                         command_json)
 from escort_sim.ros.mcap_metadata import config_metadata, versions_metadata
 from escort_sim.ros.mcap_qos import qos_to_yaml
+from escort_sim.ros.mcap_sink import FLUSH, messages_frame
+from escort_sim.ros.mcap_sink import frame as sink_frame
 from escort_sim.ros.mcap_sink_client import SinkDied, SinkProcess, channel_frame, schema_frame
 from escort_sim.ros.mcap_types import schema_text, type_hash, type_name_of
 
@@ -85,7 +92,7 @@ class McapRecorder:
         from mcap.writer import CompressionType, Writer
         from rclpy.serialization import serialize_message
 
-        threaded = threaded or process
+        threaded = threaded and not process  # the writer process is fed from the caller's thread
 
         key = _COMPRESSION.get(str(compression).lower())
         if key is None:
@@ -135,7 +142,7 @@ class McapRecorder:
             # make the header and metadata durable right away
             self._fh.flush()
         self.queue_full = 0
-        """How many times a write found the writer thread's queue full and waited."""
+        """How many times a hand-over found the writer thread's queue (the writer process's pipe) full and waited."""
         self.queue_wait_s = 0.0
         """Total time writes waited for room in the queue."""
         self.flush_wait_s = 0.0
@@ -146,6 +153,7 @@ class McapRecorder:
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
         self._pending_marker: threading.Event | None = None
+        self._flush_pending = False  # the writer process: a FLUSH sent, its answer not yet read
         self._batch: list[tuple] = []
         if threaded:
             self._queue = queue.Queue(maxsize=int(queue_size))
@@ -176,8 +184,6 @@ class McapRecorder:
                     continue
                 if item[0] == "b":
                     self._add_batch(item[1])
-                elif item[0] == "r":  # a registration frame for the writer process
-                    self._sink.send(item[1])
                 else:  # a flush marker, with the batch written since the last commit
                     self._flush_now(item[2])
                     item[1].set()
@@ -241,8 +247,8 @@ class McapRecorder:
             self._seq[cid] = 0  # also the channel's message count so far
         if self._sink is not None:
             if batch:
-                self._put(("b", batch))
-            self._put(("r", b"".join(frames)))
+                self._send(messages_frame(batch))
+            self._send(b"".join(frames))
         return cid
 
     def is_registered(self, topic: str) -> bool:
@@ -289,7 +295,7 @@ class McapRecorder:
                 rows.append((cid, t, data, pub_t, seq & 0xFFFFFFFF))
             if t > self._now_ns:
                 self._now_ns = t
-            if self._queue is None:
+            if self._queue is None and self._sink is None:  # the synchronous writer
                 for cid, _, data, _, seq in rows:
                     self._writer.add_message(channel_id=cid, log_time=t, data=data, publish_time=pub_t,
                                              sequence=seq)
@@ -300,22 +306,35 @@ class McapRecorder:
             self.commit()
 
     def commit(self) -> None:
-        """Threaded: hand the messages written since the last commit to the writer thread (one
-        queue item). A no-op for the synchronous recorder."""
-        if self._queue is None:
+        """Hand the messages written since the last commit on: to the writer thread (one queue
+        item) or to the writer process (one frame). A no-op for the synchronous recorder."""
+        if self._queue is None and self._sink is None:
             return
         with self._lock:
             batch, self._batch = self._batch, []
         if batch:
-            self._put(("b", batch))
+            if self._sink is not None:
+                self._send(messages_frame(batch))
+            else:
+                self._put(("b", batch))
+
+    def _send(self, data: bytes) -> None:
+        """The writer process: ``data`` (whole frames) to its pipe, from the caller's thread (the
+        write releases the GIL). A pipe without room is the full queue: counted in
+        :attr:`queue_full`, reported to ``on_full`` with the bytes still unread, and waited for."""
+        self._raise_writer_error()
+        try:
+            waited = self._sink.send(data, on_block=self._on_full)
+        except SinkDied as exc:
+            self._error = exc
+            self._raise_writer_error()
+        if waited:
+            self.queue_full += 1
+            self.queue_wait_s += waited
 
     def _add_batch(self, batch: list[tuple]) -> None:
         """The writer thread: one step's messages under one lock hold (handing the GIL over
-        after every message cost the lockstep more than the batch's ~0.3 ms), or one frame to
-        the writer process."""
-        if self._sink is not None:
-            self._sink.send_messages(batch)
-            return
+        after every message cost the lockstep more than the batch's ~0.3 ms)."""
         with self._lock:
             for cid, t, data, pub_t, seq in batch:
                 self._writer.add_message(channel_id=cid, log_time=t, data=data, publish_time=pub_t, sequence=seq)
@@ -349,10 +368,7 @@ class McapRecorder:
         """Flush (close the chunk, write it, flush the file) if ``flush_period_ns`` has passed
         since the last flush (or time went backwards). Returns True if it flushed."""
         now = int(now_ns)
-        if self._pending_marker is not None:  # the previous flush is on disk before we go on
-            self._wait_marker()
-            self._pending_marker = None
-            self._raise_writer_error()
+        self._previous_flush_done()  # the previous flush is on disk before we go on
         last = self._last_flush_ns
         if last is None:
             self._last_flush_ns = now
@@ -367,15 +383,21 @@ class McapRecorder:
         """Finish the current chunk and push everything to the OS (survives a SIGKILL).
         Threaded: queue a flush marker after the messages written so far (after waiting for the
         previous one); ``wait`` waits for this one too, else the next :meth:`maybe_flush` does."""
-        if self._queue is None:
+        if self._queue is None and self._sink is None:
             self._flush_now()
             return
         if self._closed or self._closing:
             return
         with self._lock:
             batch, self._batch = self._batch, []
-        if self._pending_marker is not None:
-            self._wait_marker()
+        self._previous_flush_done()
+        if self._sink is not None:  # the batch and FLUSH in one write; the child answers when on disk
+            flush = sink_frame(FLUSH, b"")
+            self._send(messages_frame(batch, then=flush) if batch else flush)
+            self._flush_pending = True
+            if wait:
+                self._previous_flush_done()
+            return
         done = threading.Event()
         self._pending_marker = done
         self._put(("f", done, batch))  # the batch so far and the marker: one hand-over, one wake-up
@@ -384,24 +406,36 @@ class McapRecorder:
             self._pending_marker = None
         self._raise_writer_error()
 
-    def _wait_marker(self) -> None:
-        """Wait for the pending flush marker's answer, counting the time in :attr:`flush_wait_s`."""
-        if not self._pending_marker.is_set():
+    def _previous_flush_done(self) -> None:
+        """Wait until the last flush is on disk (the writer thread's marker, or the writer
+        process's answer), counting any wait in :attr:`flush_wait_s`; raise a writer failure."""
+        if self._pending_marker is not None:
+            if not self._pending_marker.is_set():
+                t0 = time.monotonic()
+                self._pending_marker.wait()
+                self.flush_wait_s += time.monotonic() - t0
+            self._pending_marker = None
+        elif self._flush_pending:
+            self._flush_pending = False
+            ready = self._sink.reply_ready()
             t0 = time.monotonic()
-            self._pending_marker.wait()
-            self.flush_wait_s += time.monotonic() - t0
+            try:
+                self.bytes_flushed = self._sink.flush_reply()
+            except SinkDied as exc:
+                self._error = exc
+            if not ready:
+                self.flush_wait_s += time.monotonic() - t0
+            if self._error is None:
+                self.n_flushes += 1
+        self._raise_writer_error()
 
     def _raise_writer_error(self) -> None:
         if self._error is not None:
-            raise RecorderError(f"the MCAP writer thread for {self.path!r} failed: {self._error!r}")
+            who = "process" if self._sink is not None else "thread"
+            raise RecorderError(f"the MCAP writer {who} for {self.path!r} failed: {self._error!r}")
 
     def _flush_now(self, batch: list | None = None) -> None:
         """Write ``batch`` (the writer thread's flush item), finish the chunk, flush the file."""
-        if self._sink is not None:  # the writer thread: the child answers once it is on disk
-            pos = self._sink.flush(batch or ())
-            self.n_flushes += 1
-            self.bytes_flushed = pos
-            return
         if batch:
             self._add_batch(batch)
         with self._lock:
@@ -425,6 +459,15 @@ class McapRecorder:
                 self._queue.put(("b", batch))
             self._queue.put(None)
             self._thread.join()
+        elif self._sink is not None:  # what is not yet handed over, and the last flush's answer
+            with self._lock:
+                batch, self._batch = self._batch, []
+            try:
+                if batch:
+                    self._send(messages_frame(batch))
+                self._previous_flush_done()
+            except RecorderError:
+                pass  # kept in self._error: raised below, after the child is released
         with self._lock:
             self._closed = True
             if self._sink is not None:

@@ -176,12 +176,12 @@ class EscortSimNode(JoinLeave, Node):
         except (RecorderError, OSError) as exc:
             raise ParamError(f"parameter record={path!r}: {exc}") from None
 
-    def _recorder_full(self, queued: int) -> None:
-        """The recorder's writer thread fell behind: the step waits (nothing is dropped)."""
+    def _recorder_full(self, unread: int) -> None:
+        """The recorder's writer process fell behind: the step waits (nothing is dropped)."""
         n = self.recorder.queue_full if self.recorder is not None else 1
         if n == 1 or n % 100 == 0:
-            self.get_logger().warning(f"recording: the MCAP writer queue is full ({queued} steps waiting); the "
-                                      f"simulator waits for it (time {n}; nothing is dropped)")
+            self.get_logger().warning(f"recording: the MCAP writer process is behind ({unread} bytes unread in its "
+                                      f"pipe); the simulator waits for it (time {n}; nothing is dropped)")
 
     # ================================================================ compatibility views
     @property
