@@ -105,7 +105,7 @@ class SinkProcess:
             import fcntl
             import termios
 
-            return struct.unpack("i", fcntl.ioctl(self.proc.stdin.fileno(), termios.FIONREAD, b"\0\0\0\0"))[0]
+            return struct.unpack("i", fcntl.ioctl(self._fd, termios.FIONREAD, b"\0\0\0\0"))[0]
         except (ImportError, OSError):
             return 0
 

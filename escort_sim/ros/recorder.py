@@ -104,6 +104,9 @@ class McapRecorder:
         self.path = str(path)
         self._serialize = serialize_message
         self._lock = threading.Lock()
+        self._handover = threading.Lock()
+        """Held while a batch is taken and handed on (taken before ``_lock``): batches reach the
+        writer in the order they were taken, whatever thread commits or flushes."""
         parent = os.path.dirname(os.path.abspath(self.path))
         if not os.path.isdir(parent):
             raise RecorderError(f"cannot record to {self.path!r}: directory {parent!r} does not exist")
@@ -212,6 +215,10 @@ class McapRecorder:
         """Declare ``topic`` with its message class and offered QoS (one profile, or several in
         ``qos_profiles`` for several publishers). Re-registering the same type is a no-op."""
         type_name = type_name_of(msg_type_class)
+        with self._handover:  # the writer process gets the pending batch, then the registration
+            return self._register(topic, type_name, qos_profile, qos_profiles)
+
+    def _register(self, topic: str, type_name: str, qos_profile: Any, qos_profiles: list[Any] | None) -> int:
         with self._lock:
             self._check_open()
             if topic in self._channels:
@@ -310,13 +317,14 @@ class McapRecorder:
         item) or to the writer process (one frame). A no-op for the synchronous recorder."""
         if self._queue is None and self._sink is None:
             return
-        with self._lock:
-            batch, self._batch = self._batch, []
-        if batch:
-            if self._sink is not None:
-                self._send(messages_frame(batch))
-            else:
-                self._put(("b", batch))
+        with self._handover:
+            with self._lock:
+                batch, self._batch = self._batch, []
+            if batch:
+                if self._sink is not None:
+                    self._send(messages_frame(batch))
+                else:
+                    self._put(("b", batch))
 
     def _send(self, data: bytes) -> None:
         """The writer process: ``data`` (whole frames) to its pipe, from the caller's thread (the
@@ -368,7 +376,8 @@ class McapRecorder:
         """Flush (close the chunk, write it, flush the file) if ``flush_period_ns`` has passed
         since the last flush (or time went backwards). Returns True if it flushed."""
         now = int(now_ns)
-        self._previous_flush_done()  # the previous flush is on disk before we go on
+        with self._handover:
+            self._previous_flush_done()  # the previous flush is on disk before we go on
         last = self._last_flush_ns
         if last is None:
             self._last_flush_ns = now
@@ -388,22 +397,23 @@ class McapRecorder:
             return
         if self._closed or self._closing:
             return
-        with self._lock:
-            batch, self._batch = self._batch, []
-        self._previous_flush_done()
-        if self._sink is not None:  # the batch and FLUSH in one write; the child answers when on disk
-            flush = sink_frame(FLUSH, b"")
-            self._send(messages_frame(batch, then=flush) if batch else flush)
-            self._flush_pending = True
+        with self._handover:
+            with self._lock:
+                batch, self._batch = self._batch, []
+            self._previous_flush_done()
+            if self._sink is not None:  # the batch and FLUSH in one write; the child answers when on disk
+                flush = sink_frame(FLUSH, b"")
+                self._send(messages_frame(batch, then=flush) if batch else flush)
+                self._flush_pending = True
+                if wait:
+                    self._previous_flush_done()
+                return
+            done = threading.Event()
+            self._pending_marker = done
+            self._put(("f", done, batch))  # the batch so far and the marker: one hand-over, one wake-up
             if wait:
-                self._previous_flush_done()
-            return
-        done = threading.Event()
-        self._pending_marker = done
-        self._put(("f", done, batch))  # the batch so far and the marker: one hand-over, one wake-up
-        if wait:
-            done.wait()
-            self._pending_marker = None
+                done.wait()
+                self._pending_marker = None
         self._raise_writer_error()
 
     def _previous_flush_done(self) -> None:
@@ -460,14 +470,15 @@ class McapRecorder:
             self._queue.put(None)
             self._thread.join()
         elif self._sink is not None:  # what is not yet handed over, and the last flush's answer
-            with self._lock:
-                batch, self._batch = self._batch, []
-            try:
-                if batch:
-                    self._send(messages_frame(batch))
-                self._previous_flush_done()
-            except RecorderError:
-                pass  # kept in self._error: raised below, after the child is released
+            with self._handover:
+                with self._lock:
+                    batch, self._batch = self._batch, []
+                try:
+                    if batch:
+                        self._send(messages_frame(batch))
+                    self._previous_flush_done()
+                except RecorderError:
+                    pass  # kept in self._error: raised below, after the child is released
         with self._lock:
             self._closed = True
             if self._sink is not None:
