@@ -9,7 +9,7 @@ cycle), once without and once with an ``McapRecorder(process=True)`` (the simula
 alternating rounds. Reported per step, CPU time:
 
 * the simulator's main thread: env step, ``publish_state``, command log;
-* the simulator's other threads (the recorder's writer thread; process CPU minus main thread);
+* the simulator's other threads (DDS; process CPU minus main thread: the recorder has no thread of its own);
 * the MCAP writer process (``/proc/PID/stat``, 10 ms ticks: use enough steps).
 
 Nobody subscribes, so without a recorder the ground truth is not built (as in the node); with

@@ -400,8 +400,7 @@ def test_sigkill_of_the_recorder_leaves_a_complete_file_with_the_writer_process(
     assert times == [200_000_000 * (i + 1) for i in range(len(times))]
 
 
-@pytest.mark.parametrize("process", [False])
-def test_threaded_writer_records_the_same_messages_and_reports_a_full_queue(tmp_path, process):
+def test_threaded_writer_records_the_same_messages_and_reports_a_full_queue(tmp_path):
     """threaded=True: the same file content as the synchronous writer; a full queue makes the
     caller wait (counted, on_full called), never drops; close() writes what is queued or not yet
     committed; a failing writer thread is raised to the next caller."""
@@ -417,8 +416,7 @@ def test_threaded_writer_records_the_same_messages_and_reports_a_full_queue(tmp_
     r = np.linspace(0.5, 7.5, 512).astype(np.float32)
     sync = McapRecorder(str(tmp_path / "sync.mcap"))
     fulls = []
-    thr = McapRecorder(str(tmp_path / "thr.mcap"), threaded=True, queue_size=4, on_full=fulls.append,
-                       process=process)
+    thr = McapRecorder(str(tmp_path / "thr.mcap"), threaded=True, queue_size=4, on_full=fulls.append)
     gate = threading.Event()
     real_add = thr._add_batch
 
@@ -452,7 +450,7 @@ def test_threaded_writer_records_the_same_messages_and_reports_a_full_queue(tmp_
     with pytest.raises(RecorderError, match="closed"):
         thr.write(topic, msg, 10**10)
 
-    bad = McapRecorder(str(tmp_path / "bad.mcap"), threaded=True, process=process)
+    bad = McapRecorder(str(tmp_path / "bad.mcap"), threaded=True)
     bad.register(topic, LaserScan, qos.SCAN_QOS)
 
     def broken(*a):

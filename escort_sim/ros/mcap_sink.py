@@ -3,9 +3,10 @@
     python -m escort_sim.ros.mcap_sink PATH        (started by the recorder, not by hand)
 
 It owns the ``mcap.writer.Writer`` of PATH and does the recorder's per-message work (records,
-message indexes, statistics, compression; messages through :func:`fast_adder`) in its own interpreter, so none of it takes the
-simulator's GIL: the simulator's writer thread only frames the bytes and writes them to this
-process's stdin (the pipe write releases the GIL). Imports neither ROS nor numpy.
+message indexes, statistics, compression; messages through :func:`fast_adder`) in its own
+interpreter, so none of it takes the simulator's GIL: the simulator only frames the bytes, once
+per flush period, and writes them to this process's stdin (the pipe write releases the GIL).
+Imports neither ROS nor numpy.
 
 Protocol, in order on stdin (little-endian). A frame is ``<B kind><I length>`` then ``length``
 bytes of payload:

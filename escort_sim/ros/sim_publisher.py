@@ -244,10 +244,10 @@ class SimPublisher:
             self.publish(self.markers, m, stamp_ns, heard=h, step=step)
         if step is not None:
             self.recorder.write_many(step, stamp_ns)
-            # Committed with each flush (every 1 s of sim time minus one step), not every step: one
-            # hand-over to the writer thread and one pipe write per flush period instead of four
-            # (docs/performance.md, "Recording cost"); a SIGKILL loses what is not yet committed,
-            # less than the flush period.
+            # Handed to the writer process with each flush (every 1 s of sim time minus one step),
+            # not every step: one framing and one pipe write per flush period instead of four
+            # (docs/performance.md, "Recording cost"); a SIGKILL loses what is not yet handed
+            # over, less than the flush period.
             self.recorder.maybe_flush(stamp_ns)
 
     def published_at(self, stamp_ns: int) -> float | None:
