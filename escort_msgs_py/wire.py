@@ -228,9 +228,9 @@ class WireBlock:
 
     ``fields`` lists ``(template index, field name)``. :meth:`fill` takes the new values of all
     of them as one little-endian byte string: the fields in this order, each field's elements in
-    a row (:attr:`sizes` gives each field's byte count), and returns each message's bytes, in the
-    templates' order -- those the templates would give with the same values in their own views
-    (``tests/test_wire.py``); the templates themselves are not changed."""
+    a row, and returns each message's bytes, in the templates' order -- those the templates would
+    give with the same values in their own views (``tests/test_wire.py``); the templates
+    themselves are not changed."""
 
     def __init__(self, templates: list[WireTemplate], fields: list[tuple[int, str]]) -> None:
         starts = np.cumsum([0] + [len(t.buf) for t in templates])
@@ -238,14 +238,13 @@ class WireBlock:
         self.buf = bytearray(b"".join(bytes(t.buf) for t in templates))
         self._u8 = np.frombuffer(self.buf, np.uint8)
         self._mv = memoryview(self.buf)
-        dst, self.sizes = [], []
+        dst = []
         for ti, name in fields:
             tpl = templates[ti]
             v = tpl.views[name]
             first = int(starts[ti]) + tpl.offset(name)
             at = first + v.strides[0] * np.arange(v.shape[0])
             dst.append((at[:, None] + np.arange(v.dtype.itemsize)).ravel())
-            self.sizes.append(v.shape[0] * v.dtype.itemsize)
         self._dst = np.concatenate(dst) if dst else np.zeros(0, np.intp)
         """The byte positions of every field's elements, in the order of ``fields``."""
 

@@ -10,7 +10,8 @@ converting Python messages (docs/performance.md); the bytes decode to exactly th
 bytes are written to the MCAP file at the step's sim time, and the ground truth that is built for
 the recording alone comes from one fill of all its templates (``templates.TruthOut``); the
 markers come from their template (``templates.MarkersOut``) except when something is deleted,
-and rare messages -- events, /tf_static, markers that delete -- are serialized once for both. It converts env state to messages and nothing else:
+and rare messages -- events, /tf_static, markers that delete -- are serialized once for both.
+It converts env state to messages and nothing else:
 which escorts get a triple, and when, is decided by the node.
 
 TF (REP 105, :mod:`escort_msgs_py.tf`): ``/tf_static`` carries ``map -> odom`` once at start
@@ -205,11 +206,8 @@ class SimPublisher:
             datas = self._truth.fill(stamp_ns, tuple(shown), pos, vel, state.payload_pos[0], env.payload_vel[0],
                                      state.obstacle_pos[0])
             pubs = [self.escorts[k].odom for k in shown] + [self.payload, self.tf, self.obstacles, self.clock]
-            topic_of = self._topics
             for pub, data in zip(pubs, datas):
-                if pub.get_subscription_count() > 0:
-                    pub.publish(data)
-                step.append((topic_of[pub], data))
+                self.publish(pub, data, stamp_ns, heard=heard(pub), step=step)
         else:  # not recording: only what a subscription hears
             for k in shown:
                 pubs = self.escorts[k]
