@@ -676,3 +676,76 @@ def test_the_writer_process_refuses_a_malformed_message_record(tmp_path):
         fh, reader = _reader(str(path))
         with fh:
             assert [m.log_time for _s, _c, m in reader.iter_messages()] == [5]
+
+def test_flush_batches_go_through_the_shared_buffer_and_larger_ones_inline(tmp_path, monkeypatch):
+    """process=True on Linux: a flush period's batch is copied into the shared buffer (a memfd)
+    and the pipe carries only a SHARED frame; a batch larger than the buffer goes inline. Either
+    way the file holds every message in order, as the synchronous writer's does."""
+    if not hasattr(os, "memfd_create"):
+        pytest.skip("no memfd_create: every batch goes inline")
+    from escort_sim.ros import mcap_sink_client as C
+    from escort_sim.ros.mcap_reader import open_recording
+    from escort_sim.ros.recorder import McapRecorder
+    from sensor_msgs.msg import LaserScan
+
+    from escort_msgs_py import convert, qos, topics
+
+    monkeypatch.setattr(C, "SHARED_SIZE", 64 * 1024)
+    topic = topics.escort_topic(0, topics.SCAN_OBSTACLES)
+    sync = McapRecorder(str(tmp_path / "sync.mcap"))
+    rec = McapRecorder(str(tmp_path / "proc.mcap"), process=True)
+    assert rec._sink.shared_size == 64 * 1024
+    shared = []
+    real = rec._sink.send_shared
+    monkeypatch.setattr(rec._sink, "send_shared", lambda payload, then, on_block=None:
+                        shared.append(len(payload)) or real(payload, then, on_block))
+    for r in (sync, rec):
+        r.register(topic, LaserScan, qos.SCAN_QOS)
+    t = 0
+    for batch in (3, 5, 40, 2, 60, 1):  # scans of ~2.1 KB: 40 and 60 do not fit in 64 KiB
+        for _ in range(batch):
+            t += 200_000_000
+            msg = convert.make_scan(np.full(512, 1.0 + t % 7, np.float32), convert.stamp_from_nanoseconds(t),
+                                    "escort_0/base_link")
+            for r in (sync, rec):
+                r.write(topic, msg, t)
+        rec.flush(wait=batch % 2 == 0)
+    assert len(shared) == 4 and max(shared) <= 64 * 1024 and rec.n_flushes >= 5
+    sync.close()
+    rec.close()
+    a, b = open_recording(sync.path), open_recording(rec.path)
+    assert a.message_count == b.message_count == 111
+    assert [(lt, list(m.ranges)) for _t, m, lt, _p in a.iter_decoded()] == \
+        [(lt, list(m.ranges)) for _t, m, lt, _p in b.iter_decoded()]
+
+
+def test_the_writer_process_refuses_a_shared_frame_it_cannot_read(tmp_path):
+    """A SHARED frame without a shared buffer, or longer than it: exit 1 with the reason on
+    stderr, and the file keeps what came before."""
+    from escort_sim.ros import mcap_sink as S
+
+    head = {"profile": "ros2", "library": "test", "compression": "ZSTD", "chunk_size": 4096, "metadata": {}}
+    rest = [S.json_frame(S.SCHEMA, {"id": 1, "name": "std_msgs/msg/String", "encoding": "ros2msg",
+                                    "data": "string data"}),
+            S.json_frame(S.CHANNEL, {"id": 1, "topic": "/s", "message_encoding": "cdr", "schema_id": 1,
+                                     "metadata": {}}),
+            S.messages_frame([(1, 5, b"\x00\x01\x00\x00\x02\x00\x00\x00a\x00", 5, 1)])]
+    for name, shared, n, want in (("none", False, 10, b"holds 0"), ("long", True, 5000, b"5000 bytes")):
+        path = tmp_path / f"{name}.mcap"
+        path.write_bytes(b"")
+        fds, start = (), dict(head)
+        if shared:
+            fd = os.memfd_create("test-shared") if hasattr(os, "memfd_create") else None
+            if fd is None:
+                continue
+            os.ftruncate(fd, 4096)
+            fds, start["shared"] = (fd,), {"fd": fd, "size": 4096}
+        stream = b"".join([S.json_frame(S.START, start), *rest, S.frame(S.SHARED, S.SHARED_REF.pack(n))])
+        proc = subprocess.run([sys.executable, S.__file__, str(path)], input=stream, capture_output=True,
+                              timeout=60, pass_fds=fds)
+        for fd in fds:
+            os.close(fd)
+        assert proc.returncode == 1 and b"SHARED frame" in proc.stderr and want in proc.stderr, proc.stderr
+        fh, reader = _reader(str(path))
+        with fh:
+            assert [m.log_time for _s, _c, m in reader.iter_messages()] == [5]

@@ -22,8 +22,18 @@ bytes of payload:
   0x05><Q length><H channel><I sequence><Q log_time><Q publish_time>`` and ``length - 22`` bytes
   of CDR); :func:`messages_frame` builds it. The fast path appends the records to the chunk with
   one write and takes the message index from the table;
+* ``SHARED``: ``<I n>``: a MESSAGES payload of ``n`` bytes at the start of the shared buffer
+  (below) instead of inline: the simulator's flush-period batches come this way, so ~100 KB a
+  flush is copied once into shared memory instead of through the pipe (a write and a read);
 * ``FLUSH``: finish the chunk, flush the file; answered on stdout with ``F<Q file position>``;
 * ``CLOSE``: write the summary and footer, close; answered with ``C<Q file size>``, then exit 0.
+
+The shared buffer: START's ``"shared": {"fd", "size"}`` names a file descriptor the child
+inherited (a ``memfd``, Linux; absent elsewhere, and then every batch is inline). The parent
+writes it only when every SHARED frame before has been answered -- each is followed by a FLUSH,
+whose answer it reads before it writes the buffer again -- so one region at offset 0 is enough
+and the child never reads a batch that is being overwritten. A parent that dies leaves the
+buffer as it last wrote it: the frames still in the pipe find their batch there.
 
 End of input without ``CLOSE`` (the parent died, e.g. SIGKILL) also finishes the file, so the
 recording keeps everything that reached the pipe. Any error: one line on stderr, exit 1 (the
@@ -38,11 +48,13 @@ import sys
 from itertools import chain
 from typing import BinaryIO
 
-START, SCHEMA, CHANNEL, MESSAGES, FLUSH, CLOSE = range(1, 7)
+START, SCHEMA, CHANNEL, MESSAGES, FLUSH, CLOSE, SHARED = range(1, 8)
 FRAME = struct.Struct("<BI")
 MESSAGE = struct.Struct("<BQHIQQ")
 """An MCAP Message record's head: opcode, record length, channel, sequence, log time, publish time."""
 REPLY = struct.Struct("<cQ")
+SHARED_REF = struct.Struct("<I")
+"""A SHARED frame's payload: the byte length of the MESSAGES payload at the shared buffer's start."""
 
 FAST_MCAP_VERSION = "1.6.0"
 """The mcap release whose writer internals :func:`fast_adder` relies on (requirements.txt pins it)."""
@@ -82,20 +94,25 @@ def _read_exact(src: BinaryIO, n: int) -> bytes | bytearray | None:
     return buf
 
 
-def messages_frame(rows, then: bytes = b"") -> bytes:
-    """One MESSAGES frame of ``(channel id, log time, data, publish time, sequence)`` rows,
-    followed by the frame(s) ``then`` in the same bytes (one pipe write for both)."""
+def messages_payload(rows) -> bytes:
+    """A MESSAGES frame's payload (its table, then its records) for ``(channel id, log time,
+    data, publish time, sequence)`` rows: what follows the frame head, or what a SHARED frame
+    points to."""
     pack, entry, fixed, head = MESSAGE.pack, ENTRY.pack, _RECORD_FIXED, MESSAGE.size
     table, records = [], []
-    size = 0
     for cid, t, data, pub_t, seq in rows:
         n = len(data)
         table.append(entry(cid, t, head + n))
         records.append(pack(OP_MESSAGE, fixed + n, cid, seq, t, pub_t))
         records.append(data)
-        size += head + n
-    size += _COUNT.size + ENTRY.size * len(table)
-    return b"".join([FRAME.pack(MESSAGES, size), _COUNT.pack(len(table)), *table, *records, then])  # one copy
+    return b"".join([_COUNT.pack(len(table)), *table, *records])  # one copy
+
+
+def messages_frame(rows, then: bytes = b"") -> bytes:
+    """One MESSAGES frame of ``(channel id, log time, data, publish time, sequence)`` rows,
+    followed by the frame(s) ``then`` in the same bytes (one pipe write for both)."""
+    payload = messages_payload(rows)
+    return b"".join([FRAME.pack(MESSAGES, len(payload)), payload, then])
 
 
 def _table(view: memoryview, n: int) -> tuple[list[tuple[int, int, int]], memoryview]:
@@ -260,6 +277,15 @@ def _reuse_zstd_compressor() -> None:
     mcap.writer.zstandard = _Zstd
 
 
+def _map_shared(spec: dict | None) -> memoryview | None:
+    """The shared buffer START names (read only), or None when it names none."""
+    if not spec:
+        return None
+    import mmap
+
+    return memoryview(mmap.mmap(int(spec["fd"]), int(spec["size"]), access=mmap.ACCESS_READ))
+
+
 def serve(path: str, src: BinaryIO, out: BinaryIO) -> int:
     """Run the protocol from ``src`` until CLOSE or end of input; returns the exit code."""
     from mcap.writer import CompressionType, Writer
@@ -279,6 +305,7 @@ def serve(path: str, src: BinaryIO, out: BinaryIO) -> int:
         writer.add_metadata(name, data)
     fh.flush()
     add_frame = fast_adder(writer) or _adder(writer)
+    shared = _map_shared(cfg.get("shared"))
     if cfg["compression"] == "ZSTD":
         _reuse_zstd_compressor()
     done = False
@@ -291,7 +318,13 @@ def serve(path: str, src: BinaryIO, out: BinaryIO) -> int:
             payload = _read_exact(src, n) if n else b""
             if payload is None:
                 raise EOFError("input ended inside a frame")
-            if kind == MESSAGES:
+            if kind == SHARED:
+                m = SHARED_REF.unpack(payload)[0]
+                if shared is None or m > len(shared):
+                    raise ValueError(f"a SHARED frame of {m} bytes, the shared buffer holds "
+                                     f"{0 if shared is None else len(shared)}")
+                add_frame(shared[:m], m)
+            elif kind == MESSAGES:
                 add_frame(memoryview(payload), n)
             elif kind == FLUSH:
                 writer.flush()

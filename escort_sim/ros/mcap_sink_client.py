@@ -47,6 +47,26 @@ def _grow_pipe(fd: int) -> int:
         return 1 << 16
 
 
+SHARED_SIZE = 4 << 20
+"""The shared buffer's size (a ``memfd``: pages exist once touched, so a 3-escort run uses ~128
+KiB of it): a flush period's batch up to this goes through it, a larger one inline."""
+
+
+def _shared_buffer(size: int):
+    """``(fd, mmap)`` of a ``memfd`` of ``size`` bytes, or ``(None, None)`` where the platform
+    has no ``memfd_create`` (the batches then go inline through the pipe)."""
+    if not hasattr(os, "memfd_create"):
+        return None, None
+    import mmap
+
+    try:
+        fd = os.memfd_create("escort-mcap-batch", getattr(os, "MFD_CLOEXEC", 1))
+        os.ftruncate(fd, size)
+        return fd, mmap.mmap(fd, size)
+    except OSError:
+        return None, None
+
+
 class SinkDied(RuntimeError):
     """The writer process is gone or failed; the message carries its own reason where it gave one."""
 
@@ -57,17 +77,24 @@ class SinkProcess:
     chunk_size, metadata). The child runs in its own session, so a Ctrl-C or a group signal
     meant for the parent does not cut the file short."""
 
-    def __init__(self, path: str, start: dict) -> None:
+    def __init__(self, path: str, start: dict, *, shared_size: int | None = None) -> None:
         self.path = path
+        shared_size = SHARED_SIZE if shared_size is None else int(shared_size)
         # stderr to a file: a chatty child can never block on a full pipe
         self._stderr = tempfile.TemporaryFile()
+        fd, self._shared = _shared_buffer(shared_size) if shared_size > 0 else (None, None)
+        if fd is not None:
+            start = {**start, "shared": {"fd": fd, "size": shared_size}}
         try:
             self.proc = subprocess.Popen([sys.executable, os.path.abspath(mcap_sink.__file__), path],
                                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._stderr,
-                                         start_new_session=True)
+                                         start_new_session=True, pass_fds=() if fd is None else (fd,))
         except OSError as exc:
             self._stderr.close()
             raise SinkDied(f"cannot start the MCAP writer process for {path!r}: {exc}") from exc
+        finally:
+            if fd is not None:
+                os.close(fd)  # the mapping stays; the child has its own descriptor
         self._fd = self.proc.stdin.fileno()
         self.capacity = _grow_pipe(self._fd)
         """The pipe's size in bytes."""
@@ -98,6 +125,20 @@ class SinkProcess:
         except OSError as exc:  # BrokenPipeError among them: the child is gone
             raise SinkDied(f"the MCAP writer process for {self.path!r} died: {self.reason(exc)}") from None
         return waited
+
+    @property
+    def shared_size(self) -> int:
+        """The shared buffer's size in bytes (0: there is none, every batch goes inline)."""
+        return len(self._shared) if self._shared is not None else 0
+
+    def send_shared(self, payload: bytes, then: bytes, on_block=None) -> float:
+        """A MESSAGES ``payload`` through the shared buffer, then the frame(s) ``then`` (a FLUSH):
+        the caller guarantees that every SHARED frame sent before has been answered (the child
+        is done with the buffer) and that ``payload`` fits (:attr:`shared_size`). Returns what
+        :meth:`send` returns."""
+        n = len(payload)
+        self._shared[:n] = payload
+        return self.send(mcap_sink.frame(mcap_sink.SHARED, mcap_sink.SHARED_REF.pack(n)) + then, on_block)
 
     def unread(self) -> int:
         """Bytes written to the child's pipe that it has not read yet (0 where the platform cannot say)."""
@@ -142,6 +183,9 @@ class SinkProcess:
             self.proc.wait()
         failure = self.reason(None) if self.proc.returncode != 0 else None
         self._stderr.close()
+        if self._shared is not None:
+            self._shared.close()
+            self._shared = None
         return failure
 
     def _reply(self, want: bytes) -> int:

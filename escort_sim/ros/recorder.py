@@ -61,7 +61,7 @@ from escort_sim.ros.mcap_layout import (COMMAND_LOG_TOPIC, META_VERSIONS, MESSAG
                                         command_json)
 from escort_sim.ros.mcap_metadata import config_metadata, versions_metadata
 from escort_sim.ros.mcap_qos import qos_to_yaml
-from escort_sim.ros.mcap_sink import FLUSH, messages_frame
+from escort_sim.ros.mcap_sink import FLUSH, messages_frame, messages_payload
 from escort_sim.ros.mcap_sink import frame as sink_frame
 from escort_sim.ros.mcap_sink_client import SinkDied, SinkProcess, channel_frame, schema_frame
 from escort_sim.ros.mcap_types import schema_text, type_hash, type_name_of
@@ -326,13 +326,18 @@ class McapRecorder:
                 else:
                     self._put(("b", batch))
 
-    def _send(self, data: bytes) -> None:
+    def _send(self, data: bytes, *, then: bytes | None = None) -> None:
         """The writer process: ``data`` (whole frames) to its pipe, from the caller's thread (the
-        write releases the GIL). A pipe without room is the full queue: counted in
-        :attr:`queue_full`, reported to ``on_full`` with the bytes still unread, and waited for."""
+        write releases the GIL); with ``then``, ``data`` is a MESSAGES payload that goes through
+        the shared buffer, followed by the frames ``then``. A pipe without room is the full
+        queue: counted in :attr:`queue_full`, reported to ``on_full`` with the bytes still
+        unread, and waited for."""
         self._raise_writer_error()
         try:
-            waited = self._sink.send(data, on_block=self._on_full)
+            if then is None:
+                waited = self._sink.send(data, on_block=self._on_full)
+            else:
+                waited = self._sink.send_shared(data, then, on_block=self._on_full)
         except SinkDied as exc:
             self._error = exc
             self._raise_writer_error()
@@ -403,7 +408,13 @@ class McapRecorder:
             self._previous_flush_done()
             if self._sink is not None:  # the batch and FLUSH in one write; the child answers when on disk
                 flush = sink_frame(FLUSH, b"")
-                self._send(messages_frame(batch, then=flush) if batch else flush)
+                payload = messages_payload(batch) if batch else b""
+                if payload and len(payload) <= self._sink.shared_size:
+                    # through the shared buffer: the previous flush is answered (just above),
+                    # so the child is done with it (mcap_sink, "The shared buffer")
+                    self._send(payload, then=flush)
+                else:
+                    self._send(messages_frame(batch, then=flush) if batch else flush)
                 self._flush_pending = True
                 if wait:
                     self._previous_flush_done()
