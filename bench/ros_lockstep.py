@@ -93,21 +93,29 @@ def start_flood(hz: float, seconds: float, domain: int) -> subprocess.Popen:
                             cwd=ROOT, env=env)
 
 
+def launch_argv(escorts: int, mode: str, steps: int, policy: str, domain: int, obstacles: int,
+                rate: float | None, summary: str, record: str = "", extra: tuple = ()) -> list[str]:
+    """The ``escort-launch`` command line of one benchmark run (``record``: an MCAP path)."""
+    argv = [sys.executable, "-m", "escort_agent.ros.launcher", "--escorts", str(escorts), "--obstacles",
+            str(obstacles), "--mode", mode, "--episodes", "0", "--policy", policy, "--domain-id", str(domain),
+            "--localhost", "--sim-arg", f"steps:={steps}", "--sim-arg", f"summary_file:={summary}"]
+    if record:
+        argv += ["--sim-arg", f"record:={record}"]
+    for item in extra:
+        argv += ["--sim-arg", item]
+    if rate is not None:
+        argv += ["--rate", str(rate)]
+    if mode == "realtime":  # measure the steady state: start when the whole team is up
+        argv += ["--sim-arg", f"wait_for_escorts:={escorts}"]
+    return argv
+
+
 def run_launch(escorts: int, mode: str, steps: int, policy: str, domain: int, obstacles: int,
                rate: float | None, timeout: float, record: bool = False, extra: tuple = ()) -> dict:
     with tempfile.TemporaryDirectory(prefix="escort-bench-") as tmp:
         summary = os.path.join(tmp, "summary.json")
-        argv = [sys.executable, "-m", "escort_agent.ros.launcher", "--escorts", str(escorts), "--obstacles",
-                str(obstacles), "--mode", mode, "--episodes", "0", "--policy", policy, "--domain-id", str(domain),
-                "--localhost", "--sim-arg", f"steps:={steps}", "--sim-arg", f"summary_file:={summary}"]
-        if record:
-            argv += ["--sim-arg", f"record:={os.path.join(tmp, 'run.mcap')}"]
-        for item in extra:
-            argv += ["--sim-arg", item]
-        if rate is not None:
-            argv += ["--rate", str(rate)]
-        if mode == "realtime":  # measure the steady state: start when the whole team is up
-            argv += ["--sim-arg", f"wait_for_escorts:={escorts}"]
+        argv = launch_argv(escorts, mode, steps, policy, domain, obstacles, rate, summary,
+                           os.path.join(tmp, "run.mcap") if record else "", extra)
         t0 = time.monotonic()
         proc = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
         wall = time.monotonic() - t0

@@ -538,6 +538,46 @@ def test_record_parameter_writes_every_step(harness, policy, tmp_path):
     assert rec.config.get("obstacles.count") == "20"
 
 
+def test_record_paused_leaves_a_gap_and_lists_the_spans(harness, policy, tmp_path):
+    """record_paused set while the simulator runs (what ``ros2 param set`` does): the steps
+    published while paused are not in the file -- no scans, no commands -- the run itself goes
+    on, and the summary lists the spans (recorded, paused, recorded). A value that is not a
+    bool, or a pause without a recording, is refused with the reason."""
+    from escort_sim.ros.mcap_layout import COMMAND_LOG_TOPIC
+    from escort_sim.ros.mcap_reader import open_recording
+
+    path = tmp_path / "paused.mcap"
+    sim = make_sim(harness, episodes=1, wait_for_escorts=1, record=str(path), **short(40))
+    make_agent(harness, 0, policy)
+    assert spin_until(harness.ex, lambda: sim.steps >= 5, 30.0)
+    bad = sim.set_parameters([Parameter("record_paused", value=3)])[0]
+    assert not bad.successful and "expected true or false" in bad.reason
+    assert sim.set_parameters([Parameter("record_paused", value=True)])[0].successful
+    a = sim.g
+    assert spin_until(harness.ex, lambda: sim.g >= a + 8, 30.0)
+    assert sim.set_parameters([Parameter("record_paused", value=False)])[0].successful
+    b = sim.g
+    assert spin_until(harness.ex, lambda: sim.finished, 30.0)
+    published = sim.steps
+    spans = sim.summary()["recording"]["spans"]
+    sim.close()
+    assert [s["recording"] for s in spans] == [True, False, True]
+    assert spans[1]["first_step"] == a and spans[1]["steps"] == b - a >= 8
+    assert sum(s["steps"] for s in spans) == sim.g - spans[0]["first_step"]
+    assert sim.summary()["recording"]["paused_steps"] == b - a
+    assert f"{b - a} steps paused (3 spans)" in sim.summary_text()
+    rec = open_recording(str(path))
+    topic = topics.escort_topic(0, topics.SCAN_OBSTACLES)
+    dt_ns = round(sim.cfg.world.dt * 1e9)
+    stamps = [lt // dt_ns for _t, _m, lt, _p in rec.iter_decoded([topic])]
+    assert len(stamps) == published - (b - a) and not [g for g in stamps if a < g <= b]
+    assert rec.topics[COMMAND_LOG_TOPIC].count == sim.steps - (b - a)
+
+    plain = make_sim(harness, episodes=1)
+    res = plain.set_parameters([Parameter("record_paused", value=True)])[0]
+    assert not res.successful and "record:= is empty" in res.reason
+
+
 def test_duplicate_id_refused(harness, policy):
     """A second escort node instance with a taken id is refused for real: none of its commands
     drive the escort (while it shares the owner's topic nobody can tell whose a message is, so

@@ -65,6 +65,9 @@ SIM_NODE_PARAMS: dict[str, NodeParam] = {
                                    "(more are rejected as 'rate' before any other work)",
                                    lambda v: 1 <= v <= 1000, "an integer in [1, 1000]"),
     "record": NodeParam(str, "", "MCAP path to record this run to (\"\" = no recording)"),
+    "record_paused": NodeParam(bool, False, "pause the recording (with record:=); may be set while "
+                               "the simulator runs, e.g. ros2 param set /escort_sim record_paused true: "
+                               "paused steps are not written, the summary lists the spans"),
     "wait_for_escorts": NodeParam(int, 0, "hold the first episode until escorts 0..K-1 have "
                                   "joined, then spawn them in slot order exactly as EscortEnv does "
                                   "(lockstep parity runs, benchmarks); 0 = start at once",
@@ -212,6 +215,7 @@ class SimSettings:
     escort_remove_timeout: float
     commands_per_step: int
     record: str
+    record_paused: bool
     wait_for_escorts: int
     join_timeout: float
     graph_period: float

@@ -69,6 +69,7 @@ from escort_sim.ros.lockstep import StepArbiter, Verdict, realtime_verdict
 from escort_sim.ros.membership import ACTIVE, PENDING, SUSPENDED, Roster, Source
 from escort_sim.ros.params import (SIM_NODE_PARAMS, ParamError, SimSettings, check_params_file_sections,
                                    declare_sim_parameters, params_files)
+from escort_sim.ros.record_pause import RecordSpans
 from escort_sim.ros.sim_join import JoinLeave
 from escort_sim.ros.sim_publisher import SimPublisher
 from escort_sim.ros.summary import build_summary, print_summary, summary_text, write_summary_file
@@ -148,6 +149,9 @@ class EscortSimNode(JoinLeave, Node):
         self.recorder = self._open_recorder(s.record) if s.record else None
         self.out = SimPublisher(self, cfg, markers=s.markers, markers_rate=s.markers_rate,
                                 recorder=self.recorder)
+        self.record_spans = RecordSpans(paused=s.record_paused)
+        self.out.set_paused(s.record_paused)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         # Command subscriptions for every slot exist from the start, so a new escort's publisher
         # matches them as soon as it is created (its first answer is not lost to discovery).
         self._cmd_subs: dict[int, list] = {k: self._make_cmd_subs(k) for k in range(self.E)}
@@ -175,6 +179,29 @@ class EscortSimNode(JoinLeave, Node):
                                 on_full=self._recorder_full)
         except (RecorderError, OSError) as exc:
             raise ParamError(f"parameter record={path!r}: {exc}") from None
+
+    def _on_set_parameters(self, params):
+        """``record_paused`` takes effect at the next step (a pause first hands the steps so far
+        to the writer); the other parameters are read at start only, as before."""
+        from rcl_interfaces.msg import SetParametersResult
+
+        for p in params:
+            if p.name != "record_paused":
+                continue
+            if not isinstance(p.value, bool):
+                return SetParametersResult(successful=False, reason=f"parameter record_paused={p.value!r} is "
+                                           f"invalid: expected true or false")
+            if self.recorder is None and p.value:
+                return SetParametersResult(successful=False, reason="record_paused: nothing is recorded "
+                                           "(record:= is empty)")
+        for p in params:
+            if p.name == "record_paused" and self.recorder is not None:
+                if self.record_spans.set_paused(p.value, self.g, time.monotonic()):
+                    self.out.set_paused(p.value)
+                    if p.value:
+                        self.recorder.flush(wait=False)
+                    self.get_logger().info(f"recording {'paused' if p.value else 'resumed'} at step {self.g}")
+        return SetParametersResult(successful=True)
 
     def _recorder_full(self, unread: int) -> None:
         """The recorder's writer process fell behind: the step waits (nothing is dropped)."""
@@ -274,7 +301,7 @@ class EscortSimNode(JoinLeave, Node):
             self.latency.add(int((now - t) * NS))
 
     def _record_cmd(self, k, recv_ns, vx, vy, status) -> None:
-        if self.recorder is not None:
+        if self.out.recording:
             self.recorder.record_command(k, self.g, recv_ns, vx, vy, status)
 
     def _reject(self, k: int, reason: str, vx: float, vy: float, recv_ns: int, *, record: bool = True,
@@ -306,6 +333,7 @@ class EscortSimNode(JoinLeave, Node):
                 self._activate(k)
         self.started = True
         self.run_start_wall = time.monotonic()
+        self.record_spans.start(self.g, self.run_start_wall)
         self.event(events.EPISODE_START, episode=int(self.env.episode_ids[0]),
                    n_escorts=int(self.env.active[0].sum()))
         self._add_ready()
@@ -425,6 +453,7 @@ class EscortSimNode(JoinLeave, Node):
         self.finished = True
         self.stop_reason = reason
         self.run_end_wall = time.monotonic()
+        self.record_spans.close(self.g, self.run_end_wall)
         for t in (self._graph_timer, self._tick_timer, self._rt_timer):
             if t is not None:
                 t.cancel()
@@ -451,7 +480,8 @@ class EscortSimNode(JoinLeave, Node):
                 "path": self.recorder.path, "messages": sum(self.recorder.counts.values()),
                 "flushes": self.recorder.n_flushes, "queue_full": self.recorder.queue_full,
                 "queue_wait_s": round(self.recorder.queue_wait_s, 3),
-                "flush_wait_s": round(self.recorder.flush_wait_s, 3)})
+                "flush_wait_s": round(self.recorder.flush_wait_s, 3),
+                "paused_steps": self.record_spans.paused_steps, "spans": self.record_spans.as_list()})
 
     def summary_text(self) -> str:
         return summary_text(self.summary())

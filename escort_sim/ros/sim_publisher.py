@@ -56,6 +56,10 @@ class SimPublisher:
         self.node = node
         self.cfg = cfg
         self.recorder = recorder
+        self.paused = False
+        """With a recorder: True while the recording is paused (:meth:`set_paused`)."""
+        self.recording = recorder is not None
+        """Whether what is published now is also written (a recorder, not paused)."""
         self.markers_period = 1.0 / markers_rate
         self._topics: dict = {}  # publisher -> its topic name (recorded topics)
         self._serialize = None
@@ -98,8 +102,9 @@ class SimPublisher:
         """Publish ``msg`` -- a message, or the serialized bytes of one -- and record it at
         ``t_ns`` when recording. ``heard=False``: record only (nobody subscribes). ``step``: a
         list that collects ``(topic, bytes)`` for one ``write_many`` at the end of the step."""
-        if self.recorder is None:
-            pub.publish(msg)
+        if not self.recording:
+            if heard is not False:
+                pub.publish(msg)
             return
         data = msg if isinstance(msg, bytes) else self._serialize(msg)
         if heard is not False:
@@ -114,7 +119,13 @@ class SimPublisher:
         the message is recorded, None when it is neither published nor recorded (not built)."""
         if pub.get_subscription_count() > 0:
             return True
-        return False if self.recorder is not None else None
+        return False if self.recording else None
+
+    def set_paused(self, paused: bool) -> None:
+        """Pause or resume writing (with a recorder): while paused, everything is published as
+        without one, nothing is written."""
+        self.paused = bool(paused) and self.recorder is not None
+        self.recording = self.recorder is not None and not self.paused
 
     def event(self, kind: str, *, t: float, step: int, stamp_ns: int, **fields) -> dict:
         """Publish one event; returns it as a dict (with the wall time of publication)."""
@@ -162,7 +173,7 @@ class SimPublisher:
         it receives current ones (membership, "Liveness"). Recorded like a step's triple."""
         if k not in self.escorts:
             return
-        step: list | None = [] if self.recorder is not None else None
+        step: list | None = [] if self.recording else None
         self._publish_triple(k, env.scans[0], stamp_ns, step)
         if step is not None:
             self.recorder.write_many(step, stamp_ns)
@@ -193,7 +204,7 @@ class SimPublisher:
             for old in sorted(self._pub_wall)[:-PUB_WALL_KEEP]:
                 del self._pub_wall[old]
         scans = env.scans[0]
-        step: list | None = [] if self.recorder is not None else None
+        step: list | None = [] if self.recording else None
         for k in answering:
             self._publish_triple(k, scans, stamp_ns, step)
         # Ground truth, /tf, /clock and markers are volatile (markers: the complete scene each

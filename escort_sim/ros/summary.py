@@ -58,7 +58,9 @@ def summary_text(s: Mapping[str, Any]) -> str:
     if rec:
         lines.append(f"recording: {rec['messages']} messages, {rec['flushes']} flushes, writer queue full "
                      f"{rec['queue_full']} times ({rec['queue_wait_s']:.2f} s waited), "
-                     f"{rec.get('flush_wait_s', 0.0):.2f} s waited for flushes")
+                     f"{rec.get('flush_wait_s', 0.0):.2f} s waited for flushes"
+                     + (f", {rec['paused_steps']} steps paused ({len(rec.get('spans', []))} spans)"
+                        if rec.get("paused_steps") else ""))
     return "\n".join(lines)
 
 

@@ -86,6 +86,9 @@ escort_sim:
     commands_per_step: 8
     # MCAP path to record this run to ("" = no recording)
     record: ""
+    # pause the recording (with record:=); may be set while the simulator runs, e.g. ros2 param
+    # set /escort_sim record_paused true: paused steps are not written, the summary lists the spans
+    record_paused: false
     # hold the first episode until escorts 0..K-1 have joined, then spawn them in slot order
     # exactly as EscortEnv does (lockstep parity runs, benchmarks); 0 = start at once
     wait_for_escorts: 0
