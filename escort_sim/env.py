@@ -221,6 +221,16 @@ class EscortEnv:
         moving = (self.state.step < self.cfg.steps_to_goal)[:, None]
         return np.where(moving, self.state.payload_dir * np.float32(self.cfg.payload.speed), 0.0).astype(np.float32)
 
+    def payload_vel_of(self, b: int) -> np.ndarray:
+        """(2,) env ``b``'s payload velocity: ``payload_vel[b]`` without computing every env's
+        (the simulator node publishes env 0's every step)."""
+        st = self.state
+        if self.payload_agent:
+            return st.payload_vel[b].copy()
+        if st.step[b] < self.cfg.steps_to_goal:
+            return st.payload_dir[b] * np.float32(self.cfg.payload.speed)
+        return np.zeros(2, np.float32)
+
     def _check_env(self, b: int) -> int:
         if not 0 <= int(b) < self.num_envs:
             raise IndexError(f"env_index {b} out of range [0, {self.num_envs})")

@@ -447,3 +447,25 @@ def test_manual_reset_matches_auto_reset():
                 break
         assert np.array_equal(auto.state.obstacle_pos, manual.state.obstacle_pos)
     assert ended == [0, 1, 2]
+
+
+@pytest.mark.parametrize("control", ["line", "policy"])
+def test_payload_vel_of_one_env_is_payload_vel(control):
+    """EscortEnv.payload_vel_of(b) (what the simulator node publishes) equals payload_vel[b],
+    bit for bit, while the payload drives, once it has arrived, and when it is the agent."""
+    extra = {"escorts.count": 0} if control == "policy" else {}
+    cfg = SimConfig().replace(**{"payload.control": control, "obstacles.count": 5, **extra})
+    env = EscortEnv(cfg, 3, seed=4)
+    env.reset()
+    rng = np.random.default_rng(0)
+    for i in range(12):
+        env.step(rng.uniform(-0.5, 0.5, (3, env.num_agents, 2)).astype(np.float32))
+        if i == 6:  # env 1 at its goal: the line payload stops
+            env.state.step[1] = cfg.steps_to_goal
+        full = env.payload_vel
+        for b in range(3):
+            one = env.payload_vel_of(b)
+            assert one.dtype == np.float32 and one.shape == (2,)
+            assert np.array_equal(one, full[b])
+        if i == 6 and control == "line":
+            assert not full[1].any() and full[0].any()

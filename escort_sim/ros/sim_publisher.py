@@ -214,7 +214,7 @@ class SimPublisher:
         shown = [k for k in in_world if k in self.escorts]
         pos, vel = state.escort_pos[0], state.escort_vel[0]
         if step is not None:  # recording: all of it, in one fill (templates.TruthOut)
-            datas = self._truth.fill(stamp_ns, tuple(shown), pos, vel, state.payload_pos[0], env.payload_vel[0],
+            datas = self._truth.fill(stamp_ns, tuple(shown), pos, vel, state.payload_pos[0], env.payload_vel_of(0),
                                      state.obstacle_pos[0])
             pubs = [self.escorts[k].odom for k in shown] + [self.payload, self.tf, self.obstacles, self.clock]
             for pub, data in zip(pubs, datas):
@@ -225,7 +225,7 @@ class SimPublisher:
                 if heard(pubs.odom):
                     pubs.odom.publish(pubs.odom_out.fill(stamp_ns, pos[k], vel[k]))
             if heard(self.payload):
-                self.payload.publish(self._payload_out.fill(stamp_ns, state.payload_pos[0], env.payload_vel[0]))
+                self.payload.publish(self._payload_out.fill(stamp_ns, state.payload_pos[0], env.payload_vel_of(0)))
             if heard(self.tf):
                 mask = np.zeros(state.escort_pos.shape[1], bool)
                 mask[shown] = True
