@@ -199,7 +199,11 @@ class EscortSimNode(JoinLeave, Node):
                 if self.record_spans.set_paused(p.value, self.g, time.monotonic()):
                     self.out.set_paused(p.value)
                     if p.value:
-                        self.recorder.flush(wait=False)
+                        try:
+                            self.recorder.flush(wait=False)
+                        except Exception as exc:  # noqa: BLE001 - the next write raises it again
+                            self.get_logger().error(f"recording: handing the steps before the pause over "
+                                                    f"failed: {exc}")
                     self.get_logger().info(f"recording {'paused' if p.value else 'resumed'} at step {self.g}")
         return SetParametersResult(successful=True)
 
@@ -481,7 +485,8 @@ class EscortSimNode(JoinLeave, Node):
                 "flushes": self.recorder.n_flushes, "queue_full": self.recorder.queue_full,
                 "queue_wait_s": round(self.recorder.queue_wait_s, 3),
                 "flush_wait_s": round(self.recorder.flush_wait_s, 3),
-                "paused_steps": self.record_spans.paused_steps, "spans": self.record_spans.as_list()})
+                "paused_steps": self.record_spans.paused_steps, "spans": self.record_spans.as_list(),
+                "spans_dropped": self.record_spans.dropped})
 
     def summary_text(self) -> str:
         return summary_text(self.summary())
