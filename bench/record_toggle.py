@@ -1,6 +1,6 @@
 """The recording's cost in the lockstep, in adjacent spans of one run (``record_paused``).
 
-    .venv/bin/python bench/record_toggle.py [--escorts 3] [--pairs 8] [--span-s 2.0] [--json FILE]
+    .venv/bin/python bench/record_toggle.py [--escorts 3] [--pairs 30] [--span-s 0.5] [--json FILE]
 
 One ``record:=PATH`` lockstep run through ``escort-launch`` (``bench/ros_lockstep.launch_argv``:
 separate processes, the untrained compact policy, its own ROS domain, LOCALHOST discovery).
@@ -149,8 +149,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--escorts", type=int, default=3)
     ap.add_argument("--obstacles", type=int, default=50)
-    ap.add_argument("--pairs", type=int, default=8, help="paused + recorded span pairs")
-    ap.add_argument("--span-s", type=float, default=2.0, help="wall seconds per span")
+    ap.add_argument("--pairs", type=int, default=30, help="paused + recorded span pairs")
+    ap.add_argument("--span-s", type=float, default=0.5, help="wall seconds per span")
     ap.add_argument("--domain", type=int, default=171)
     ap.add_argument("--json", help="also write the spans and pairs here")
     a = ap.parse_args(argv)
