@@ -547,7 +547,7 @@ def test_record_paused_leaves_a_gap_and_lists_the_spans(harness, policy, tmp_pat
     from escort_sim.ros.mcap_reader import open_recording
 
     path = tmp_path / "paused.mcap"
-    sim = make_sim(harness, episodes=1, wait_for_escorts=1, record=str(path), **short(40))
+    sim = make_sim(harness, episodes=0, steps=60, wait_for_escorts=1, record=str(path), **short(40))
     make_agent(harness, 0, policy)
     assert spin_until(harness.ex, lambda: sim.steps >= 5, 30.0)
     bad = sim.set_parameters([Parameter("record_paused", value=3)])[0]
@@ -570,8 +570,11 @@ def test_record_paused_leaves_a_gap_and_lists_the_spans(harness, policy, tmp_pat
     topic = topics.escort_topic(0, topics.SCAN_OBSTACLES)
     dt_ns = round(sim.cfg.world.dt * 1e9)
     stamps = [lt // dt_ns for _t, _m, lt, _p in rec.iter_decoded([topic])]
-    assert len(stamps) == published - (b - a) and not [g for g in stamps if a < g <= b]
-    assert rec.topics[COMMAND_LOG_TOPIC].count == sim.steps - (b - a)
+    assert stamps and not [g for g in stamps if a < g <= b]  # nothing in the gap
+    # an episode that ends inside the gap takes two stamps for one triple (its final state has no scans)
+    ends = len(sim.records)
+    assert published - (b - a) <= len(stamps) <= published - (b - a) + ends
+    assert published - (b - a) <= rec.topics[COMMAND_LOG_TOPIC].count <= published - (b - a) + ends
 
     plain = make_sim(harness, episodes=1)
     res = plain.set_parameters([Parameter("record_paused", value=True)])[0]
