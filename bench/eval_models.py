@@ -60,6 +60,7 @@ ROWS = [
     ("static2_obs50", "static", 2, 50, []),
     ("variable_3of6_obs50", "models/escorts1-6_obs50.pt", 3, 50, []),
     ("variable_6_obs50", "models/escorts1-6_obs50.pt", 6, 50, []),
+    ("variable_2_obs50", "models/escorts1-6_obs50.pt", 2, 50, []),
     ("escorts2_obs50_robust", "models/escorts2_obs50_robust.pt", 2, 50, []),
     ("escorts2_obs90_robust", "models/escorts2_obs50_robust.pt", 2, 90, []),
     ("variable_robust_3of6_obs50", "models/escorts1-6_obs50_robust.pt", 3, 50, []),

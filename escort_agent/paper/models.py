@@ -95,6 +95,10 @@ _DISTILL_3 = ("--escorts", "3", "--obstacles", "50", "--total-steps", "3000000")
 _DRL3_STAGES = (_DISTILL_3, _FT_3 + _FINETUNE + ("--seed", "1001"))
 """drl3's two stages (the distilled start, then the standard fine-tune)."""
 _CANONICAL = ("--set", "train.canonical=true")
+_VARIABLE_DAGGER = ("--escorts", "1-6", "--obstacles", "50", "--total-steps", "3000000",
+                    "--set", "train.distill_steps=3000000", "--set", "train.distill_beta_frac=0.8",
+                    "--set", "train.eval_every=500000", "--set", "train.threads=1", "--set", "train.canonical=true")
+"""The variable team's first DAgger (3 M samples, the teacher's share decaying over 80 %)."""
 """The scans read in the payload's frame (docs/training.md, "The payload's frame")."""
 _CDISTILL = ("--total-steps", "2000000", "--set", "train.eval_every=500000", "--set", "train.distill_steps=2000000",
              "--set", "train.distill_beta_frac=0.8", "--set", "train.threads=1") + _CANONICAL
@@ -167,11 +171,12 @@ MODELS: dict[str, ModelSpec] = {m.name: m for m in (
               train_stages=(_DISTILL_3, _FT_3_TWIN + _FINETUNE + ("--seed", "1000"))),
     ModelSpec("variable", "escorts1-6_obs50.pt",
               "1-6 escorts, random team per episode, churn: DAgger of the interceptor (the distilled start's recipe), "
-              "the scans read in the payload's frame (train.canonical)",
-              (3, 4), train_stages=(("--escorts", "1-6", "--obstacles", "50", "--total-steps", "3000000",
-                                     "--set", "train.distill_steps=3000000", "--set", "train.distill_beta_frac=0.8",
-                                     "--set", "train.eval_every=500000", "--set", "train.threads=1",
-                                     "--set", "train.canonical=true"),), keep="end"),
+              "the scans read in the payload's frame (train.canonical), then 3 M more samples of DAgger with the "
+              "teacher's share decaying over the first 20 % (training seed 1001)",
+              (3, 4), train_stages=(_VARIABLE_DAGGER, _VARIABLE_DAGGER[:6] + (
+                  "--seed", "1001", "--set", "train.distill_steps=3000000", "--set", "train.distill_beta_frac=0.2",
+                  "--set", "train.eval_every=500000", "--set", "train.threads=1", "--set", "train.canonical=true")),
+              keep="end"),
     ModelSpec(NO_CORDON, "escorts3_obs50_nocordon.pt",
               "3 escorts at 50 obstacles: the same distilled start as drl3 and twin (DAgger of the interceptor), then the "
               "standard PPO fine-tune with reward.cordon_coef=0 (no cordon term); seed, recipe, samples and start "
