@@ -33,7 +33,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 
-def _child_cpu_s(pid: int) -> float:
+def child_cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) of process ``pid`` so far (``/proc``, 10 ms ticks)."""
     with open(f"/proc/{pid}/stat") as fh:
         fields = fh.read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
@@ -87,7 +88,7 @@ def main(argv=None) -> int:
     def block(pub, recorder) -> dict:
         parts = {"env step": 0.0, "publish_state": 0.0, "command log": 0.0}
         c0 = time.process_time()
-        k0 = _child_cpu_s(rec._sink.pid) if recorder is not None else 0.0
+        k0 = child_cpu_s(rec._sink.pid) if recorder is not None else 0.0
         for _ in range(args.steps):
             step_no[0] += 1
             ns = step_no[0] * int(cfg.world.dt * 1e9)
@@ -110,7 +111,7 @@ def main(argv=None) -> int:
         proc = time.process_time() - c0
         out = {k: 1e6 * v / args.steps for k, v in parts.items()}
         out["other threads"] = 1e6 * proc / args.steps - sum(out.values())
-        out["writer process"] = (1e6 * (_child_cpu_s(rec._sink.pid) - k0) / args.steps
+        out["writer process"] = (1e6 * (child_cpu_s(rec._sink.pid) - k0) / args.steps
                                  if recorder is not None else 0.0)
         out["total"] = sum(out.values())
         return out

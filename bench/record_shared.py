@@ -22,14 +22,12 @@ import tempfile
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent
+sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(REPO))
 
-
-def _child_cpu_s(pid: int) -> float:
-    with open(f"/proc/{pid}/stat") as fh:
-        fields = fh.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+from record_cost import child_cpu_s  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -79,7 +77,7 @@ def main(argv=None) -> int:
 
     def block(name: str, n: int) -> dict:
         rec, pub = recs[name], pubs[name]
-        main_s, c0 = 0.0, _child_cpu_s(rec._sink.pid)
+        main_s, c0 = 0.0, child_cpu_s(rec._sink.pid)
         for _ in range(n):
             step[0] += 1
             ns = step[0] * 200_000_000
@@ -91,7 +89,7 @@ def main(argv=None) -> int:
             main_s += time.thread_time() - t0
             time.sleep(0.0025)
         rec.flush()
-        return {"simulator thread": 1e6 * main_s / n, "writer process": 1e6 * (_child_cpu_s(rec._sink.pid) - c0) / n}
+        return {"simulator thread": 1e6 * main_s / n, "writer process": 1e6 * (child_cpu_s(rec._sink.pid) - c0) / n}
 
     for name in recs:  # warm both
         block(name, 200)

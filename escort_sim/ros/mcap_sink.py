@@ -68,9 +68,10 @@ ENTRY = struct.Struct("<HQI")
 """A MESSAGES frame's table entry: channel, log time, the record's size (head included)."""
 
 
-def frame(kind: int, payload: bytes) -> bytes:
-    """One frame of the protocol."""
-    return FRAME.pack(kind, len(payload)) + payload
+def frame(kind: int, payload: bytes, then: bytes = b"") -> bytes:
+    """One frame of the protocol, followed by the frame(s) ``then`` in the same bytes (one pipe
+    write for both; one copy of ``payload``)."""
+    return b"".join([FRAME.pack(kind, len(payload)), payload, then])
 
 
 def json_frame(kind: int, obj: dict) -> bytes:
@@ -111,8 +112,7 @@ def messages_payload(rows) -> bytes:
 def messages_frame(rows, then: bytes = b"") -> bytes:
     """One MESSAGES frame of ``(channel id, log time, data, publish time, sequence)`` rows,
     followed by the frame(s) ``then`` in the same bytes (one pipe write for both)."""
-    payload = messages_payload(rows)
-    return b"".join([FRAME.pack(MESSAGES, len(payload)), payload, then])
+    return frame(MESSAGES, messages_payload(rows), then)
 
 
 def _table(view: memoryview, n: int) -> tuple[list[tuple[int, int, int]], memoryview]:

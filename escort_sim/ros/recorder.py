@@ -30,7 +30,8 @@ parent's end: :class:`escort_sim.ros.mcap_sink_client.SinkProcess`), and there i
 thread: the calls collect the bytes as above, and :meth:`McapRecorder.commit` and
 :meth:`McapRecorder.flush` frame the batch and write it to the pipe from the caller's thread (the
 write releases the GIL; the pipe, grown to 1 MiB, holds about ten flush periods of a 3-escort
-run). The pipe is the queue: a hand-over that finds it full is counted in ``queue_full``, reported
+run; on Linux a flush's batch goes through a shared buffer instead, the pipe carrying a small
+SHARED frame, :mod:`escort_sim.ros.mcap_sink`). The pipe is the queue: a hand-over that finds it full is counted in ``queue_full``, reported
 to ``on_full`` and waits -- nothing is dropped. A flush writes the batch and a FLUSH frame in one
 write; the child answers once its chunk is written and the file flushed, and the next
 :meth:`McapRecorder.maybe_flush` reads the answer (a wait there counts in ``flush_wait_s``), so
@@ -61,7 +62,7 @@ from escort_sim.ros.mcap_layout import (COMMAND_LOG_TOPIC, META_VERSIONS, MESSAG
                                         command_json)
 from escort_sim.ros.mcap_metadata import config_metadata, versions_metadata
 from escort_sim.ros.mcap_qos import qos_to_yaml
-from escort_sim.ros.mcap_sink import FLUSH, messages_frame, messages_payload
+from escort_sim.ros.mcap_sink import FLUSH, MESSAGES, messages_frame, messages_payload
 from escort_sim.ros.mcap_sink import frame as sink_frame
 from escort_sim.ros.mcap_sink_client import SinkDied, SinkProcess, channel_frame, schema_frame
 from escort_sim.ros.mcap_types import schema_text, type_hash, type_name_of
@@ -413,8 +414,8 @@ class McapRecorder:
                     # through the shared buffer: the previous flush is answered (just above),
                     # so the child is done with it (mcap_sink, "The shared buffer")
                     self._send(payload, then=flush)
-                else:
-                    self._send(messages_frame(batch, then=flush) if batch else flush)
+                else:  # inline: the payload built above, framed
+                    self._send(sink_frame(MESSAGES, payload, flush) if payload else flush)
                 self._flush_pending = True
                 if wait:
                     self._previous_flush_done()
