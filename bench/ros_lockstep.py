@@ -30,6 +30,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _cpu_sampler import CpuSampler
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SECTION = "## ROS 2 runtime"
 TARGET_STEPS = 350.0
@@ -94,8 +96,10 @@ def start_flood(hz: float, seconds: float, domain: int) -> subprocess.Popen:
 
 
 def launch_argv(escorts: int, mode: str, steps: int, policy: str, domain: int, obstacles: int,
-                rate: float | None, summary: str, record: str = "", extra: tuple = ()) -> list[str]:
-    """The ``escort-launch`` command line of one benchmark run (``record``: an MCAP path)."""
+                rate: float | None, summary: str, record: str = "", extra: tuple = (),
+                launch_extra: tuple = ()) -> list[str]:
+    """The ``escort-launch`` command line of one benchmark run (``record``: an MCAP path;
+    ``extra``: simulator parameters; ``launch_extra``: more ``escort-launch`` options)."""
     argv = [sys.executable, "-m", "escort_agent.ros.launcher", "--escorts", str(escorts), "--obstacles",
             str(obstacles), "--mode", mode, "--episodes", "0", "--policy", policy, "--domain-id", str(domain),
             "--localhost", "--sim-arg", f"steps:={steps}", "--sim-arg", f"summary_file:={summary}"]
@@ -107,17 +111,19 @@ def launch_argv(escorts: int, mode: str, steps: int, policy: str, domain: int, o
         argv += ["--rate", str(rate)]
     if mode == "realtime":  # measure the steady state: start when the whole team is up
         argv += ["--sim-arg", f"wait_for_escorts:={escorts}"]
-    return argv
+    return argv + list(launch_extra)
 
 
 def run_launch(escorts: int, mode: str, steps: int, policy: str, domain: int, obstacles: int,
-               rate: float | None, timeout: float, record: bool = False, extra: tuple = ()) -> dict:
+               rate: float | None, timeout: float, record: bool = False, extra: tuple = (),
+               launch_extra: tuple = ()) -> dict:
     with tempfile.TemporaryDirectory(prefix="escort-bench-") as tmp:
         summary = os.path.join(tmp, "summary.json")
         argv = launch_argv(escorts, mode, steps, policy, domain, obstacles, rate, summary,
-                           os.path.join(tmp, "run.mcap") if record else "", extra)
+                           os.path.join(tmp, "run.mcap") if record else "", extra, launch_extra)
         t0 = time.monotonic()
-        proc = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+        with CpuSampler(domain) as cpu:
+            proc = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
         wall = time.monotonic() - t0
         if proc.returncode != 0 or not os.path.exists(summary):
             raise RuntimeError(f"escort-launch failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-2000:]}")
@@ -125,6 +131,7 @@ def run_launch(escorts: int, mode: str, steps: int, policy: str, domain: int, ob
             s = json.load(fh)
     s["launch_wall_s"] = wall
     s["steps_per_s"] = s["steps"] / max(s["run_s"], 1e-9)
+    s["cpu_us_per_step"] = cpu.per_step(s["steps_per_s"])
     return s
 
 
@@ -159,6 +166,9 @@ def main(argv=None) -> int:
     ap.add_argument("--with-load", action="store_true",
                     help="run everything while another 2-thread job (torch matmuls) runs")
     ap.add_argument("--no-realtime", action="store_true", help="skip the real-time latency run")
+    ap.add_argument("--sim-time", action="store_true",
+                    help="escorts with use_sim_time (a /clock subscription each), the launcher's default "
+                         "before 2026-12-25: to measure what the /clock wake-up costs")
     ap.add_argument("--flood", type=float, default=0.0, metavar="HZ",
                     help="also a 3-escort lockstep run while a foreign node floods escort 0's cmd_vel at HZ")
     args = ap.parse_args(argv)
@@ -188,23 +198,26 @@ def _runs(args, results: dict, domain0: int) -> None:
     from escort_agent.export import export_untrained
     from escort_sim.config import SimConfig
 
+    lx = ("--sim-time",) if args.sim_time else ()
     with tempfile.TemporaryDirectory(prefix="escort-bench-policy-") as tmp:
         policy = os.path.join(tmp, "untrained.pt")
         export_untrained(policy, SimConfig().replace(**{"obstacles.count": args.obstacles}), "compact")
         for i, k in enumerate(args.escorts):
             s = run_launch(k, "lockstep", args.steps, policy, domain0 + i, args.obstacles, None,
-                           timeout=120 + args.steps / 20)
+                           timeout=120 + args.steps / 20, launch_extra=lx)
             results["lockstep"][k] = s
             lat = s["latency_ms"]
             print(f"lockstep, {k} escort(s): {s['steps_per_s']:.1f} steps/s ({s['steps']} steps, "
                   f"{len(s['episodes'])} episodes), round trip p50 {lat.get('p50', float('nan')):.2f} ms "
-                  f"p99 {lat.get('p99', float('nan')):.2f} ms, timeouts {s['step_timeouts']}", flush=True)
+                  f"p99 {lat.get('p99', float('nan')):.2f} ms, timeouts {s['step_timeouts']}, "
+                  f"CPU a step: {_cpu_text(s)}", flush=True)
         if args.flood > 0:
             dom = domain0 + 40
             flood = start_flood(args.flood, 60 + args.steps / 50, dom)
             try:
                 s = run_launch(3, "lockstep", args.steps, policy, dom, args.obstacles, None,
-                               timeout=120 + args.steps / 20, extra=(f"start_delay:={FLOOD_START_DELAY_S}",))
+                               timeout=120 + args.steps / 20, extra=(f"start_delay:={FLOOD_START_DELAY_S}",),
+                               launch_extra=lx)
             finally:
                 flood.kill()
                 flood.wait()
@@ -216,7 +229,7 @@ def _runs(args, results: dict, domain0: int) -> None:
             pair = {}
             for rec in (False, True):
                 s = run_launch(3, "lockstep", args.steps, policy, domain0 + 20 + 2 * i + rec, args.obstacles, None,
-                               timeout=120 + args.steps / 20, record=rec)
+                               timeout=120 + args.steps / 20, record=rec, launch_extra=lx)
                 pair["record" if rec else "plain"] = s["steps_per_s"]
                 pair["recording" if rec else "_"] = s.get("recording")
             pair.pop("_", None)
@@ -228,11 +241,19 @@ def _runs(args, results: dict, domain0: int) -> None:
             return
         k = args.realtime_escorts
         s = run_launch(k, "realtime", args.realtime_steps, policy, domain0 + len(args.escorts), args.obstacles,
-                       args.realtime_rate, timeout=120 + args.realtime_steps * 0.2 / args.realtime_rate * 2)
+                       args.realtime_rate, timeout=120 + args.realtime_steps * 0.2 / args.realtime_rate * 2,
+                       launch_extra=lx)
         results["realtime"] = s
         lat = s["latency_ms"]
         print(f"realtime x{args.realtime_rate}, {k} escorts: scan->TwistStamped latency p50 {lat['p50']:.2f} ms, "
               f"p99 {lat['p99']:.2f} ms, max {lat['max']:.2f} ms over {lat['n']} answers", flush=True)
+
+
+def _cpu_text(s: dict) -> str:
+    c = s.get("cpu_us_per_step")
+    if not c:
+        return "--"
+    return f"sim {c['sim']} us, escorts {c['escort_mean']} us each"
 
 
 def _report(args, results: dict, info: str) -> int:
@@ -244,7 +265,7 @@ def _report(args, results: dict, info: str) -> int:
         lat = s["latency_ms"]
         rows.append(f"| lockstep | {k} | {s['steps_per_s']:.0f} | {lat.get('p50', float('nan')):.2f} | "
                     f"{lat.get('p99', float('nan')):.2f} | {s['steps']} steps, {len(s['episodes'])} episodes, "
-                    f"{s['step_timeouts']} timeouts |")
+                    f"{s['step_timeouts']} timeouts; CPU a step: {_cpu_text(s)} |")
     rt = results["realtime"]
     verdict = []
     if rt is not None:

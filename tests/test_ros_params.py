@@ -42,7 +42,7 @@ def test_params_yaml_matches_config_tree():
         assert sim[key] == p.default, key
     agent = data["/*/*"]["ros__parameters"]
     assert set(agent) <= set(AGENT_NODE_PARAMS) | {"use_sim_time"}
-    assert agent["use_sim_time"] is True and agent["stamped"] is True
+    assert agent["use_sim_time"] is False and agent["stamped"] is True  # escorts read no clock (docs/ros.md)
 
 
 def test_bringup_package_files():
@@ -87,7 +87,7 @@ def test_rcl_parses_params_file_for_both_node_kinds(ros_context, tmp_path):
         assert s.mode == "lockstep" and s.cfg.lidar.n_beams == 512
         agent = rclpy.create_node("escort_3", namespace="/escort_3", context=ctx)
         over = {k: p.value for k, p in agent._parameter_overrides.items()}
-        assert over["obstacles.count"] == 30 and over["use_sim_time"] is True and "seed" not in over
+        assert over["obstacles.count"] == 30 and over["use_sim_time"] is False and "seed" not in over
         sim.destroy_node()
         agent.destroy_node()
     finally:
@@ -239,9 +239,12 @@ def test_launcher_builds_children(tmp_path):
                  "wait_for_escorts:=2", "payload.transform:=true", f"record:={os.path.abspath('run.mcap')}"):
         assert frag in sim
     agent = " ".join(kids[2].argv)
-    for frag in ("-m escort_agent.ros.agent_node --id 1 --policy /p.pt --ros-args", "use_sim_time:=true",
+    for frag in ("-m escort_agent.ros.agent_node --id 1 --policy /p.pt --ros-args",
                  "stamped:=false", "obstacles.count:=30"):
         assert frag in agent
+    assert "use_sim_time" not in agent  # escorts on wall time unless --sim-time (a params file may set it)
+    timed = launcher.build_children(launcher.build_parser().parse_args(["--escorts", "1", "--sim-time"]), "/p.pt")
+    assert "use_sim_time:=true" in " ".join(timed[1].argv) and "use_sim_time" not in " ".join(timed[0].argv)
     cfg = launcher.launch_config(args)
     assert cfg.obstacles.count == 30 and cfg.escorts.count == 2 and cfg.payload.transform
 

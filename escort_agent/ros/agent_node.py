@@ -67,8 +67,8 @@ from escort_sim.ros.params import (AGENT_NODE_PARAMS, SIM_NODE_PARAMS, ParamErro
 
 NS = 1_000_000_000
 SIM_POLL_S = 0.5
-"""Wall-clock period of the simulator check (the node's own timers run on sim time, which stops
-with the simulator)."""
+"""Period of the simulator check, on a steady clock (with ``use_sim_time`` the node's own clock
+stops with the simulator)."""
 _FAULT_OF_STATUS = {convert.VELOCITY_NONFINITE: NONFINITE, convert.VELOCITY_CLIPPED: OVERSPEED}
 
 # The command publisher offers no finite liveliness lease: nothing here watches it (the simulator

@@ -74,6 +74,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="config override for every node, e.g. --set payload.transform=true")
     ap.add_argument("--plain-twist", action="store_true",
                     help="escorts publish plain Twist on cmd_vel (default: TwistStamped)")
+    ap.add_argument("--sim-time", action="store_true",
+                    help="escorts run with use_sim_time (subscribe /clock). Off by default: an escort reads "
+                         "no clock on its control path (it echoes the scan stamps), and /clock would cost "
+                         "each escort a wake-up per step (docs/ros.md, 'Time')")
     ap.add_argument("--no-wait", action="store_true",
                     help="lockstep: start the first episode at once instead of waiting for the team")
     ap.add_argument("--grace", type=float, default=5.0, help="seconds between SIGINT, SIGTERM, SIGKILL")
@@ -117,7 +121,9 @@ def build_children(args, policy_path: str) -> list[Child]:
     children = [Child("sim", sim)]
     for k in range(args.escorts):
         argv = [py, "-u", "-m", "escort_agent.ros.agent_node", "--id", str(k), "--policy", policy_path,
-                "--ros-args"] + common + _p("use_sim_time", True) + _p("stamped", not args.plain_twist)
+                "--ros-args"] + common + _p("stamped", not args.plain_twist)
+        if getattr(args, "sim_time", False):
+            argv += _p("use_sim_time", True)
         children.append(Child(f"escort_{k}", argv))
     return children
 

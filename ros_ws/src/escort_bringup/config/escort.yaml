@@ -111,7 +111,9 @@ escort_sim:
 
 /*/*:
   ros__parameters:
-    use_sim_time: true
+    # escorts read no clock on their control path (they echo the scan stamps): sim time only
+    # adds a /clock wake-up per step; true makes get_clock() follow the simulator (docs/ros.md)
+    use_sim_time: false
     # TorchScript policy file, or "untrained" (an exported untrained network, demo only); the
     # --policy option wins over this
     policy: "untrained"

@@ -3,7 +3,8 @@
 The same system as `escort-launch` (which needs no ROS install): the simulator node and one
 escort node per id 0..K-1, each its own process, all reading config/escort.yaml (override with
 params_file:=...). Launch arguments: escorts, obstacles, mode (lockstep|realtime), episodes
-(0 = forever), policy (a .pt file or "untrained"), record (MCAP path or ""), seed, stamped.
+(0 = forever), policy (a .pt file or "untrained"), record (MCAP path or ""), seed, stamped,
+sim_time (escorts with use_sim_time; default false: they read no clock, docs/ros.md "Time").
 """
 
 import os
@@ -44,7 +45,7 @@ def _nodes(context, *args, **kwargs):
             package="escort_bringup", executable="escort_agent", output="screen",
             arguments=["--id", str(k), "--policy", get("policy")],
             parameters=[params_file, dict(common, stamped=get("stamped").lower() == "true",
-                                          use_sim_time=True)]))
+                                          use_sim_time=get("sim_time").lower() == "true")]))
     return actions
 
 
@@ -60,5 +61,7 @@ def generate_launch_description():
         DeclareLaunchArgument("record", default_value=""),
         DeclareLaunchArgument("seed", default_value="0"),
         DeclareLaunchArgument("stamped", default_value="true"),
+        DeclareLaunchArgument("sim_time", default_value="false",
+                              description="escorts with use_sim_time (they read no clock: it only adds a /clock wake-up)"),
         OpaqueFunction(function=_nodes),
     ])
