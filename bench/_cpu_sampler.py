@@ -49,11 +49,13 @@ class CpuSampler:
             self._thread.join()
 
     def _kind(self, pid: str) -> str | None:
+        """"sim", "escort", None (not one of this run's nodes) or "" (not yet: ask again)."""
         try:
             with open(f"/proc/{pid}/cmdline", "rb") as fh:
                 cmd = fh.read().split(b"\0")
             if not any(SIM_MODULE.encode() == c or AGENT_MODULE.encode() == c for c in cmd):
-                return None
+                # a Python process may still be the launcher between its fork and the node's exec
+                return "" if any(b"python" in c for c in cmd[:1]) else None
             with open(f"/proc/{pid}/environ", "rb") as fh:
                 env = fh.read().split(b"\0")
         except OSError:
@@ -63,19 +65,20 @@ class CpuSampler:
         return "sim" if SIM_MODULE.encode() in cmd else "escort"
 
     def _run(self) -> None:
-        kinds: dict[str, str | None] = {}
+        kinds: dict[str, str | None] = {}  # pid -> what _kind said ("": ask again)
         while not self._stop.is_set():
             now = time.monotonic()
             for pid in os.listdir("/proc"):
                 if not pid.isdigit():
                     continue
-                if pid not in kinds:
-                    kinds[pid] = self._kind(pid)
-                if kinds[pid] is None:
+                kind = kinds.get(pid, "")
+                if kind == "":
+                    kind = kinds[pid] = self._kind(pid)
+                if not kind:
                     continue
                 cpu = _cpu_s(pid, self._tick)
                 if cpu is not None:
-                    self.series.setdefault(pid, {"kind": kinds[pid], "samples": []})["samples"].append((now, cpu))
+                    self.series.setdefault(pid, {"kind": kind, "samples": []})["samples"].append((now, cpu))
             self._stop.wait(self.period)
 
     def rates(self) -> dict[str, tuple[str, float]]:

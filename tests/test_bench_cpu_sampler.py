@@ -35,6 +35,10 @@ def test_samples_only_the_processes_of_its_domain():
     spin = "import sys, time\nend = time.time() + float(sys.argv[1])\nwhile time.time() < end: pass"
     procs = [subprocess.Popen([sys.executable, "-c", spin, "2.5", module], env=dict(os.environ, ROS_DOMAIN_ID=dom))
              for module, dom in ((AGENT_MODULE, "201"), (SIM_MODULE, "201"), (AGENT_MODULE, "202"))]
+    # a launcher's child is a Python process without the node's module until it execs the node
+    later = ("import os, sys, time\ntime.sleep(0.4)\n"
+             f"os.execv(sys.executable, [sys.executable, '-c', {spin!r}, '2.0', {AGENT_MODULE!r}])")
+    procs.append(subprocess.Popen([sys.executable, "-c", later], env=dict(os.environ, ROS_DOMAIN_ID="201")))
     try:
         with CpuSampler(domain=201, period=0.05) as s:
             time.sleep(2.0)
@@ -42,7 +46,7 @@ def test_samples_only_the_processes_of_its_domain():
         for p in procs:
             p.wait()
     kinds = {pid: v["kind"] for pid, v in s.series.items()}
-    assert sorted(kinds.values()) == ["escort", "sim"]
+    assert sorted(kinds.values()) == ["escort", "escort", "sim"]
     assert str(procs[2].pid) not in kinds  # another domain: another run
     for kind, cores in s.rates().values():
-        assert 0.2 < cores < 1.2, (kind, cores)  # a busy loop: about one core (two of them on 2 cores)
+        assert 0.15 < cores < 1.2, (kind, cores)  # a busy loop: about one core (three share 2 cores)
