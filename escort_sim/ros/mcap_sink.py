@@ -111,10 +111,10 @@ def messages_payload(rows) -> bytes:
     table, records = [], []
     count = 0
     for row in rows:
-        if len(row) == 3:  # Framed
-            count += row[0]
-            table.append(row[1])
-            records.append(row[2])
+        if isinstance(row, Framed):
+            count += row.count
+            table.append(row.table)
+            records.append(row.records)
             continue
         cid, t, data, pub_t, seq = row
         n = len(data)

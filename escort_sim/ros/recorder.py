@@ -72,6 +72,9 @@ from escort_sim.ros.mcap_types import schema_text, type_hash, type_name_of
 __all__ = ["McapRecorder", "COMMAND_LOG_TOPIC", "config_metadata", "versions_metadata",
            "RecorderError"]
 
+BATCH_MAX = 1024
+"""Items (rows or framed steps) batched before a commit hands them on, whatever the flush period."""
+
 _COMPRESSION = {"zstd": "ZSTD", "lz4": "LZ4", "none": "NONE", "": "NONE"}
 
 
@@ -327,7 +330,7 @@ class McapRecorder:
                                              sequence=seq)
                 return
             self._batch.extend(rows)
-            full = len(self._batch) >= 1024
+            full = len(self._batch) >= BATCH_MAX
         if full:
             self.commit()
 
@@ -350,7 +353,7 @@ class McapRecorder:
             if t > self._now_ns:
                 self._now_ns = t
             self._batch.append(framed)
-            full = len(self._batch) >= 1024
+            full = len(self._batch) >= BATCH_MAX
         if full:
             self.commit()
         return True
